@@ -1,14 +1,29 @@
 # capture: every FrameSource backend and the synthetic renderer. Knows nothing of tracking.
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(libcamera REQUIRED IMPORTED_TARGET libcamera)
+pkg_check_modules(libusb REQUIRED IMPORTED_TARGET libusb-1.0)
+pkg_check_modules(libjpeg REQUIRED IMPORTED_TARGET libjpeg)
+
 parasight_add_layer_library(capture parasight_capture
   SOURCES
     src/frame.cpp
+    src/decode.cpp
     src/source_uri.cpp
     src/open_source.cpp
+    src/hotplug.cpp
+    src/recording.cpp
+    src/replay_source.cpp
+    src/libcamera_source.cpp
+    src/v4l2/system_device_io.cpp
+    src/v4l2/v4l2_source.cpp
     src/synthetic_source.cpp
     src/synthetic/scene.cpp
     src/synthetic/camera_path.cpp
     src/synthetic/rasterizer.cpp
     src/synthetic/synthetic_camera.cpp
-  LINK parasight_common opencv_core opencv_imgproc Threads::Threads)
+  LINK parasight_common opencv_core opencv_imgproc opencv_imgcodecs opencv_videoio Threads::Threads
+       PkgConfig::libcamera PkgConfig::libusb PkgConfig::libjpeg)
 # The rasterizer's inner loops are written to vectorize; -O3 lets GCC do it (about 1.5x).
 set_source_files_properties(src/synthetic/rasterizer.cpp PROPERTIES COMPILE_OPTIONS "-O3")
+# libcamera's headers are not clean under our warning set (old-style casts, shadowing).
+set_source_files_properties(src/libcamera_source.cpp PROPERTIES COMPILE_OPTIONS "-Wno-old-style-cast;-Wno-shadow=local;-Wno-pedantic")

@@ -5,6 +5,7 @@
 #include <memory>
 #include <optional>
 #include <string>
+#include <vector>
 
 #include <Eigen/Core>
 #include <opencv2/core.hpp>
@@ -68,6 +69,11 @@ struct Frame {
   cv::Mat grey;                  // CV_8UC1, always present
   cv::Mat colour;                // CV_8UC3 BGR, only when the source was asked for colour
   FrameFlags flags;
+  // The bytes exactly as the device delivered them (MJPEG as captured, packed YUYV, ...), kept by
+  // camera and recording sources so a recording replays bit-identical; empty for rendered frames.
+  // `payload_stride` is bytes per row of the first plane for raw formats (0 = packed).
+  std::shared_ptr<const std::vector<std::uint8_t>> payload;
+  std::uint32_t payload_stride = 0;
   std::shared_ptr<const GroundTruth> ground_truth;  // synthetic sources only
 };
 

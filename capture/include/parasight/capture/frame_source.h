@@ -47,6 +47,15 @@ struct SourceInfo {
   std::vector<ControlDescription> controls;
 };
 
+// Running counts since the source was opened, across reopenings.
+struct SourceStats {
+  std::uint64_t delivered = 0;  // frames returned by Next()
+  std::uint64_t dropped = 0;    // frames the device produced that never reached Next()'s caller
+  std::uint64_t corrupt = 0;    // frames received but not decodable (skipped, also in `dropped`)
+  std::uint64_t segments = 0;   // times the stream (re)started: 1 + reconnections
+  std::uint64_t device_lost = 0;
+};
+
 class FrameSource {
  public:
   virtual ~FrameSource() = default;
@@ -57,6 +66,7 @@ class FrameSource {
   virtual Expected<Frame> Next(std::chrono::milliseconds timeout) = 0;
   virtual Status Stop() = 0;
   virtual SourceInfo Info() const = 0;
+  virtual SourceStats Stats() const { return {}; }
 };
 
 }  // namespace parasight::capture
