@@ -10,10 +10,12 @@ function(parasight_add_benchmark name source)
     set(_filter --benchmark_filter=${ARG_SMOKE_FILTER})
   endif()
   add_test(NAME bench/${name} COMMAND bench_${name} --benchmark_min_time=0.01 ${_filter})
-  set_tests_properties(bench/${name} PROPERTIES SKIP_RETURN_CODE 77)
+  set_tests_properties(bench/${name} PROPERTIES SKIP_RETURN_CODE 77
+                       ENVIRONMENT "PARASIGHT_SOURCE_DIR=${PROJECT_SOURCE_DIR}")
 endfunction()
 
 parasight_add_benchmark(render render_bench.cpp LINK parasight_capture)
+parasight_add_benchmark(capture capture_bench.cpp LINK parasight_capture opencv_imgcodecs opencv_imgproc)
 # The aerial-size case takes seconds; under CTest only the 60-frame ones run.
 parasight_add_benchmark(factorization factorization_bench.cpp LINK parasight_reconstruction SMOKE_FILTER "/60/")
 target_include_directories(bench_factorization PRIVATE ${PROJECT_SOURCE_DIR}/tests/reconstruction)

@@ -26,7 +26,8 @@ std::shared_ptr<libcamera::CameraManager> SharedManager(Status* status) {
   std::lock_guard lock(mutex);
   if (auto manager = shared.lock()) return manager;
   // libcamera logs every pipeline handler it probes at INFO; keep the console for real problems.
-  if (std::getenv("LIBCAMERA_LOG_LEVELS") == nullptr) libcamera::logSetLevel("*", "ERROR");
+  // The variable is read when libcamera's logger first starts, so set it before the manager.
+  setenv("LIBCAMERA_LOG_LEVELS", "*:ERROR", /*overwrite=*/0);
   auto manager = std::make_shared<libcamera::CameraManager>();
   const int result = manager->start();
   if (result != 0) {

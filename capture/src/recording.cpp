@@ -226,7 +226,18 @@ Expected<std::unique_ptr<RecordingReader>> RecordingReader::Open(const std::stri
     if (length > kMaxRecordedPayloadBytes || offset + sizeof(record) + length > file_size) break;
     payload.resize(length);
     if (std::fread(payload.data(), 1, length, file) != length) break;
-    if (Crc32(payload) != Get32(record + 48)) break;
+    if (Crc32(payload) != Get32(record + 48)) {
+      // A damaged payload inside an intact record (a bad sector, a flipped bit): skip that frame
+      // when the next record starts where this one says it ends; otherwise this is the torn tail.
+      const std::uint64_t next = offset + sizeof(record) + length;
+      std::uint8_t magic[4];
+      const bool next_intact = next == file_size ||
+                               (std::fread(magic, 1, 4, file) == 4 && Get32(magic) == kFrameMagic);
+      if (!next_intact) break;
+      ++reader->damaged_frames_;
+      offset = next;
+      continue;
+    }
     reader->offsets_.push_back(offset);
     offset += sizeof(record) + length;
   }

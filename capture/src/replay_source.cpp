@@ -153,7 +153,7 @@ Expected<std::unique_ptr<ReplaySource>> ReplaySource::Open(const ReplaySourceOpt
   } else {
     source->kind_ = Kind::kVideo;
     source->video_ = std::make_unique<cv::VideoCapture>();
-    if (!source->video_->open(options.path, cv::CAP_FFMPEG) && !source->video_->open(options.path, cv::CAP_ANY)) {
+    if (!source->video_->open(options.path, cv::CAP_FFMPEG)) {
       return Unsupported(options.path + " is neither a folder, a parasight recording nor a video OpenCV can read");
     }
     info.name = "video " + options.path;
@@ -194,7 +194,7 @@ Status ReplaySource::Rewind() {
   delivered_in_pass_ = 0;
   new_pass_ = true;
   if (kind_ == Kind::kVideo) {
-    if (!video_->open(options_.path, cv::CAP_FFMPEG) && !video_->open(options_.path, cv::CAP_ANY)) {
+    if (!video_->open(options_.path, cv::CAP_FFMPEG)) {
       return Status(StatusCode::kUnavailable, "cannot reopen " + options_.path);
     }
     cv::Mat skip;

@@ -20,5 +20,7 @@ Runner RegisterSynth(CLI::App& app);
 Runner RegisterDemo(CLI::App& app);
 Runner RegisterInfo(CLI::App& app);
 Runner RegisterFactorize(CLI::App& app);
+Runner RegisterRecord(CLI::App& app);
+Runner RegisterSources(CLI::App& app);
 
 }  // namespace parasight::cli

@@ -16,7 +16,7 @@ Runner RegisterInfo(CLI::App& app) {
     Expected<std::unique_ptr<capture::FrameSource>> source = capture::OpenSource(*uri);
     if (!source.ok()) {
       std::fprintf(stderr, "parasight info: %s\n", source.status().ToString().c_str());
-      return kExitUsage;
+      return source.status().code() == StatusCode::kInvalidArgument ? kExitUsage : kExitFailure;
     }
     const capture::SourceInfo info = (*source)->Info();
     std::printf("source:      %s\n", info.uri.c_str());
@@ -34,6 +34,11 @@ Runner RegisterInfo(CLI::App& app) {
       std::printf("offers:      %s %dx%d", capture::PixelFormatName(f.format), f.width, f.height);
       for (double r : f.frame_rates) std::printf(" %.3f", r);
       std::printf(" fps\n");
+    }
+    for (const capture::ControlDescription& c : info.controls) {
+      std::printf("control:     %s = %lld (%lld..%lld, default %lld)\n", c.name.c_str(),
+                  static_cast<long long>(c.current_value), static_cast<long long>(c.minimum),
+                  static_cast<long long>(c.maximum), static_cast<long long>(c.default_value));
     }
     return kExitOk;
   };

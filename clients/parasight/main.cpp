@@ -32,7 +32,7 @@ int main(int argc, char** argv) {
       "parasight: live 3D reconstruction from a camera, by windowed confidence-weighted\n"
       "paraperspective factorization. Run 'parasight SUBCOMMAND --help' for each subcommand.\n"
       "Sources are URIs: synthetic:<room|object|terrain>?frames=N&seed=S&noise=SIGMA,\n"
-      "v4l2:/dev/videoN, libcamera:<id>, replay:<file|dir>."};
+      "v4l2:/dev/videoN (or /dev/v4l/by-id/...), libcamera:<id>, replay:<video|folder|recording>."};
   app.set_version_flag("--version", std::string("parasight ") + PARASIGHT_VERSION);
   app.require_subcommand(1);
 
@@ -40,10 +40,8 @@ int main(int argc, char** argv) {
   runners["synth"] = parasight::cli::RegisterSynth(app);
   runners["demo"] = parasight::cli::RegisterDemo(app);
   runners["info"] = parasight::cli::RegisterInfo(app);
-  runners["sources"] = RegisterPlanned(app, "sources", "List V4L2 and libcamera cameras with their formats.",
-                                       "capture layer");
-  runners["record"] = RegisterPlanned(app, "record", "Record a source to a replayable file: record SOURCE --out FILE [--count N].",
-                                      "capture layer");
+  runners["sources"] = parasight::cli::RegisterSources(app);
+  runners["record"] = parasight::cli::RegisterRecord(app);
   runners["track"] = RegisterPlanned(app, "track", "Track features: track SOURCE --out TRACKS [--confidence FILE].",
                                      "tracker");
   runners["factorize"] = parasight::cli::RegisterFactorize(app);

@@ -13,6 +13,7 @@
 //
 // Each record is written with one write(2) call, so a crash or a full disk leaves at most one
 // partial record at the end; the reader stops at the last record whose length and CRC check out.
+// A record whose payload fails its CRC but is followed by an intact record is skipped (counted).
 
 #include <cstdint>
 #include <cstdio>
@@ -90,6 +91,8 @@ class RecordingReader {
   std::size_t frame_count() const { return offsets_.size(); }
   // Bytes after the last complete record (a write cut short); 0 for a clean file.
   std::uint64_t truncated_bytes() const { return truncated_bytes_; }
+  // Whole records whose payload failed its CRC; they are left out of the index.
+  std::uint64_t damaged_frames() const { return damaged_frames_; }
   Expected<RecordedFrame> Read(std::size_t index);
 
  private:
@@ -98,6 +101,7 @@ class RecordingReader {
   std::map<std::string, std::string> metadata_;
   std::vector<std::uint64_t> offsets_;
   std::uint64_t truncated_bytes_ = 0;
+  std::uint64_t damaged_frames_ = 0;
 };
 
 }  // namespace parasight::capture

@@ -1,0 +1,302 @@
+// Replay of image folders, videos and parasight recordings; recording and its crash safety.
+
+#include <gtest/gtest.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <filesystem>
+#include <fstream>
+
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/videoio.hpp>
+
+#include "parasight/capture/open_source.h"
+#include "parasight/capture/recording.h"
+#include "parasight/capture/replay_source.h"
+#include "parasight/capture/v4l2/v4l2_source.h"
+#include "support/fake_v4l2.h"
+#include "support/test_data.h"
+
+namespace parasight::capture {
+namespace {
+
+namespace fs = std::filesystem;
+using std::chrono::milliseconds;
+
+class TempDir {
+ public:
+  TempDir() {
+    path_ = fs::temp_directory_path() / ("parasight-replay-" + std::to_string(::getpid()) + "-" +
+                                         std::to_string(counter_++));
+    fs::create_directories(path_);
+  }
+  ~TempDir() { fs::remove_all(path_); }
+  std::string operator/(const std::string& name) const { return (path_ / name).string(); }
+
+ private:
+  static inline int counter_ = 0;
+  fs::path path_;
+};
+
+std::vector<Frame> ReadAll(FrameSource& source) {
+  std::vector<Frame> frames;
+  EXPECT_TRUE(source.Start().ok());
+  while (true) {
+    Expected<Frame> frame = source.Next(milliseconds(1000));
+    if (!frame.ok()) {
+      EXPECT_EQ(frame.status().code(), StatusCode::kEndOfStream) << frame.status().ToString();
+      break;
+    }
+    frames.push_back(std::move(*frame));
+  }
+  return frames;
+}
+
+std::unique_ptr<FrameSource> Open(const std::string& uri) {
+  Expected<std::unique_ptr<FrameSource>> source = OpenSource(uri);
+  EXPECT_TRUE(source.ok()) << uri << ": " << source.status().ToString();
+  return source.ok() ? std::move(*source) : nullptr;
+}
+
+TEST(NaturalLess, OrdersNumbersByValue) {
+  std::vector<std::string> names = {"hotel.seq10.png", "hotel.seq2.png", "hotel.seq1.png",
+                                    "hotel.seq0.png", "a.png", "hotel.seq02.png"};
+  std::sort(names.begin(), names.end(), NaturalLess);
+  EXPECT_EQ(names, (std::vector<std::string>{"a.png", "hotel.seq0.png", "hotel.seq1.png", "hotel.seq2.png",
+                                             "hotel.seq02.png", "hotel.seq10.png"}));
+}
+
+TEST(ReplaySource, TheHotelFolderYieldsItsFiftyOneFramesInOrder) {
+  const std::string hotel = parasight::testing::SharedDataPath("hotel");
+  if (hotel.empty()) GTEST_SKIP() << "../shared/data/hotel is absent";
+  std::unique_ptr<FrameSource> source = Open("replay:" + hotel);
+  ASSERT_TRUE(source);
+  EXPECT_EQ(source->Info().frame_count, 51);
+  std::vector<Frame> frames = ReadAll(*source);
+  ASSERT_EQ(frames.size(), 51u);
+  for (std::size_t i = 0; i < frames.size(); ++i) {
+    EXPECT_EQ(frames[i].id.value(), i);
+    EXPECT_EQ(frames[i].device_time.nanoseconds(), static_cast<std::int64_t>(i) * 1000000000);
+    EXPECT_EQ(frames[i].grey.size(), cv::Size(512, 480));
+    // Frame i is hotel.seq<i>.png, not the lexical order's seq10 after seq1.
+    const cv::Mat expected = cv::imread(hotel + "/hotel.seq" + std::to_string(i) + ".png", cv::IMREAD_GRAYSCALE);
+    EXPECT_EQ(cv::norm(frames[i].grey, expected, cv::NORM_INF), 0.0) << i;
+  }
+  EXPECT_TRUE(frames[0].flags.new_segment);
+}
+
+TEST(ReplaySource, StartCountAndLoopSelectFrames) {
+  TempDir dir;
+  for (int i = 0; i < 5; ++i) cv::imwrite(dir / ("f" + std::to_string(i) + ".png"), cv::Mat(8, 8, CV_8UC1, cv::Scalar(i * 10)));
+  std::unique_ptr<FrameSource> source = Open("replay:" + dir / "" + "?start=1&count=3");
+  ASSERT_TRUE(source);
+  std::vector<Frame> frames = ReadAll(*source);
+  ASSERT_EQ(frames.size(), 3u);
+  EXPECT_EQ(frames[0].grey.at<std::uint8_t>(0, 0), 10);
+  EXPECT_EQ(frames[2].grey.at<std::uint8_t>(0, 0), 30);
+
+  std::unique_ptr<FrameSource> looped = Open("replay:" + dir / "" + "?loop=1&count=2");
+  ASSERT_TRUE(looped);
+  ASSERT_TRUE(looped->Start().ok());
+  std::vector<int> values;
+  std::vector<bool> segments;
+  for (int i = 0; i < 5; ++i) {
+    Expected<Frame> frame = looped->Next(milliseconds(100));
+    ASSERT_TRUE(frame.ok());
+    values.push_back(frame->grey.at<std::uint8_t>(0, 0));
+    segments.push_back(frame->flags.new_segment);
+  }
+  EXPECT_EQ(values, (std::vector<int>{0, 10, 0, 10, 0}));
+  EXPECT_EQ(segments, (std::vector<bool>{true, false, true, false, true}));
+}
+
+TEST(ReplaySource, AnUnreadableImageIsSkippedAndCounted) {
+  TempDir dir;
+  cv::imwrite(dir / "0.png", cv::Mat(8, 8, CV_8UC1, cv::Scalar(1)));
+  std::ofstream(dir / "1.png") << "not a png";
+  cv::imwrite(dir / "2.png", cv::Mat(8, 8, CV_8UC1, cv::Scalar(3)));
+  std::unique_ptr<FrameSource> source = Open("replay:" + dir / "");
+  ASSERT_TRUE(source);
+  std::vector<Frame> frames = ReadAll(*source);
+  ASSERT_EQ(frames.size(), 2u);
+  EXPECT_EQ(source->Stats().corrupt, 1u);
+}
+
+TEST(ReplaySource, RealtimePacesAFolderAtItsFrameRate) {
+  TempDir dir;
+  for (int i = 0; i < 6; ++i) cv::imwrite(dir / (std::to_string(i) + ".png"), cv::Mat(8, 8, CV_8UC1));
+  std::unique_ptr<FrameSource> source = Open("replay:" + dir / "" + "?rate=realtime&fps=50");
+  ASSERT_TRUE(source);
+  const auto start = std::chrono::steady_clock::now();
+  EXPECT_EQ(ReadAll(*source).size(), 6u);
+  const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  EXPECT_GE(seconds, 0.095);  // five intervals of 20 ms
+  EXPECT_LT(seconds, 2.0);
+}
+
+TEST(ReplaySource, AVideoFileReplaysEveryFrame) {
+  TempDir dir;
+  const std::string path = dir / "clip.avi";
+  cv::VideoWriter writer(path, cv::VideoWriter::fourcc('M', 'J', 'P', 'G'), 25, cv::Size(64, 48), false);
+  ASSERT_TRUE(writer.isOpened());
+  for (int i = 0; i < 12; ++i) writer.write(cv::Mat(48, 64, CV_8UC1, cv::Scalar(i * 20)));
+  writer.release();
+  std::unique_ptr<FrameSource> source = Open("replay:" + path);
+  ASSERT_TRUE(source);
+  std::vector<Frame> frames = ReadAll(*source);
+  ASSERT_EQ(frames.size(), 12u);
+  EXPECT_NEAR(frames[5].grey.at<std::uint8_t>(10, 10), 100, 3);
+  EXPECT_NEAR(SecondsBetween(frames[0].device_time, frames[11].device_time), 11 / 25.0, 1e-3);
+}
+
+TEST(Recording, ASyntheticRecordingReplaysBitIdenticalWithItsTimestamps) {
+  TempDir dir;
+  const std::string path = dir / "synthetic.psrec";
+  std::unique_ptr<FrameSource> camera = Open("synthetic:object?frames=8&width=160&height=120&noise=2");
+  ASSERT_TRUE(camera);
+  std::vector<Frame> original = ReadAll(*camera);
+  {
+    Expected<std::unique_ptr<RecordingWriter>> writer = RecordingWriter::Create(path, camera->Info());
+    ASSERT_TRUE(writer.ok());
+    for (const Frame& f : original) ASSERT_TRUE((*writer)->Append(f).ok());
+    ASSERT_TRUE((*writer)->Close().ok());
+  }
+  std::unique_ptr<FrameSource> replay = Open("replay:" + path);
+  ASSERT_TRUE(replay);
+  EXPECT_EQ(replay->Info().frame_count, 8);
+  EXPECT_EQ(replay->Info().width, 160);
+  std::vector<Frame> replayed = ReadAll(*replay);
+  ASSERT_EQ(replayed.size(), original.size());
+  for (std::size_t i = 0; i < original.size(); ++i) {
+    EXPECT_EQ(replayed[i].device_time.nanoseconds(), original[i].device_time.nanoseconds());
+    EXPECT_EQ(replayed[i].sequence, original[i].sequence);
+    EXPECT_EQ(cv::norm(replayed[i].grey, original[i].grey, cv::NORM_INF), 0.0) << i;
+  }
+}
+
+TEST(Recording, MjpegFromACameraIsKeptAsCapturedByteForByte) {
+  TempDir dir;
+  const std::string path = dir / "camera.psrec";
+  auto fake = std::make_shared<parasight::testing::FakeV4l2>(parasight::testing::FakeCameraConfig::TypicalWebcam());
+  v4l2::V4l2SourceOptions options;
+  options.path = "/dev/video0";
+  options.format = PixelFormat::kMjpeg;
+  v4l2::V4l2Source camera(options, fake, nullptr);
+  ASSERT_TRUE(camera.Start().ok());
+  std::vector<Frame> original;
+  Expected<std::unique_ptr<RecordingWriter>> writer = RecordingWriter::Create(path, camera.Info());
+  ASSERT_TRUE(writer.ok());
+  for (int i = 0; i < 5; ++i) {
+    Expected<Frame> frame = camera.Next(milliseconds(100));
+    ASSERT_TRUE(frame.ok());
+    ASSERT_TRUE((*writer)->Append(*frame).ok());
+    original.push_back(std::move(*frame));
+  }
+  ASSERT_TRUE((*writer)->Close().ok());
+  std::unique_ptr<FrameSource> replay = Open("replay:" + path);
+  ASSERT_TRUE(replay);
+  EXPECT_EQ(replay->Info().format, PixelFormat::kMjpeg);
+  std::vector<Frame> replayed = ReadAll(*replay);
+  ASSERT_EQ(replayed.size(), 5u);
+  for (std::size_t i = 0; i < 5; ++i) {
+    ASSERT_TRUE(replayed[i].payload);
+    EXPECT_EQ(*replayed[i].payload, *original[i].payload);
+    EXPECT_EQ(replayed[i].format, PixelFormat::kMjpeg);
+    EXPECT_EQ(cv::norm(replayed[i].grey, original[i].grey, cv::NORM_INF), 0.0);
+    EXPECT_EQ(replayed[i].device_time.nanoseconds(), original[i].device_time.nanoseconds());
+  }
+  // Recording the replay again gives the same file, frame for frame.
+  const std::string again = dir / "again.psrec";
+  Expected<std::unique_ptr<RecordingWriter>> second = RecordingWriter::Create(again, replay->Info());
+  ASSERT_TRUE(second.ok());
+  for (const Frame& f : replayed) ASSERT_TRUE((*second)->Append(f).ok());
+  ASSERT_TRUE((*second)->Close().ok());
+  Expected<std::unique_ptr<RecordingReader>> a = RecordingReader::Open(path);
+  Expected<std::unique_ptr<RecordingReader>> b = RecordingReader::Open(again);
+  ASSERT_TRUE(a.ok() && b.ok());
+  for (std::size_t i = 0; i < 5; ++i) EXPECT_EQ(*(*a)->Read(i)->payload, *(*b)->Read(i)->payload);
+}
+
+TEST(Recording, ACutShortRecordingReplaysUpToItsLastWholeFrame) {
+  TempDir dir;
+  const std::string path = dir / "full.psrec";
+  std::unique_ptr<FrameSource> camera = Open("synthetic:room?frames=6&width=64&height=48");
+  ASSERT_TRUE(camera);
+  std::vector<Frame> original = ReadAll(*camera);
+  std::vector<std::uintmax_t> ends;  // file size after each frame
+  {
+    Expected<std::unique_ptr<RecordingWriter>> writer = RecordingWriter::Create(path, camera->Info());
+    ASSERT_TRUE(writer.ok());
+    ends.push_back((*writer)->bytes_written());
+    for (const Frame& f : original) {
+      ASSERT_TRUE((*writer)->Append(f).ok());
+      ends.push_back((*writer)->bytes_written());
+    }
+  }
+  std::vector<char> bytes(fs::file_size(path));
+  std::ifstream(path, std::ios::binary).read(bytes.data(), static_cast<std::streamsize>(bytes.size()));
+  // Cut at every interesting place: inside a record header, inside a payload, exactly at a boundary.
+  for (std::size_t frame = 0; frame < 6; ++frame) {
+    for (std::uintmax_t cut : {ends[frame], ends[frame] + 10, ends[frame] + 60, ends[frame + 1] - 1}) {
+      const std::string cut_path = dir / "cut.psrec";
+      std::ofstream(cut_path, std::ios::binary).write(bytes.data(), static_cast<std::streamsize>(cut));
+      Expected<std::unique_ptr<ReplaySource>> replay = ReplaySource::Open({.path = cut_path});
+      ASSERT_TRUE(replay.ok() || frame == 0) << replay.status().ToString();
+      if (!replay.ok()) {
+        EXPECT_EQ(replay.status().code(), StatusCode::kInvalidArgument);  // no frames at all
+        continue;
+      }
+      std::vector<Frame> replayed = ReadAll(**replay);
+      ASSERT_EQ(replayed.size(), frame) << "cut at " << cut;
+      EXPECT_EQ((*replay)->truncated_bytes(), cut - ends[frame]);
+      for (std::size_t i = 0; i < replayed.size(); ++i) {
+        EXPECT_EQ(cv::norm(replayed[i].grey, original[i].grey, cv::NORM_INF), 0.0);
+      }
+    }
+  }
+}
+
+TEST(Recording, AFlippedPayloadByteLosesOnlyTheDamagedFrame) {
+  TempDir dir;
+  const std::string path = dir / "damaged.psrec";
+  std::unique_ptr<FrameSource> camera = Open("synthetic:room?frames=4&width=64&height=48");
+  ASSERT_TRUE(camera);
+  std::vector<Frame> original = ReadAll(*camera);
+  std::uintmax_t third_frame_start = 0;
+  {
+    Expected<std::unique_ptr<RecordingWriter>> writer = RecordingWriter::Create(path, camera->Info());
+    ASSERT_TRUE(writer.ok());
+    for (std::size_t i = 0; i < original.size(); ++i) {
+      if (i == 2) third_frame_start = (*writer)->bytes_written();
+      ASSERT_TRUE((*writer)->Append(original[i]).ok());
+    }
+  }
+  {
+    std::fstream file(path, std::ios::in | std::ios::out | std::ios::binary);
+    file.seekp(static_cast<std::streamoff>(third_frame_start + kFrameRecordHeaderBytes + 100));
+    file.put('\x5a');
+  }
+  Expected<std::unique_ptr<RecordingReader>> reader = RecordingReader::Open(path);
+  ASSERT_TRUE(reader.ok());
+  EXPECT_EQ((*reader)->frame_count(), 3u);
+  EXPECT_EQ((*reader)->damaged_frames(), 1u);
+  EXPECT_EQ((*reader)->truncated_bytes(), 0u);
+  Expected<RecordedFrame> after = (*reader)->Read(2);
+  ASSERT_TRUE(after.ok());
+  EXPECT_EQ(after->sequence, original[3].sequence);
+}
+
+TEST(ReplaySource, BadPathsAndParametersAreClearErrors) {
+  EXPECT_EQ(OpenSource("replay:/nonexistent/clip.mp4").status().code(), StatusCode::kNotFound);
+  TempDir dir;
+  EXPECT_EQ(OpenSource("replay:" + dir / "").status().code(), StatusCode::kNotFound);  // empty folder
+  std::ofstream(dir / "notes.txt") << "hello";
+  EXPECT_FALSE(OpenSource("replay:" + dir / "notes.txt").ok());
+  std::ofstream(dir / "bad.psrec", std::ios::binary).write(kRecordingMagic, 8);
+  EXPECT_EQ(OpenSource("replay:" + dir / "bad.psrec").status().code(), StatusCode::kCorrupt);
+  EXPECT_EQ(OpenSource("replay:x?rate=slow").status().code(), StatusCode::kInvalidArgument);
+  EXPECT_EQ(OpenSource("replay:x?speed=2").status().code(), StatusCode::kInvalidArgument);
+}
+
+}  // namespace
+}  // namespace parasight::capture
