@@ -29,3 +29,12 @@ parasight_warnings(bench_factorization_protocol)
 add_test(NAME bench/factorization_protocol COMMAND bench_factorization_protocol --quick)
 # Under ASan the quick protocol takes minutes and covers nothing the reconstruction tests do not.
 set_tests_properties(bench/factorization_protocol PROPERTIES LABELS no-sanitize)
+
+# The tracker against OpenCV's goodFeaturesToTrack + calcOpticalFlowPyrLK on the same frames.
+add_executable(bench_tracking_eval tracking_eval.cpp)
+target_link_libraries(bench_tracking_eval PRIVATE parasight_tracking parasight_capture opencv_video opencv_imgproc)
+target_include_directories(bench_tracking_eval PRIVATE ${PROJECT_SOURCE_DIR}/tests)
+parasight_warnings(bench_tracking_eval)
+add_test(NAME bench/tracking_eval COMMAND bench_tracking_eval --quick)
+set_tests_properties(bench/tracking_eval PROPERTIES LABELS no-sanitize
+                     ENVIRONMENT "PARASIGHT_SOURCE_DIR=${PROJECT_SOURCE_DIR}")

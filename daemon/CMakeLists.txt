@@ -1,1 +1,2 @@
 add_subdirectory(reconstruction)
+add_subdirectory(tracking)

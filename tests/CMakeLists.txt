@@ -1,3 +1,4 @@
 add_subdirectory(common)
 add_subdirectory(capture)
+add_subdirectory(tracking)
 add_subdirectory(reconstruction)

@@ -9,7 +9,7 @@ namespace parasight::capture {
 Expected<SyntheticSourceOptions> SyntheticSourceOptions::FromUri(const SourceUri& uri) {
   if (uri.scheme() != "synthetic") return InvalidArgument("not a synthetic: URI: " + uri.text());
   if (Status s = uri.CheckKnownKeys({"frames", "seed", "noise", "width", "height", "fps", "fov", "k1",
-                                     "k2", "kappa", "flicker", "blur", "shake", "supersample", "rate",
+                                     "k2", "kappa", "flicker", "blur", "shake", "roll", "supersample", "rate",
                                      "colour", "color"});
       !s.ok()) {
     return s;
@@ -43,6 +43,7 @@ Expected<SyntheticSourceOptions> SyntheticSourceOptions::FromUri(const SourceUri
   o.camera.flicker = get_double("flicker", 0.0);
   o.camera.motion_blur = get_double("blur", 0.0);
   o.camera.shake = get_double("shake", 1.0);
+  o.camera.roll = get_double("roll", 1.0);
   if (uri.Has("k1") || uri.Has("k2")) {
     o.camera.distortion = DistortionModel::kBrown;
     o.camera.k1 = get_double("k1", 0.0);

@@ -22,5 +22,6 @@ Runner RegisterInfo(CLI::App& app);
 Runner RegisterFactorize(CLI::App& app);
 Runner RegisterRecord(CLI::App& app);
 Runner RegisterSources(CLI::App& app);
+Runner RegisterTrack(CLI::App& app);
 
 }  // namespace parasight::cli

@@ -42,8 +42,7 @@ int main(int argc, char** argv) {
   runners["info"] = parasight::cli::RegisterInfo(app);
   runners["sources"] = parasight::cli::RegisterSources(app);
   runners["record"] = parasight::cli::RegisterRecord(app);
-  runners["track"] = RegisterPlanned(app, "track", "Track features: track SOURCE --out TRACKS [--confidence FILE].",
-                                     "tracker");
+  runners["track"] = parasight::cli::RegisterTrack(app);
   runners["factorize"] = parasight::cli::RegisterFactorize(app);
   runners["reconstruct"] = RegisterPlanned(app, "reconstruct", "Run the whole pipeline: reconstruct SOURCE --out DIR.",
                                            "long sequences");

@@ -18,7 +18,7 @@ Eigen::Quaterniond RotationFromVector(const Eigen::Vector3d& omega) {
 }  // namespace
 
 CameraPath::CameraPath(SceneKind kind, std::uint64_t seed, ShakeOptions shake)
-    : kind_(kind), shake_scale_(shake.amplitude) {
+    : kind_(kind), shake_scale_(shake.amplitude), roll_share_(shake.roll) {
   cv::RNG rng(seed * 0xD1B54A32D192ED03ULL + 17);
   phase_ = rng.uniform(0.0, kTwoPi);
   static constexpr double kFrequencies[4] = {0.6, 1.3, 2.9, 5.7};
@@ -88,7 +88,9 @@ Pose CameraPath::CamFromWorldAt(double t) const {
   const Pose smooth = Pose::CamFromWorldLookAt(eye, target, up);
   if (shake_scale_ == 0.0) return smooth;
   // Rotational shake is applied in the camera frame, as a hand turns the camera about itself.
-  const Eigen::Quaterniond jitter = RotationFromVector(shake_scale_ * ShakeVector(rotation_waves_, t));
+  Eigen::Vector3d shake_rotation = shake_scale_ * ShakeVector(rotation_waves_, t);
+  shake_rotation.z() *= roll_share_;  // camera z is the optical axis
+  const Eigen::Quaterniond jitter = RotationFromVector(shake_rotation);
   const Eigen::Quaterniond rotation = jitter * smooth.rotation();
   return Pose(rotation, -(rotation * eye));
 }

@@ -43,6 +43,7 @@ bool SyntheticCameraOptions::IsValid(std::string* error) const {
   if (!(flicker >= 0.0 && flicker < 1.0)) return fail("flicker must be in [0, 1)");
   if (!(motion_blur >= 0.0 && motion_blur <= 1.0)) return fail("motion blur must be in [0, 1]");
   if (!(shake >= 0.0 && shake <= 100.0)) return fail("shake must be in [0, 100]");
+  if (!(roll >= 0.0 && roll <= 1.0)) return fail("roll must be in [0, 1]");
   if (supersample < 1 || supersample > 4) return fail("supersample must be between 1 and 4");
   if (distortion != DistortionModel::kBrown && (k1 != 0.0 || k2 != 0.0)) {
     return fail("k1/k2 need the brown distortion model");
@@ -72,7 +73,7 @@ SyntheticCamera::SyntheticCamera(const SyntheticCameraOptions& options)
       intrinsics_(MakeIntrinsics(options)),
       render_intrinsics_(intrinsics_),
       scene_(BuildScene(options.scene, options.seed)),
-      path_(options.scene, options.seed, ShakeOptions{options.shake}),
+      path_(options.scene, options.seed, ShakeOptions{options.shake, options.roll}),
       rasterizer_(RasterizerOptions{options.supersample, 0.05}) {
   render_intrinsics_.model = DistortionModel::kNone;
   render_intrinsics_.k1 = render_intrinsics_.k2 = render_intrinsics_.kappa = 0.0;

@@ -9,6 +9,7 @@
 //   k1=, k2= (Brown) or kappa= (Poelman "3D" model): radial distortion, normalized coordinates
 //   flicker=A [0]       relative brightness variation;  blur=E [0]  exposure / frame interval
 //   shake=M [1]         handheld shake multiplier;       supersample=S [2]  anti-aliasing
+//   roll=R [1]          share of the rotational shake about the optical axis (0..1)
 //   rate=fast|realtime [fast]  fast: as fast as the consumer reads (lossless, like a replay);
 //                              realtime: paced at fps and reported as a live source
 //   colour=0|1 [0]      also fill Frame::colour (grey replicated: the synthetic sensor is mono)

@@ -16,6 +16,8 @@ struct ShakeOptions {
   // Multiplies the default shake (about 0.3 degrees of rotation and a scene-relative
   // centimetre-scale translation); 0 gives a perfectly smooth path.
   double amplitude = 1.0;
+  // Share of the rotational shake about the optical axis (roll); hands mostly pan and tilt.
+  double roll = 1.0;
 };
 
 class CameraPath {
@@ -34,6 +36,7 @@ class CameraPath {
 
   SceneKind kind_;
   double shake_scale_;
+  double roll_share_ = 1.0;
   double translation_shake_metres_;
   double phase_ = 0.0;  // where on the (periodic) base path the sequence starts
   std::array<std::array<Wave, 4>, 3> rotation_waves_{};

@@ -31,6 +31,7 @@ struct SyntheticCameraOptions {
   double flicker = 0.0;            // relative amplitude of the global brightness variation (0.1 = +-10%)
   double motion_blur = 0.0;        // exposure as a fraction of the frame interval (0 = none, 1 = all)
   double shake = 1.0;              // multiplies the handheld shake; 0 for a smooth path
+  double roll = 1.0;               // share of the rotational shake about the optical axis
   int supersample = 2;             // anti-aliasing samples per pixel along each axis (1-4)
 
   bool IsValid(std::string* error) const;

@@ -1,0 +1,440 @@
+// The tracker against its peer, on the same frames in the same run (the tracker issue's figures):
+//   synthetic  object and terrain with handheld shake and 0.5 px noise: error against the projection
+//              of each feature's ground-truth 3D point, drift, track lengths, Spearman(gamma, error)
+//   large      shake that moves features 30-60 px between frames: share of features kept per frame
+//   hotel      features alive in every frame (target: at least 250)
+//   dinosaur   mean track length, Sampson distance to the epipolar geometry of cameras.txt
+//   speed      per-frame cost at 640x480 with 300 features, as a ratio to the peer
+// Usage: bench_tracking_eval [--quick] [--only NAME] [--frames N]
+
+#include <cstdio>
+#include <cstring>
+#include <fstream>
+#include <set>
+#include <sstream>
+#include <string>
+
+#include "parasight/capture/open_source.h"
+#include "support/test_data.h"
+#include "tracking_support.h"
+
+namespace {
+
+using namespace parasight;
+using namespace parasight::bench;
+
+struct Sequence {
+  std::vector<capture::Frame> frames;
+};
+
+Sequence Load(const std::string& uri, int max_frames) {
+  Sequence s;
+  Expected<std::unique_ptr<capture::FrameSource>> source = capture::OpenSource(uri);
+  if (!source.ok()) {
+    std::fprintf(stderr, "%s: %s\n", uri.c_str(), source.status().ToString().c_str());
+    return s;
+  }
+  (void)(*source)->Start();
+  while (static_cast<int>(s.frames.size()) < max_frames) {
+    Expected<capture::Frame> frame = (*source)->Next(std::chrono::milliseconds(5000));
+    if (!frame.ok()) break;
+    s.frames.push_back(std::move(*frame));
+  }
+  return s;
+}
+
+// Experiment overrides: PARASIGHT_EVAL_SET="name=value,name=value" for a few options.
+tracking::TrackerOptions WithOverrides(tracking::TrackerOptions options) {
+  const char* text = std::getenv("PARASIGHT_EVAL_SET");
+  if (text == nullptr) return options;
+  std::istringstream in(text);
+  for (std::string item; std::getline(in, item, ',');) {
+    const auto eq = item.find('=');
+    if (eq == std::string::npos) continue;
+    const std::string key = item.substr(0, eq);
+    const double v = std::stod(item.substr(eq + 1));
+    if (key == "residue") options.max_residue_rms = v;
+    else if (key == "eigen") options.min_eigenvalue_per_pixel = v;
+    else if (key == "fb") options.max_forward_backward_error = v;
+    else if (key == "window") options.window = static_cast<int>(v);
+    else if (key == "levels") options.pyramid_levels = static_cast<int>(v);
+    else if (key == "k") options.flow.k = v;
+    else if (key == "spacing") options.flow.grid_spacing = static_cast<int>(v);
+    else if (key == "flow_window") options.flow.window = static_cast<int>(v);
+    else if (key == "finest") options.flow.finest_level = static_cast<int>(v);
+    else if (key == "own") options.refine_own_window_below_flow = v != 0;
+    else if (key == "flow_iterations") options.flow.lk.max_iterations = static_cast<int>(v);
+    else if (key == "flow_normalise") options.flow.lk.normalise_brightness = v != 0;
+    else if (key == "flow_epsilon") options.flow.lk.epsilon = v;
+    else if (key == "iterations") options.lk.max_iterations = static_cast<int>(v);
+    else if (key == "epsilon") options.lk.epsilon = v;
+    else if (key == "merge") options.merge_distance = v;
+    else if (key == "distance") options.detector.min_distance = v;
+    else if (key == "quality") options.detector.relative_threshold = v;
+    else if (key == "normalise") options.lk.normalise_brightness = options.flow.lk.normalise_brightness = v != 0;
+    else if (key == "pyramidal") options.initialisation = v != 0 ? tracking::MotionInitialisation::kPyramidalLk : options.initialisation;
+    else std::fprintf(stderr, "unknown override %s\n", key.c_str());
+  }
+  return options;
+}
+
+TrackLog RunOurs(const Sequence& s, const tracking::TrackerOptions& base) {
+  const tracking::TrackerOptions options = WithOverrides(base);
+  tracking::Tracker tracker(options);
+  TrackLog log;
+  std::map<std::string, int> reasons;
+  tracking::TrackerTimings sum;
+  for (const capture::Frame& f : s.frames) {
+    const tracking::TrackedFrame tracked = tracker.Track(f.grey, f.id, f.device_time);
+    sum.pyramid_ms += tracked.timings.pyramid_ms;
+    sum.initialisation_ms += tracked.timings.initialisation_ms;
+    sum.refinement_ms += tracked.timings.refinement_ms;
+    sum.forward_backward_ms += tracked.timings.forward_backward_ms;
+    sum.detection_ms += tracked.timings.detection_ms;
+    sum.total_ms += tracked.timings.total_ms;
+    for (const tracking::LostFeature& l : tracked.lost) ++reasons[tracking::LossReasonName(l.reason)];
+    Record(tracked, &log);
+  }
+  if (std::getenv("PARASIGHT_EVAL_VERBOSE") != nullptr) {
+    std::printf("    (ours lost:");
+    for (const auto& [why, n] : reasons) std::printf(" %s %d", why.c_str(), n);
+    const double n = static_cast<double>(s.frames.size());
+    std::printf(") ms/frame: pyramid %.2f init %.2f refine %.2f fb %.2f detect %.2f total %.2f\n", sum.pyramid_ms / n,
+                sum.initialisation_ms / n, sum.refinement_ms / n, sum.forward_backward_ms / n, sum.detection_ms / n,
+                sum.total_ms / n);
+  }
+  return log;
+}
+
+PeerOptions WithPeerOverrides(PeerOptions options) {
+  const char* text = std::getenv("PARASIGHT_EVAL_PEER");
+  if (text == nullptr) return options;
+  std::istringstream in(text);
+  for (std::string item; std::getline(in, item, ',');) {
+    const auto eq = item.find('=');
+    if (eq == std::string::npos) continue;
+    const std::string key = item.substr(0, eq);
+    const double v = std::stod(item.substr(eq + 1));
+    if (key == "distance") options.min_distance = v;
+    else if (key == "block") options.block_size = static_cast<int>(v);
+    else if (key == "quality") options.quality = v;
+    else if (key == "window") options.window = static_cast<int>(v);
+    else std::fprintf(stderr, "unknown peer override %s\n", key.c_str());
+  }
+  return options;
+}
+
+TrackLog RunPeer(const Sequence& s, const PeerOptions& base) {
+  PeerTracker tracker(WithPeerOverrides(base));
+  TrackLog log;
+  for (const capture::Frame& f : s.frames) tracker.Track(f.grey, &log);
+  return log;
+}
+
+struct LengthStats {
+  double mean = 0, median = 0, p90 = 0;
+  std::size_t tracks = 0;
+};
+LengthStats Lengths(const TrackLog& log) {
+  std::vector<double> lengths;
+  for (const auto& [id, obs] : TracksOf(log)) lengths.push_back(static_cast<double>(obs.size()));
+  return {Mean(lengths), Quantile(lengths, 0.5), Quantile(lengths, 0.9), lengths.size()};
+}
+
+struct GroundTruthStats {
+  double median = 0, p90 = 0, drift_share = 0, spearman = 0;
+  std::size_t measured = 0;
+};
+
+// Error of every observation after a track's first against the projection of the 3D point the
+// track started on; observations whose point is hidden in that frame are left out.
+GroundTruthStats AgainstGroundTruth(const Sequence& s, const TrackLog& log) {
+  GroundTruthStats stats;
+  std::vector<double> errors, confidences;
+  std::size_t tracks = 0, drifted = 0;
+  for (const auto& [id, obs] : TracksOf(log)) {
+    if (obs.size() < 2) continue;
+    const capture::GroundTruth& birth = *s.frames[static_cast<std::size_t>(obs.front().frame)].ground_truth;
+    const std::optional<Eigen::Vector3d> point = birth.LiftByRay({obs.front().x, obs.front().y});
+    if (!point) continue;
+    bool drift = false;
+    bool any = false;
+    for (std::size_t k = 1; k < obs.size(); ++k) {
+      const capture::GroundTruth& gt = *s.frames[static_cast<std::size_t>(obs[k].frame)].ground_truth;
+      const std::optional<Eigen::Vector2d> projected = gt.Project(*point);
+      if (!projected) continue;
+      const int c = static_cast<int>(std::lround(projected->x()));
+      const int r = static_cast<int>(std::lround(projected->y()));
+      if (c < 0 || r < 0 || c >= gt.depth.cols || r >= gt.depth.rows) continue;
+      const double depth = (gt.cam_from_world * *point).z();
+      const float seen = gt.depth.at<float>(r, c);
+      if (std::isfinite(seen) && seen < depth * 0.98) continue;  // hidden behind something
+      const double e = std::hypot(obs[k].x - projected->x(), obs[k].y - projected->y());
+      errors.push_back(e);
+      confidences.push_back(obs[k].confidence);
+      any = true;
+      if (e > 2.0) drift = true;
+    }
+    if (any) {
+      ++tracks;
+      drifted += drift;
+    }
+  }
+  stats.median = Quantile(errors, 0.5);
+  stats.p90 = Quantile(errors, 0.9);
+  stats.drift_share = tracks ? static_cast<double>(drifted) / static_cast<double>(tracks) : 0;
+  stats.measured = errors.size();
+  stats.spearman = Spearman(confidences, errors);
+  return stats;
+}
+
+struct KeptStats {
+  double mean = 0, min = 1;
+};
+KeptStats Kept(const TrackLog& log) {
+  KeptStats k;
+  std::vector<double> shares;
+  for (std::size_t f = 1; f < log.frames.size(); ++f) {
+    if (log.frames[f - 1].empty()) continue;
+    const double share = static_cast<double>(log.carried[f]) / static_cast<double>(log.frames[f - 1].size());
+    shares.push_back(share);
+    k.min = std::min(k.min, share);
+  }
+  k.mean = Mean(shares);
+  return k;
+}
+
+// Median image motion of ground-truth points between consecutive frames, pixels.
+double MedianMotion(const Sequence& s) {
+  std::vector<double> motion;
+  for (std::size_t f = 1; f < s.frames.size(); ++f) {
+    const capture::GroundTruth& a = *s.frames[f - 1].ground_truth;
+    const capture::GroundTruth& b = *s.frames[f].ground_truth;
+    for (int y = 40; y < a.depth.rows; y += 80) {
+      for (int x = 40; x < a.depth.cols; x += 80) {
+        const std::optional<Eigen::Vector3d> p = a.LiftByDepth(x, y);
+        if (!p) continue;
+        const std::optional<Eigen::Vector2d> q = b.Project(*p);
+        if (q) motion.push_back(std::hypot(q->x() - x, q->y() - y));
+      }
+    }
+  }
+  return Quantile(motion, 0.5);
+}
+
+int MinAlive(const TrackLog& log) {
+  int m = 1 << 30;
+  for (const auto& f : log.frames) m = std::min(m, static_cast<int>(f.size()));
+  return m;
+}
+
+// Tracks that ended before the last frame well inside the image (not by leaving the view).
+int EndedInside(const TrackLog& log, int width, int height) {
+  int ended = 0;
+  const int last = static_cast<int>(log.frames.size()) - 1;
+  for (const auto& [id, obs] : TracksOf(log)) {
+    const TrackObservation& o = obs.back();
+    if (o.frame < last && o.x > 20 && o.y > 20 && o.x < width - 20 && o.y < height - 20) ++ended;
+  }
+  return ended;
+}
+
+void PrintLengths(const char* who, const TrackLog& log, int width = 640, int height = 480) {
+  const LengthStats l = Lengths(log);
+  std::printf("    %-22s tracks %5zu  length mean %6.2f  median %5.1f  p90 %5.1f  alive min %3d  lost inside %d\n", who,
+              l.tracks, l.mean, l.median, l.p90, MinAlive(log), EndedInside(log, width, height));
+  if (std::getenv("PARASIGHT_EVAL_VERBOSE") != nullptr && !log.frames.empty()) {
+    std::set<std::uint64_t> first;
+    for (const TrackPoint& p : log.frames.front()) first.insert(p.id);
+    std::printf("    %-22s first-frame features alive at 25%%/50%%/75%%/100%%:", "");
+    for (double q : {0.25, 0.5, 0.75, 1.0}) {
+      const auto f = static_cast<std::size_t>(q * static_cast<double>(log.frames.size() - 1));
+      int alive = 0;
+      for (const TrackPoint& p : log.frames[f]) alive += first.count(p.id) != 0;
+      std::printf(" %d", alive);
+    }
+    double edge = 0;
+    int ended = 0;
+    for (const auto& [id, obs] : TracksOf(log)) {
+      const TrackObservation& o = obs.back();
+      if (o.frame + 1 >= static_cast<int>(log.frames.size())) continue;
+      edge += std::min(std::min(o.x, width - 1 - o.x), std::min(o.y, height - 1 - o.y));
+      ++ended;
+    }
+    std::printf("; ended tracks' last distance to the border %.1f px\n", ended ? edge / ended : 0.0);
+  }
+}
+
+void Synthetic(int frames) {
+  std::printf("synthetic (noise 0.5, shake 2, %d frames)\n", frames);
+  for (const char* scene : {"object", "terrain"}) {
+    const Sequence s = Load(std::string("synthetic:") + scene + "?noise=0.5&shake=2&seed=3&frames=" + std::to_string(frames), frames);
+    const TrackLog ours = RunOurs(s, {});
+    const TrackLog peer = RunPeer(s, {});
+    std::printf("  %s: median image motion %.1f px/frame\n", scene, MedianMotion(s));
+    for (auto [who, log] : {std::pair<const char*, const TrackLog*>{"ours", &ours}, {"peer 21x21 L3", &peer}}) {
+      const GroundTruthStats g = AgainstGroundTruth(s, *log);
+      PrintLengths(who, *log);
+      std::printf("    %-22s error median %.3f px  p90 %.3f px  drift>2px %.1f%% of tracks  (%zu obs)", "", g.median, g.p90,
+                  100 * g.drift_share, g.measured);
+      if (log == &ours) std::printf("  spearman(gamma, error) %.3f", g.spearman);
+      std::printf("\n");
+    }
+  }
+}
+
+void LargeMotion(int frames) {
+  // A handheld camera shaken hard and sampled at 6 fps: 30-60 px between frames.
+  const char* override_uri = std::getenv("PARASIGHT_EVAL_LARGE_URI");
+  const std::string uri = override_uri ? override_uri : "synthetic:object?noise=0.5&shake=8&fps=6&seed=5";
+  std::printf("large motion (%s)\n", uri.c_str());
+  const Sequence s = Load(uri + "&frames=" + std::to_string(frames), frames);
+  std::printf("  median image motion %.1f px/frame\n", MedianMotion(s));
+  const TrackLog ours = RunOurs(s, {});
+  tracking::TrackerOptions pyramidal;
+  pyramidal.initialisation = tracking::MotionInitialisation::kPyramidalLk;
+  const TrackLog ours_pyr = RunOurs(s, pyramidal);
+  const TrackLog peer = RunPeer(s, {});
+  PeerOptions peer5;
+  peer5.max_level = 4;
+  const TrackLog peer_l5 = RunPeer(s, peer5);
+  for (auto [who, log] : {std::pair<const char*, const TrackLog*>{"ours (sparse flow)", &ours},
+                          {"ours (pyramidal LK)", &ours_pyr}, {"peer 21x21 L3", &peer}, {"peer 21x21 L5", &peer_l5}}) {
+    const KeptStats k = Kept(*log);
+    const GroundTruthStats g = AgainstGroundTruth(s, *log);
+    std::printf("    %-22s kept per frame mean %5.1f%%  min %5.1f%%  error median %.3f px  drift %.1f%%\n", who, 100 * k.mean,
+                100 * k.min, g.median, 100 * g.drift_share);
+  }
+}
+
+void Hotel() {
+  const std::string path = parasight::testing::SharedDataPath("hotel");
+  if (path.empty()) {
+    std::printf("hotel: ../shared/data/hotel is absent, skipped\n");
+    return;
+  }
+  const Sequence s = Load("replay:" + path, 1000);
+  std::printf("hotel (%zu frames)\n", s.frames.size());
+  const TrackLog ours = RunOurs(s, {});
+  const TrackLog peer = RunPeer(s, {});
+  PrintLengths("ours", ours);
+  PrintLengths("peer 21x21 L3", peer);
+}
+
+std::vector<Eigen::Matrix<double, 3, 4>> ReadCameras(const std::string& path) {
+  std::vector<Eigen::Matrix<double, 3, 4>> cameras;
+  std::ifstream in(path);
+  for (std::string line; std::getline(in, line);) {
+    if (line.empty() || line[0] == '#') continue;
+    std::istringstream fields(line);
+    int index;
+    fields >> index;
+    Eigen::Matrix<double, 3, 4> P;
+    for (int r = 0; r < 3; ++r) {
+      for (int c = 0; c < 4; ++c) fields >> P(r, c);
+    }
+    cameras.push_back(P);
+  }
+  return cameras;
+}
+
+struct EpipolarStats {
+  double median = 0, p90 = 0;
+  std::size_t pairs = 0;
+};
+EpipolarStats Epipolar(const TrackLog& log, const std::vector<Eigen::Matrix<double, 3, 4>>& cameras) {
+  std::vector<double> distances;
+  for (const auto& [id, obs] : TracksOf(log)) {
+    for (std::size_t k = 1; k < obs.size(); ++k) {
+      const auto a = static_cast<std::size_t>(obs[k - 1].frame);
+      const auto b = static_cast<std::size_t>(obs[k].frame);
+      const Eigen::Matrix3d F = FundamentalFromCameras(cameras[a], cameras[b]);
+      distances.push_back(SampsonDistance(F, {obs[k - 1].x, obs[k - 1].y}, {obs[k].x, obs[k].y}));
+    }
+  }
+  return {Quantile(distances, 0.5), Quantile(distances, 0.9), distances.size()};
+}
+
+TrackLog ReadPublishedTracks(const std::string& path) {
+  TrackLog log;
+  std::ifstream in(path);
+  std::uint64_t id = 0;
+  for (std::string line; std::getline(in, line);) {
+    if (line.empty() || line[0] == '#') continue;
+    std::istringstream fields(line);
+    std::string xs, ys;
+    for (std::size_t f = 0; fields >> xs >> ys; ++f) {
+      if (log.frames.size() <= f) log.frames.resize(f + 1);
+      if (xs != "nan") log.frames[f].push_back({id, std::stod(xs), std::stod(ys), 0});
+    }
+    ++id;
+  }
+  log.carried.assign(log.frames.size(), 0);
+  return log;
+}
+
+void Dinosaur() {
+  const std::string path = parasight::testing::SharedDataPath("dinosaur");
+  if (path.empty()) {
+    std::printf("dinosaur: ../shared/data/dinosaur is absent, skipped\n");
+    return;
+  }
+  const Sequence s = Load("replay:" + path, 1000);
+  const auto cameras = ReadCameras(path + "/cameras.txt");
+  std::printf("dinosaur (%zu frames)\n", s.frames.size());
+  const TrackLog ours = RunOurs(s, {});
+  const TrackLog peer = RunPeer(s, {});
+  const TrackLog published = ReadPublishedTracks(path + "/tracks.txt");
+  for (auto [who, log] : {std::pair<const char*, const TrackLog*>{"ours", &ours}, {"peer 21x21 L3", &peer},
+                          {"published tracks", &published}}) {
+    const LengthStats l = Lengths(*log);
+    const EpipolarStats e = Epipolar(*log, cameras);
+    std::printf("    %-22s tracks %5zu  length mean %5.2f  sampson median %.3f px  p90 %.3f px  (%zu pairs)\n", who,
+                l.tracks, l.mean, e.median, e.p90, e.pairs);
+  }
+}
+
+void Speed(int frames) {
+  const Sequence s = Load("synthetic:object?noise=0.5&shake=2&seed=9&frames=" + std::to_string(frames), frames);
+  const tracking::TrackerOptions ours_options = WithOverrides({});
+  PeerOptions same;
+  same.window = ours_options.window;
+  same.max_level = ours_options.pyramid_levels - 1;
+  std::printf("speed (640x480, %d frames, min/max features 250/300)\n", frames);
+  // Alternate the runs so both see the same machine load.
+  std::vector<double> ours_ms, peer_ms, peer_ref_ms;
+  for (int round = 0; round < 3; ++round) {
+    ours_ms.push_back(Mean(RunOurs(s, ours_options).milliseconds));
+    peer_ms.push_back(Mean(RunPeer(s, same).milliseconds));
+    peer_ref_ms.push_back(Mean(RunPeer(s, {}).milliseconds));
+  }
+  const double o = Quantile(ours_ms, 0.5), p = Quantile(peer_ms, 0.5), r = Quantile(peer_ref_ms, 0.5);
+  std::printf("    ours %.2f ms/frame  peer (window %d, %d levels) %.2f ms/frame  ratio %.2f\n", o, same.window,
+              same.max_level + 1, p, o / p);
+  std::printf("    peer reference (21x21, 3 levels) %.2f ms/frame  ratio %.2f\n", r, o / r);
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  bool quick = false;
+  std::string only;
+  int frames = 150;
+  for (int i = 1; i < argc; ++i) {
+    if (std::strcmp(argv[i], "--quick") == 0) quick = true;
+    else if (std::strcmp(argv[i], "--only") == 0 && i + 1 < argc) only = argv[++i];
+    else if (std::strcmp(argv[i], "--frames") == 0 && i + 1 < argc) frames = std::atoi(argv[++i]);
+    else {
+      std::fprintf(stderr, "usage: %s [--quick] [--only synthetic|large|hotel|dinosaur|speed] [--frames N]\n", argv[0]);
+      return 2;
+    }
+  }
+  if (quick) frames = 12;
+  auto want = [&](const char* name) { return only.empty() || only == name; };
+  if (want("synthetic")) Synthetic(frames);
+  if (want("large")) LargeMotion(frames);
+  if (!quick && want("hotel")) Hotel();
+  if (!quick && want("dinosaur")) Dinosaur();
+  if (want("speed")) Speed(quick ? 10 : 100);
+  return 0;
+}

@@ -1,0 +1,11 @@
+# tracking: images in, features with confidences out. No devices, no sockets, no Ceres.
+parasight_add_layer_library(tracking parasight_tracking
+  SOURCES
+    src/image_pyramid.cpp
+    src/lucas_kanade.cpp
+    src/sparse_flow.cpp
+    src/feature_detector.cpp
+    src/tracker.cpp
+  LINK parasight_common opencv_core opencv_imgproc)
+# The window loops (bilinear sampling, gradient sums) are written to vectorize.
+target_compile_options(parasight_tracking PRIVATE -O3)

@@ -1,0 +1,35 @@
+#pragma once
+// Feature selection (Poelman 1995, section 3.2; Tomasi and Kanade): square windows ranked by the
+// smaller eigenvalue of G = sum grad I grad I^T; among overlapping candidates only the best; the
+// neighbourhoods of live features blocked out; flat regions rejected by a threshold relative to the
+// best window in the image.
+
+#include <vector>
+
+#include <Eigen/Core>
+#include <opencv2/core.hpp>
+
+namespace parasight::tracking {
+
+struct FeatureDetectorOptions {
+  int window = 13;            // side of the square window G is summed over (odd)
+  // Candidates closer than this compete; only the best survives. The thesis keeps windows from
+  // overlapping at all (distance = window); 10 px lets 13 px windows overlap a little, which on the
+  // dinosaur gives longer tracks at a lower epipolar error (docs/tracking.md).
+  double min_distance = 10;
+  double relative_threshold = 0.01;  // lambda_min must reach this fraction of the image's best
+  int border = 2;             // pixels kept free at the image edges (windows may cross the border:
+                              // features entering the view are caught early, as they live longest)
+};
+
+struct DetectedFeature {
+  double x = 0, y = 0;
+  double score = 0;  // lambda_min in cv::cornerMinEigenVal's normalisation (only compared)
+};
+
+// Up to `max_count` new features in `grey` (CV_8UC1), best first, none within `min_distance` of
+// another or of any position in `occupied`.
+std::vector<DetectedFeature> DetectFeatures(const cv::Mat& grey, const std::vector<Eigen::Vector2d>& occupied,
+                                            int max_count, const FeatureDetectorOptions& options);
+
+}  // namespace parasight::tracking

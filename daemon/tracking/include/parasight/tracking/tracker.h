@@ -1,0 +1,141 @@
+#pragma once
+// The feature tracker (Poelman 1995, chapter 3): keeps a few hundred features alive from frame to
+// frame with a confidence for every measurement.
+//
+// Per frame: a pyramid of the new image; each live feature's motion initialised by the hierarchical
+// confidence-weighted sparse flow (or, as an option, per-feature pyramidal Lucas-Kanade); refined by
+// iterative Lucas-Kanade at full resolution; dropped when its residue is too high, its window lost
+// its texture, it left the image, it failed the forward-backward check or it merged into an older
+// feature; re-found where the caller predicts lost features to be; and new features detected whenever
+// fewer than `min_features` are alive, up to `max_features`. Ids are never reused.
+//
+// Threading: a Tracker is used from one thread.
+
+#include <chrono>
+#include <cstdint>
+#include <string>
+#include <unordered_map>
+#include <vector>
+
+#include <Eigen/Core>
+#include <opencv2/core.hpp>
+
+#include "parasight/common/ids.h"
+#include "parasight/common/time.h"
+#include "parasight/tracking/feature_detector.h"
+#include "parasight/tracking/image_pyramid.h"
+#include "parasight/tracking/lucas_kanade.h"
+#include "parasight/tracking/sparse_flow.h"
+
+namespace parasight::tracking {
+
+enum class MotionInitialisation {
+  kHierarchicalFlow,  // thesis 3.3.1: confidence-weighted sparse flow, interpolated at each feature
+  kPyramidalLk,       // each feature's own window tracked coarse to fine
+};
+
+enum class LossReason { kResidue, kLowTexture, kLeftImage, kForwardBackward, kNotConverged, kMerged };
+const char* LossReasonName(LossReason reason);
+
+struct TrackerOptions {
+  int window = 13;          // feature window side, pixels (the thesis uses 11-15)
+  int pyramid_levels = 5;   // including full resolution; 5 follows motions of 60+ pixels
+  MotionInitialisation initialisation = MotionInitialisation::kHierarchicalFlow;
+  HierarchicalFlowOptions flow;
+  // After the sparse flow, each feature's own window refines the estimate at the pyramid levels
+  // below flow.finest_level (and above 0) before the full-resolution iterations: the flow carries
+  // the feature across large motions and flat surroundings, its own window then decides at motion
+  // boundaries, where interpolated flow mixes the motions of both sides.
+  bool refine_own_window_below_flow = true;
+  LucasKanadeOptions lk;    // the final full-resolution iterations
+  // Loss tests.
+  double max_residue_rms = 40.0;          // grey levels, RMS over the window (after gain and bias)
+  double min_eigenvalue_per_pixel = 0.5;  // lambda_min / window area at the new position (grey^2/px^2)
+  bool forward_backward = true;
+  double max_forward_backward_error = 1.0;  // pixels
+  double merge_distance = 2.0;              // two features closer than this: the younger goes
+  // Replenishment.
+  int min_features = 250;
+  int max_features = 300;
+  FeatureDetectorOptions detector;
+  // Re-finding.
+  int refind_memory_frames = 150;  // how long a lost feature's template is kept
+  int refind_search_radius = 6;    // pixels searched around a predicted position
+};
+
+struct Observation {
+  FeatureId id;
+  double x = 0, y = 0;      // pixels, x = column, y = row
+  double confidence = 0;    // gamma = lambda_min / log E (eq. 86)
+  double residue = 0;       // E, the sum of squared differences over the window
+  double min_eigenvalue = 0;
+};
+
+struct LostFeature {
+  FeatureId id;
+  LossReason reason;
+};
+
+struct TrackerTimings {
+  double pyramid_ms = 0, initialisation_ms = 0, refinement_ms = 0, forward_backward_ms = 0,
+         refind_ms = 0, detection_ms = 0, total_ms = 0;
+};
+
+struct TrackedFrame {
+  FrameId frame;
+  DeviceTime time;
+  std::vector<Observation> observations;  // every feature alive after this frame
+  std::vector<FeatureId> born;
+  std::vector<FeatureId> resumed;         // lost features re-found at a predicted position
+  std::vector<LostFeature> lost;
+  int tracked = 0;                        // carried over from the previous frame
+  int flow_nodes = 0;                     // sparse-flow grid points evaluated (cost accounting)
+  TrackerTimings timings;
+  int alive() const { return static_cast<int>(observations.size()); }
+};
+
+class Tracker {
+ public:
+  explicit Tracker(const TrackerOptions& options = {});
+
+  // Tracks into `grey` (CV_8UC1; every frame the same size).
+  TrackedFrame Track(const cv::Mat& grey, FrameId frame = FrameId(), DeviceTime time = DeviceTime());
+
+  // Re-finding (thesis 5.1.1): where a lost feature is predicted to be in the next frame passed to
+  // Track(). The tracker searches there with the feature's stored template; when it matches, the
+  // feature resumes its old id. Returns false for ids it has no template for (never seen, alive, or
+  // lost longer ago than refind_memory_frames).
+  bool ProposeRefind(FeatureId id, const Eigen::Vector2d& predicted);
+  // Lost features whose templates are still kept.
+  std::vector<FeatureId> RefindableIds() const;
+
+  const TrackerOptions& options() const { return options_; }
+  void Reset();
+
+ private:
+  struct Feature {
+    FeatureId id;
+    double x = 0, y = 0;
+    std::int64_t born_frame = 0;
+  };
+  struct Memory {
+    PatchTemplate patch;
+    std::int64_t lost_frame = 0;
+    std::int64_t born_frame = 0;
+  };
+
+  void Remember(const Feature& feature, const cv::Mat& previous_level0);
+  FlowEstimate Initialise(HierarchicalFlow& flow, const ImagePyramid& from, const ImagePyramid& to, double x,
+                          double y) const;
+
+  TrackerOptions options_;
+  ImagePyramid previous_;
+  std::vector<Feature> features_;
+  std::unordered_map<FeatureId::Value, Memory> memory_;
+  std::vector<std::pair<FeatureId, Eigen::Vector2d>> proposals_;
+  std::uint64_t next_id_ = 0;
+  std::int64_t frame_index_ = 0;
+  double typical_residue_ = 0;  // median residue of the last frame's tracks (births' confidence)
+};
+
+}  // namespace parasight::tracking

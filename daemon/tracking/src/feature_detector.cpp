@@ -1,0 +1,90 @@
+#include "parasight/tracking/feature_detector.h"
+
+#include <algorithm>
+#include <cmath>
+
+#include <opencv2/imgproc.hpp>
+
+namespace parasight::tracking {
+namespace {
+
+// Occupancy on a grid of cells min_distance wide: a candidate checks the 3x3 cells around it.
+class OccupancyGrid {
+ public:
+  OccupancyGrid(int width, int height, double cell) : cell_(std::max(cell, 1.0)) {
+    nx_ = static_cast<int>(width / cell_) + 1;
+    ny_ = static_cast<int>(height / cell_) + 1;
+    cells_.resize(static_cast<std::size_t>(nx_) * ny_);
+  }
+  bool Free(double x, double y, double distance) const {
+    const int cx = static_cast<int>(x / cell_);
+    const int cy = static_cast<int>(y / cell_);
+    const double d2 = distance * distance;
+    for (int j = std::max(cy - 1, 0); j <= std::min(cy + 1, ny_ - 1); ++j) {
+      for (int i = std::max(cx - 1, 0); i <= std::min(cx + 1, nx_ - 1); ++i) {
+        for (const Eigen::Vector2f& p : cells_[static_cast<std::size_t>(j) * nx_ + i]) {
+          const double dx = p.x() - x;
+          const double dy = p.y() - y;
+          if (dx * dx + dy * dy < d2) return false;
+        }
+      }
+    }
+    return true;
+  }
+  void Add(double x, double y) {
+    const int cx = std::clamp(static_cast<int>(x / cell_), 0, nx_ - 1);
+    const int cy = std::clamp(static_cast<int>(y / cell_), 0, ny_ - 1);
+    cells_[static_cast<std::size_t>(cy) * nx_ + cx].emplace_back(static_cast<float>(x), static_cast<float>(y));
+  }
+
+ private:
+  double cell_;
+  int nx_ = 0, ny_ = 0;
+  std::vector<std::vector<Eigen::Vector2f>> cells_;
+};
+
+}  // namespace
+
+std::vector<DetectedFeature> DetectFeatures(const cv::Mat& grey, const std::vector<Eigen::Vector2d>& occupied,
+                                            int max_count, const FeatureDetectorOptions& options) {
+  CV_Assert(grey.type() == CV_8UC1 && options.window % 2 == 1);
+  std::vector<DetectedFeature> out;
+  if (max_count <= 0) return out;
+  // lambda_min of the window-averaged structure tensor at every pixel (3x3 Sobel gradients).
+  cv::Mat eigen;
+  cv::cornerMinEigenVal(grey, eigen, options.window, 3, cv::BORDER_REPLICATE);
+  double best = 0;
+  cv::minMaxLoc(eigen, nullptr, &best);
+  if (best <= 0) return out;
+  const double threshold = options.relative_threshold * best;
+  // Local maxima only: a window beats its 3x3 neighbours (ties keep the first).
+  cv::Mat dilated;
+  cv::dilate(eigen, dilated, cv::Mat());
+  const int margin = options.border;
+  struct Candidate {
+    float value;
+    int x, y;
+  };
+  std::vector<Candidate> candidates;
+  for (int y = margin; y < grey.rows - margin; ++y) {
+    const float* e = eigen.ptr<float>(y);
+    const float* d = dilated.ptr<float>(y);
+    for (int x = margin; x < grey.cols - margin; ++x) {
+      if (e[x] >= threshold && e[x] >= d[x]) candidates.push_back({e[x], x, y});
+    }
+  }
+  std::sort(candidates.begin(), candidates.end(), [](const Candidate& a, const Candidate& b) {
+    return a.value != b.value ? a.value > b.value : (a.y != b.y ? a.y < b.y : a.x < b.x);
+  });
+  OccupancyGrid grid(grey.cols, grey.rows, options.min_distance);
+  for (const Eigen::Vector2d& p : occupied) grid.Add(p.x(), p.y());
+  for (const Candidate& c : candidates) {
+    if (static_cast<int>(out.size()) >= max_count) break;
+    if (!grid.Free(c.x, c.y, options.min_distance)) continue;
+    grid.Add(c.x, c.y);
+    out.push_back({static_cast<double>(c.x), static_cast<double>(c.y), c.value});
+  }
+  return out;
+}
+
+}  // namespace parasight::tracking

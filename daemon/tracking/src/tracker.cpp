@@ -1,0 +1,340 @@
+#include "parasight/tracking/tracker.h"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <optional>
+
+namespace parasight::tracking {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+double MillisecondsSince(Clock::time_point start) {
+  return std::chrono::duration<double, std::milli>(Clock::now() - start).count();
+}
+
+// A feature is followed while its centre is in the image (its window may cross the border, which
+// is replicated), as OpenCV's pyramidal tracker does.
+bool InsideImage(const cv::Mat& image, double x, double y, int /*window*/) {
+  return x >= 0 && y >= 0 && x <= image.cols - 1 && y <= image.rows - 1;
+}
+
+// Sum of squared differences of the template against the image window at integer offsets around
+// (x, y); the best offset seeds Lucas-Kanade when re-finding (a prediction can be a few pixels off).
+std::optional<Eigen::Vector2d> BestOffset(const PatchTemplate& patch, const cv::Mat& image, double x, double y,
+                                          int radius) {
+  double best = std::numeric_limits<double>::infinity();
+  std::optional<Eigen::Vector2d> where;
+  for (int dy = -radius; dy <= radius; ++dy) {
+    for (int dx = -radius; dx <= radius; ++dx) {
+      const double e = PatchResidue(patch, image, x + dx, y + dy);
+      if (e >= 0 && e < best) {
+        best = e;
+        where = Eigen::Vector2d(x + dx, y + dy);
+      }
+    }
+  }
+  return where;
+}
+
+}  // namespace
+
+const char* LossReasonName(LossReason reason) {
+  switch (reason) {
+    case LossReason::kResidue: return "residue";
+    case LossReason::kLowTexture: return "low texture";
+    case LossReason::kLeftImage: return "left image";
+    case LossReason::kForwardBackward: return "forward-backward";
+    case LossReason::kNotConverged: return "not converged";
+    case LossReason::kMerged: return "merged";
+  }
+  return "unknown";
+}
+
+Tracker::Tracker(const TrackerOptions& options) : options_(options) {
+  CV_Assert(options.window % 2 == 1 && options.window >= 5);
+  CV_Assert(options.pyramid_levels >= 1);
+  CV_Assert(options.min_features <= options.max_features);
+  options_.detector.window = options.window;
+}
+
+void Tracker::Reset() {
+  previous_ = ImagePyramid();
+  for (const Feature& f : features_) memory_.erase(f.id.value());
+  features_.clear();
+  memory_.clear();
+  proposals_.clear();
+}
+
+bool Tracker::ProposeRefind(FeatureId id, const Eigen::Vector2d& predicted) {
+  if (memory_.count(id.value()) == 0) return false;
+  proposals_.emplace_back(id, predicted);
+  return true;
+}
+
+std::vector<FeatureId> Tracker::RefindableIds() const {
+  std::vector<FeatureId> ids;
+  ids.reserve(memory_.size());
+  for (const auto& [value, memory] : memory_) ids.emplace_back(value);
+  std::sort(ids.begin(), ids.end());
+  return ids;
+}
+
+FlowEstimate Tracker::Initialise(HierarchicalFlow& flow, const ImagePyramid& from, const ImagePyramid& to, double x,
+                                 double y) const {
+  if (options_.initialisation == MotionInitialisation::kPyramidalLk) {
+    return PyramidalFlow(from, to, x, y, options_.window, 1, options_.flow.lk);
+  }
+  FlowEstimate estimate = flow.At(x, y);
+  const int flow_level = std::min(options_.flow.finest_level, from.levels() - 1);
+  if (options_.refine_own_window_below_flow && flow_level > 1) {
+    estimate = PyramidalFlow(from, to, x, y, options_.window, 1, options_.flow.lk, flow_level - 1, estimate);
+  }
+  return estimate;
+}
+
+void Tracker::Remember(const Feature& feature, const cv::Mat& previous_level0) {
+  Memory memory;
+  if (!memory.patch.Extract(previous_level0, feature.x, feature.y, options_.window)) return;
+  memory.lost_frame = frame_index_;
+  memory.born_frame = feature.born_frame;
+  memory_[feature.id.value()] = std::move(memory);
+}
+
+TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time) {
+  CV_Assert(grey.type() == CV_8UC1);
+  const auto start = Clock::now();
+  TrackedFrame out;
+  out.frame = frame;
+  out.time = time;
+  const int window = options_.window;
+  const double area = static_cast<double>(window) * window;
+
+  auto stage = Clock::now();
+  ImagePyramid current(grey, options_.pyramid_levels);
+  out.timings.pyramid_ms = MillisecondsSince(stage);
+  const cv::Mat& image = current.level(0);
+  if (!previous_.empty() && previous_.level(0).size() != image.size()) {
+    // A new frame size (a reconnected camera in another mode): nothing carries over.
+    for (const Feature& f : features_) out.lost.push_back({f.id, LossReason::kLeftImage});
+    features_.clear();
+    memory_.clear();
+    previous_ = ImagePyramid();
+  }
+
+  std::vector<Feature> survivors;
+  std::vector<Observation> observations;
+  std::vector<double> residues;
+  if (!previous_.empty() && !features_.empty()) {
+    const cv::Mat& before = previous_.level(0);
+    // 1. Initial motion of every feature.
+    stage = Clock::now();
+    std::vector<Eigen::Vector2d> starts(features_.size());
+    HierarchicalFlow forward(previous_, current, options_.flow);
+    for (std::size_t i = 0; i < features_.size(); ++i) {
+      const Feature& f = features_[i];
+      FlowEstimate flow;
+      flow = Initialise(forward, previous_, current, f.x, f.y);
+      starts[i] = Eigen::Vector2d(f.x + flow.u, f.y + flow.v);
+    }
+    out.flow_nodes = forward.evaluated_nodes();
+    out.timings.initialisation_ms = MillisecondsSince(stage);
+
+    // 2. Full-resolution Lucas-Kanade and the per-feature tests.
+    stage = Clock::now();
+    struct Candidate {
+      std::size_t index;
+      LucasKanadeResult result;
+      double min_eigenvalue;
+    };
+    std::vector<Candidate> candidates;
+    candidates.reserve(features_.size());
+    PatchTemplate patch;
+    for (std::size_t i = 0; i < features_.size(); ++i) {
+      const Feature& f = features_[i];
+      if (!patch.Extract(before, f.x, f.y, window)) {
+        out.lost.push_back({f.id, LossReason::kLeftImage});
+        continue;
+      }
+      const LucasKanadeResult r = TrackPatch(patch, image, starts[i].x(), starts[i].y(), options_.lk);
+      if (!r.ok || !InsideImage(image, r.x, r.y, window)) {
+        const bool left = !r.ok ? !InsideImage(image, starts[i].x(), starts[i].y(), window)
+                                : true;
+        out.lost.push_back({f.id, left ? LossReason::kLeftImage : LossReason::kNotConverged});
+        Remember(f, before);
+        continue;
+      }
+      if (std::sqrt(r.residue / area) > options_.max_residue_rms) {
+        out.lost.push_back({f.id, LossReason::kResidue});
+        Remember(f, before);
+        continue;
+      }
+      StructureTensor tensor;
+      if (!TensorAt(image, r.x, r.y, window, &tensor) ||
+          tensor.MinEigenvalue() / area < options_.min_eigenvalue_per_pixel) {
+        out.lost.push_back({f.id, LossReason::kLowTexture});
+        Remember(f, before);
+        continue;
+      }
+      candidates.push_back({i, r, tensor.MinEigenvalue()});
+    }
+    out.timings.refinement_ms = MillisecondsSince(stage);
+
+    // 3. Forward-backward: track the new window back into the previous frame, initialised the same
+    // way but independently (from the new position, by the backward flow).
+    stage = Clock::now();
+    std::vector<bool> keep(candidates.size(), true);
+    if (options_.forward_backward && !candidates.empty()) {
+      HierarchicalFlow backward(current, previous_, options_.flow);
+      for (std::size_t c = 0; c < candidates.size(); ++c) {
+        const Feature& f = features_[candidates[c].index];
+        const LucasKanadeResult& r = candidates[c].result;
+        FlowEstimate flow;
+        flow = Initialise(backward, current, previous_, r.x, r.y);
+        bool ok = patch.Extract(image, r.x, r.y, window);
+        if (ok) {
+          const LucasKanadeResult back = TrackPatch(patch, before, r.x + flow.u, r.y + flow.v, options_.lk);
+          ok = back.ok && std::hypot(back.x - f.x, back.y - f.y) <= options_.max_forward_backward_error;
+        }
+        if (!ok) {
+          keep[c] = false;
+          out.lost.push_back({f.id, LossReason::kForwardBackward});
+          Remember(f, before);
+        }
+      }
+      out.flow_nodes += backward.evaluated_nodes();
+    }
+    out.timings.forward_backward_ms = MillisecondsSince(stage);
+
+    // 4. Merges: two windows that converged onto the same spot track the same thing; the older
+    // feature keeps it (features_ is in birth order).
+    std::vector<Eigen::Vector2d> kept_positions;
+    const double merge2 = options_.merge_distance * options_.merge_distance;
+    const double cell = std::max(options_.merge_distance, 1.0);
+    std::unordered_map<std::int64_t, std::vector<std::size_t>> cells;
+    auto cell_key = [&](double x, double y) {
+      return (static_cast<std::int64_t>(std::floor(y / cell)) << 32) + static_cast<std::int64_t>(std::floor(x / cell));
+    };
+    for (std::size_t c = 0; c < candidates.size(); ++c) {
+      if (!keep[c]) continue;
+      const Feature& f = features_[candidates[c].index];
+      const LucasKanadeResult& r = candidates[c].result;
+      bool merged = false;
+      const auto cx = static_cast<std::int64_t>(std::floor(r.x / cell));
+      const auto cy = static_cast<std::int64_t>(std::floor(r.y / cell));
+      for (std::int64_t dy = -1; dy <= 1 && !merged; ++dy) {
+        for (std::int64_t dx = -1; dx <= 1 && !merged; ++dx) {
+          auto it = cells.find(((cy + dy) << 32) + (cx + dx));
+          if (it == cells.end()) continue;
+          for (std::size_t other : it->second) {
+            const Eigen::Vector2d& p = kept_positions[other];
+            if ((p.x() - r.x) * (p.x() - r.x) + (p.y() - r.y) * (p.y() - r.y) < merge2) merged = true;
+          }
+        }
+      }
+      if (merged) {
+        out.lost.push_back({f.id, LossReason::kMerged});
+        continue;
+      }
+      cells[cell_key(r.x, r.y)].push_back(kept_positions.size());
+      kept_positions.emplace_back(r.x, r.y);
+      Feature moved = f;
+      moved.x = r.x;
+      moved.y = r.y;
+      survivors.push_back(moved);
+      Observation o;
+      o.id = f.id;
+      o.x = r.x;
+      o.y = r.y;
+      o.residue = r.residue;
+      o.min_eigenvalue = candidates[c].min_eigenvalue;
+      o.confidence = Confidence(o.min_eigenvalue, r.residue);
+      observations.push_back(o);
+      residues.push_back(r.residue);
+    }
+    out.tracked = static_cast<int>(survivors.size());
+  } else {
+    for (const Feature& f : features_) out.lost.push_back({f.id, LossReason::kLeftImage});
+  }
+  if (!residues.empty()) {
+    std::nth_element(residues.begin(), residues.begin() + residues.size() / 2, residues.end());
+    typical_residue_ = residues[residues.size() / 2];
+  }
+
+  // 5. Re-finding lost features where the caller predicts them.
+  stage = Clock::now();
+  auto occupied_positions = [&] {
+    std::vector<Eigen::Vector2d> positions;
+    positions.reserve(survivors.size());
+    for (const Feature& f : survivors) positions.emplace_back(f.x, f.y);
+    return positions;
+  };
+  for (const auto& [id, predicted] : proposals_) {
+    auto it = memory_.find(id.value());
+    if (it == memory_.end()) continue;
+    const std::optional<Eigen::Vector2d> seed =
+        BestOffset(it->second.patch, image, predicted.x(), predicted.y(), options_.refind_search_radius);
+    if (!seed) continue;
+    const LucasKanadeResult r = TrackPatch(it->second.patch, image, seed->x(), seed->y(), options_.lk);
+    if (!r.ok || !InsideImage(image, r.x, r.y, window)) continue;
+    if (std::sqrt(r.residue / area) > options_.max_residue_rms) continue;
+    if (std::hypot(r.x - predicted.x(), r.y - predicted.y()) > options_.refind_search_radius + 2) continue;
+    StructureTensor tensor;
+    if (!TensorAt(image, r.x, r.y, window, &tensor) || tensor.MinEigenvalue() / area < options_.min_eigenvalue_per_pixel) {
+      continue;
+    }
+    bool clash = false;
+    for (const Feature& f : survivors) {
+      if (std::hypot(f.x - r.x, f.y - r.y) < std::max(options_.merge_distance, options_.detector.min_distance / 2)) {
+        clash = true;
+        break;
+      }
+    }
+    if (clash) continue;
+    Feature resumed{id, r.x, r.y, it->second.born_frame};
+    survivors.push_back(resumed);
+    Observation o{id, r.x, r.y, Confidence(tensor.MinEigenvalue(), r.residue), r.residue, tensor.MinEigenvalue()};
+    observations.push_back(o);
+    out.resumed.push_back(id);
+    memory_.erase(it);
+  }
+  proposals_.clear();
+  out.timings.refind_ms = MillisecondsSince(stage);
+
+  // 6. Replenish below min_features, up to max_features.
+  stage = Clock::now();
+  if (static_cast<int>(survivors.size()) < options_.min_features) {
+    const std::vector<DetectedFeature> detected = DetectFeatures(
+        grey, occupied_positions(), options_.max_features - static_cast<int>(survivors.size()), options_.detector);
+    PatchTemplate patch;
+    for (const DetectedFeature& d : detected) {
+      if (!patch.Extract(image, d.x, d.y, window)) continue;
+      const FeatureId id(next_id_++);
+      survivors.push_back({id, d.x, d.y, frame_index_});
+      // A new feature is where it was defined; its confidence uses the residue typical of this
+      // sequence's tracks (there is no residue of its own yet).
+      const double residue = typical_residue_ > 0 ? typical_residue_ : area;
+      observations.push_back({id, d.x, d.y, Confidence(patch.min_eigenvalue(), residue), 0.0, patch.min_eigenvalue()});
+      out.born.push_back(id);
+    }
+  }
+  out.timings.detection_ms = MillisecondsSince(stage);
+
+  // Forget templates too old to be re-found.
+  for (auto it = memory_.begin(); it != memory_.end();) {
+    if (frame_index_ - it->second.lost_frame > options_.refind_memory_frames) {
+      it = memory_.erase(it);
+    } else {
+      ++it;
+    }
+  }
+  features_ = std::move(survivors);
+  out.observations = std::move(observations);
+  previous_ = std::move(current);
+  ++frame_index_;
+  out.timings.total_ms = MillisecondsSince(start);
+  return out;
+}
+
+}  // namespace parasight::tracking

@@ -1,0 +1,327 @@
+// The tracker's parts and the whole, against exact answers: shifted images, the synthetic camera's
+// ground truth, and the hotel sequence.
+
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <cmath>
+#include <set>
+
+#include <opencv2/imgproc.hpp>
+
+#include "parasight/capture/open_source.h"
+#include "parasight/tracking/feature_detector.h"
+#include "parasight/tracking/image_pyramid.h"
+#include "parasight/tracking/lucas_kanade.h"
+#include "parasight/tracking/sparse_flow.h"
+#include "parasight/tracking/tracker.h"
+#include "support/test_data.h"
+
+namespace parasight::tracking {
+namespace {
+
+// Random texture with detail at every scale, like natural images (roughly a 1/f spectrum): noise
+// blurred at 1.5, 4, 10 and 25 pixels, each scale weighted by its size.
+cv::Mat Texture(int width, int height, int seed = 1) {
+  cv::RNG rng(static_cast<std::uint64_t>(seed));
+  cv::Mat mixed(height, width, CV_32F, cv::Scalar(0));
+  for (double sigma : {1.5, 4.0, 10.0, 25.0}) {
+    cv::Mat noise(height, width, CV_32F), blurred;
+    rng.fill(noise, cv::RNG::NORMAL, 0, 1);
+    cv::GaussianBlur(noise, blurred, cv::Size(0, 0), sigma);
+    cv::Scalar mean, deviation;
+    cv::meanStdDev(blurred, mean, deviation);
+    mixed += blurred * (12.0 / deviation[0]);
+  }
+  cv::Mat out;
+  mixed.convertTo(out, CV_8U, 1.0, 128);
+  return out;
+}
+
+cv::Mat Shifted(const cv::Mat& image, double dx, double dy, double gain = 1, double bias = 0) {
+  cv::Mat m = (cv::Mat_<double>(2, 3) << 1, 0, dx, 0, 1, dy);
+  cv::Mat out;
+  cv::warpAffine(image, out, m, image.size(), cv::INTER_CUBIC, cv::BORDER_REFLECT);
+  out.convertTo(out, CV_8U, gain, bias);
+  return out;
+}
+
+cv::Mat AsFloat(const cv::Mat& grey) {
+  cv::Mat f;
+  grey.convertTo(f, CV_32F);
+  return f;
+}
+
+TEST(LucasKanade, RecoversASubpixelShiftOfATexturedImage) {
+  const cv::Mat a = Texture(160, 120);
+  const cv::Mat b = Shifted(a, 2.3, -1.7);
+  PatchTemplate patch;
+  ASSERT_TRUE(patch.Extract(AsFloat(a), 80, 60, 13));
+  const LucasKanadeResult r = TrackPatch(patch, AsFloat(b), 80, 60, {});
+  ASSERT_TRUE(r.ok);
+  EXPECT_NEAR(r.x, 82.3, 0.05);
+  EXPECT_NEAR(r.y, 58.3, 0.05);
+  EXPECT_GT(r.confidence, 0);
+}
+
+TEST(LucasKanade, GainAndBiasChangesDoNotPullTheEstimate) {
+  const cv::Mat a = Texture(160, 120, 2);
+  const cv::Mat b = Shifted(a, 1.4, 0.6, 0.8, 30);
+  PatchTemplate patch;
+  ASSERT_TRUE(patch.Extract(AsFloat(a), 70, 50, 13));
+  LucasKanadeOptions normalised;
+  const LucasKanadeResult r = TrackPatch(patch, AsFloat(b), 70, 50, normalised);
+  ASSERT_TRUE(r.ok);
+  EXPECT_NEAR(r.x, 71.4, 0.05);
+  EXPECT_NEAR(r.y, 50.6, 0.05);
+  LucasKanadeOptions plain;
+  plain.normalise_brightness = false;
+  const LucasKanadeResult raw = TrackPatch(patch, AsFloat(b), 70, 50, plain);
+  // Without the match the residue carries the brightness change; with it, only interpolation error.
+  EXPECT_GT(raw.residue, 20 * r.residue);
+}
+
+TEST(LucasKanade, ConfidenceFallsWithTheResidueAndItsLogarithmIsGuarded) {
+  EXPECT_DOUBLE_EQ(Confidence(100, 0.5), 100);  // log E < 1 is floored at 1
+  EXPECT_DOUBLE_EQ(Confidence(100, 0), 100);
+  EXPECT_GT(Confidence(100, 10), Confidence(100, 1000));
+  EXPECT_GT(Confidence(200, 100), Confidence(100, 100));
+  EXPECT_EQ(Confidence(-5, 100), 0);
+}
+
+TEST(LucasKanade, AFlatWindowHasNoSolution) {
+  const cv::Mat flat(60, 60, CV_32F, cv::Scalar(100));
+  PatchTemplate patch;
+  ASSERT_TRUE(patch.Extract(flat, 30, 30, 11));
+  EXPECT_NEAR(patch.min_eigenvalue(), 0, 1e-6);
+  EXPECT_FALSE(TrackPatch(patch, flat, 30, 30, {}).ok);
+}
+
+TEST(FeatureDetector, AFlatImageHasNoFeaturesAndATexturedOneIsFilledWithoutOverlap) {
+  EXPECT_TRUE(DetectFeatures(cv::Mat(100, 100, CV_8U, cv::Scalar(7)), {}, 50, {}).empty());
+  const cv::Mat texture = Texture(320, 240, 3);
+  FeatureDetectorOptions options;
+  options.min_distance = 12;
+  const std::vector<Eigen::Vector2d> occupied = {{160, 120}};
+  const std::vector<DetectedFeature> features = DetectFeatures(texture, occupied, 200, options);
+  EXPECT_GT(features.size(), 150u);
+  for (std::size_t i = 0; i < features.size(); ++i) {
+    EXPECT_GE(std::hypot(features[i].x - 160, features[i].y - 120), 12);
+    for (std::size_t j = 0; j < i; ++j) {
+      EXPECT_GE(std::hypot(features[i].x - features[j].x, features[i].y - features[j].y), 12);
+    }
+    if (i > 0) {
+      EXPECT_LE(features[i].score, features[i - 1].score);  // best first
+    }
+  }
+}
+
+TEST(HierarchicalFlow, FollowsAFortyPixelShiftThatSingleLevelTrackingCannot) {
+  const cv::Mat a = Texture(640, 480, 4);
+  const cv::Mat b = Shifted(a, 40, -25);
+  const ImagePyramid pa(a, 5), pb(b, 5);
+  for (int finest : {1, 4}) {  // the thesis's dense-to-level-1 grid, and the default coarse grid
+    HierarchicalFlowOptions options;
+    options.finest_level = finest;
+    HierarchicalFlow flow(pa, pb, options);
+    int good = 0, total = 0;
+    for (int y = 80; y <= 400; y += 40) {
+      for (int x = 80; x <= 560; x += 40) {
+        const FlowEstimate f = flow.At(x, y);
+        good += std::hypot(f.u - 40, f.v + 25) < 2.0;
+        ++total;
+      }
+    }
+    EXPECT_GE(good, total * 9 / 10) << "finest level " << finest;
+    // Lazy evaluation: only the grid cells around the queries are computed.
+    EXPECT_LT(flow.evaluated_nodes(), 1000);
+  }
+  // The same shift is out of reach of Lucas-Kanade at full resolution alone.
+  PatchTemplate patch;
+  ASSERT_TRUE(patch.Extract(pa.level(0), 320, 240, 13));
+  const LucasKanadeResult single = TrackPatch(patch, pb.level(0), 320, 240, {});
+  EXPECT_FALSE(single.ok && std::hypot(single.x - 360, single.y - 215) < 1);
+}
+
+TEST(HierarchicalFlow, AFlatRegionInheritsTheCoarseFlowWhenKIsPositive) {
+  // A flat band on the right: only the coarse levels, whose windows reach the texture beside it,
+  // can say how it moved.
+  cv::Mat a = Texture(640, 480, 5);
+  cv::theRNG().state = 11;
+  a(cv::Rect(480, 0, 160, 480)).setTo(cv::Scalar(128));
+  cv::Mat b = Shifted(a, 12, 6);
+  // Sensor noise, independent in the two frames: in the band it is all a window sees.
+  for (cv::Mat* image : {&a, &b}) {
+    cv::Mat noise(image->size(), CV_8S);
+    cv::randn(noise, 0, 2);
+    cv::add(*image, noise, *image, cv::noArray(), CV_8U);
+  }
+  const ImagePyramid pa(a, 5), pb(b, 5);
+  auto error_in_flat_part = [&](double k) {
+    HierarchicalFlowOptions options;
+    options.finest_level = 1;
+    options.window = 9;
+    options.k = k;
+    HierarchicalFlow flow(pa, pb, options);
+    double sum = 0;
+    int n = 0;
+    for (int y = 100; y <= 380; y += 20) {
+      for (int x = 500; x <= 580; x += 20) {
+        const FlowEstimate f = flow.At(x, y);
+        sum += std::hypot(f.u - 12, f.v - 6);
+        ++n;
+      }
+    }
+    return sum / n;
+  };
+  const double inherited = error_in_flat_part(0.5);
+  const double initialised_only = error_in_flat_part(0.0);
+  std::printf("flat band flow error: k=0.5 %.2f px, k=0 %.2f px\n", inherited, initialised_only);
+  EXPECT_LT(inherited, 2.0);
+  EXPECT_LT(inherited, initialised_only);
+}
+
+struct SyntheticRun {
+  std::vector<capture::Frame> frames;
+  std::vector<TrackedFrame> tracked;
+};
+
+SyntheticRun RunOnSynthetic(const std::string& uri, const TrackerOptions& options = {}) {
+  SyntheticRun run;
+  Expected<std::unique_ptr<capture::FrameSource>> source = capture::OpenSource(uri);
+  EXPECT_TRUE(source.ok());
+  EXPECT_TRUE((*source)->Start().ok());
+  Tracker tracker(options);
+  while (true) {
+    Expected<capture::Frame> frame = (*source)->Next(std::chrono::milliseconds(5000));
+    if (!frame.ok()) break;
+    run.tracked.push_back(tracker.Track(frame->grey, frame->id, frame->device_time));
+    run.frames.push_back(std::move(*frame));
+  }
+  return run;
+}
+
+TEST(Tracker, KeepsAtLeast250FeaturesAliveAndNeverReusesAnId) {
+  const SyntheticRun run = RunOnSynthetic("synthetic:object?frames=40&noise=0.5&shake=2&width=640&height=480");
+  std::set<std::uint64_t> lost;
+  std::uint64_t highest = 0;
+  for (const TrackedFrame& t : run.tracked) {
+    EXPECT_GE(t.alive(), 250);
+    EXPECT_LE(t.alive(), 300);
+    for (const Observation& o : t.observations) EXPECT_EQ(lost.count(o.id.value()), 0u) << "lost id came back";
+    for (FeatureId id : t.born) {
+      EXPECT_TRUE(id.value() >= highest);
+      highest = id.value() + 1;
+    }
+    for (const LostFeature& l : t.lost) lost.insert(l.id.value());
+  }
+  EXPECT_GT(run.tracked.back().tracked, 200);
+}
+
+TEST(Tracker, TracksMatchGroundTruthAndConfidenceFallsWithError) {
+  const SyntheticRun run = RunOnSynthetic("synthetic:terrain?frames=30&noise=0.5&shake=2");
+  // Each feature's 3D point from its first observation; later errors against its projection.
+  std::map<std::uint64_t, Eigen::Vector3d> points;
+  std::vector<double> errors, confidences;
+  for (std::size_t f = 0; f < run.tracked.size(); ++f) {
+    const capture::GroundTruth& gt = *run.frames[f].ground_truth;
+    for (const Observation& o : run.tracked[f].observations) {
+      auto it = points.find(o.id.value());
+      if (it == points.end()) {
+        if (auto p = gt.LiftByRay({o.x, o.y})) points[o.id.value()] = *p;
+        continue;
+      }
+      const std::optional<Eigen::Vector2d> projected = gt.Project(it->second);
+      if (!projected) continue;
+      errors.push_back(std::hypot(o.x - projected->x(), o.y - projected->y()));
+      confidences.push_back(o.confidence);
+    }
+  }
+  ASSERT_GT(errors.size(), 5000u);
+  std::vector<double> sorted = errors;
+  std::sort(sorted.begin(), sorted.end());
+  EXPECT_LT(sorted[sorted.size() / 2], 0.4);
+  // Spearman's rho through ranks: clearly negative.
+  auto ranks = [](const std::vector<double>& v) {
+    std::vector<std::size_t> order(v.size());
+    for (std::size_t i = 0; i < v.size(); ++i) order[i] = i;
+    std::sort(order.begin(), order.end(), [&](std::size_t a, std::size_t b) { return v[a] < v[b]; });
+    std::vector<double> r(v.size());
+    for (std::size_t i = 0; i < order.size(); ++i) r[order[i]] = static_cast<double>(i);
+    return r;
+  };
+  const std::vector<double> re = ranks(errors), rc = ranks(confidences);
+  const double mean = (static_cast<double>(re.size()) - 1) / 2;
+  double sab = 0, saa = 0;
+  for (std::size_t i = 0; i < re.size(); ++i) {
+    sab += (re[i] - mean) * (rc[i] - mean);
+    saa += (re[i] - mean) * (re[i] - mean);
+  }
+  EXPECT_LT(sab / saa, -0.03);
+}
+
+TEST(Tracker, ALostFeatureResumesItsIdWhereTheCallerPredictsIt) {
+  Expected<std::unique_ptr<capture::FrameSource>> source = capture::OpenSource("synthetic:object?frames=12&noise=0.5");
+  ASSERT_TRUE(source.ok());
+  ASSERT_TRUE((*source)->Start().ok());
+  std::vector<capture::Frame> frames;
+  while (true) {
+    Expected<capture::Frame> f = (*source)->Next(std::chrono::milliseconds(5000));
+    if (!f.ok()) break;
+    frames.push_back(std::move(*f));
+  }
+  Tracker tracker;
+  TrackedFrame first = tracker.Track(frames[0].grey);
+  for (int i = 1; i < 6; ++i) first = tracker.Track(frames[static_cast<std::size_t>(i)].grey);
+  // Cover the middle of frame 6 with a flat grey card: the features under it are lost.
+  cv::Mat occluded = frames[6].grey.clone();
+  const cv::Rect card(220, 140, 200, 200);
+  occluded(card).setTo(cv::Scalar(128));
+  const TrackedFrame hidden = tracker.Track(occluded);
+  ASSERT_GT(hidden.lost.size(), 10u);
+  // Ground truth predicts where the lost features are in frame 7.
+  const capture::GroundTruth& gt5 = *frames[5].ground_truth;
+  const capture::GroundTruth& gt7 = *frames[7].ground_truth;
+  std::map<std::uint64_t, Eigen::Vector2d> expected;
+  for (const LostFeature& l : hidden.lost) {
+    for (const Observation& o : first.observations) {
+      if (o.id != l.id || !card.contains(cv::Point(static_cast<int>(o.x), static_cast<int>(o.y)))) continue;
+      const std::optional<Eigen::Vector3d> point = gt5.LiftByRay({o.x, o.y});
+      if (!point) continue;
+      const std::optional<Eigen::Vector2d> p = gt7.Project(*point);
+      if (!p) continue;
+      // Predictions are never exact: offset them by a pixel and a half.
+      EXPECT_TRUE(tracker.ProposeRefind(l.id, *p + Eigen::Vector2d(1.5, -1.0)));
+      expected[l.id.value()] = *p;
+    }
+  }
+  ASSERT_GT(expected.size(), 10u);
+  EXPECT_FALSE(tracker.ProposeRefind(FeatureId(999999), {10, 10}));  // never existed
+  const TrackedFrame back = tracker.Track(frames[7].grey);
+  EXPECT_GE(back.resumed.size(), expected.size() * 8 / 10);
+  for (const Observation& o : back.observations) {
+    auto it = expected.find(o.id.value());
+    if (it == expected.end()) continue;
+    EXPECT_LT(std::hypot(o.x - it->second.x(), o.y - it->second.y()), 0.6) << o.id.value();
+  }
+}
+
+TEST(Tracker, TheHotelSequenceKeeps250FeaturesInEveryFrame) {
+  const std::string hotel = parasight::testing::SharedDataPath("hotel");
+  if (hotel.empty()) GTEST_SKIP() << "../shared/data/hotel is absent";
+  Expected<std::unique_ptr<capture::FrameSource>> source = capture::OpenSource("replay:" + hotel);
+  ASSERT_TRUE(source.ok());
+  ASSERT_TRUE((*source)->Start().ok());
+  Tracker tracker;
+  int frames = 0;
+  while (true) {
+    Expected<capture::Frame> f = (*source)->Next(std::chrono::milliseconds(5000));
+    if (!f.ok()) break;
+    EXPECT_GE(tracker.Track(f->grey).alive(), 250) << "frame " << frames;
+    ++frames;
+  }
+  EXPECT_EQ(frames, 51);
+}
+
+}  // namespace
+}  // namespace parasight::tracking
