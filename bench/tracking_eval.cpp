@@ -284,9 +284,10 @@ void Synthetic(int frames) {
 }
 
 void LargeMotion(int frames) {
-  // A handheld camera shaken hard and sampled at 6 fps: 30-60 px between frames.
+  // A handheld camera shaken hard (mostly pan and tilt) and sampled at 4 fps: about 34 px median
+  // motion between frames, 30-60 px for most features.
   const char* override_uri = std::getenv("PARASIGHT_EVAL_LARGE_URI");
-  const std::string uri = override_uri ? override_uri : "synthetic:object?noise=0.5&shake=8&fps=6&seed=5";
+  const std::string uri = override_uri ? override_uri : "synthetic:object?noise=0.5&shake=14&fps=4&roll=0.3&seed=5";
   std::printf("large motion (%s)\n", uri.c_str());
   const Sequence s = Load(uri + "&frames=" + std::to_string(frames), frames);
   std::printf("  median image motion %.1f px/frame\n", MedianMotion(s));
