@@ -101,7 +101,8 @@ void ReplayAll(benchmark::State& state, const std::string& uri) {
 }
 
 void BM_ReplayMjpegRecording(benchmark::State& state) {
-  static const std::string path = [] {
+  // Heap-allocated so that the atexit cleanup runs before nothing it needs is destroyed.
+  static const std::string* path = new std::string([] {
     const std::string file = (std::filesystem::temp_directory_path() /
                               ("parasight-bench-" + std::to_string(::getpid()) + ".psrec")).string();
     synthetic::SyntheticCameraOptions o;
@@ -127,10 +128,14 @@ void BM_ReplayMjpegRecording(benchmark::State& state) {
       (void)(*writer)->Append(frame);
     }
     (void)(*writer)->Close();
-    std::atexit([] { std::filesystem::remove(path); });
     return file;
+  }());
+  static const bool cleanup_registered = [] {
+    std::atexit([] { std::filesystem::remove(*path); });
+    return true;
   }();
-  ReplayAll(state, "replay:" + path);
+  (void)cleanup_registered;
+  ReplayAll(state, "replay:" + *path);
 }
 
 void BM_ReplayHotelFolder(benchmark::State& state) {

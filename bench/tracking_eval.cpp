@@ -71,6 +71,7 @@ tracking::TrackerOptions WithOverrides(tracking::TrackerOptions options) {
     else if (key == "merge") options.merge_distance = v;
     else if (key == "distance") options.detector.min_distance = v;
     else if (key == "quality") options.detector.relative_threshold = v;
+    else if (key == "score_window") options.detector.score_window = static_cast<int>(v);
     else if (key == "normalise") options.lk.normalise_brightness = options.flow.lk.normalise_brightness = v != 0;
     else if (key == "pyramidal") options.initialisation = v != 0 ? tracking::MotionInitialisation::kPyramidalLk : options.initialisation;
     else std::fprintf(stderr, "unknown override %s\n", key.c_str());
@@ -83,6 +84,7 @@ TrackLog RunOurs(const Sequence& s, const tracking::TrackerOptions& base) {
   tracking::Tracker tracker(options);
   TrackLog log;
   std::map<std::string, int> reasons;
+  std::map<std::uint64_t, std::string> reason_of;
   tracking::TrackerTimings sum;
   for (const capture::Frame& f : s.frames) {
     const tracking::TrackedFrame tracked = tracker.Track(f.grey, f.id, f.device_time);
@@ -92,12 +94,25 @@ TrackLog RunOurs(const Sequence& s, const tracking::TrackerOptions& base) {
     sum.forward_backward_ms += tracked.timings.forward_backward_ms;
     sum.detection_ms += tracked.timings.detection_ms;
     sum.total_ms += tracked.timings.total_ms;
-    for (const tracking::LostFeature& l : tracked.lost) ++reasons[tracking::LossReasonName(l.reason)];
+    for (const tracking::LostFeature& l : tracked.lost) {
+      ++reasons[tracking::LossReasonName(l.reason)];
+      reason_of[l.id.value()] = tracking::LossReasonName(l.reason);
+    }
     Record(tracked, &log);
   }
   if (std::getenv("PARASIGHT_EVAL_VERBOSE") != nullptr) {
     std::printf("    (ours lost:");
     for (const auto& [why, n] : reasons) std::printf(" %s %d", why.c_str(), n);
+    std::map<std::string, int> inside;
+    const int w = s.frames.front().grey.cols, h = s.frames.front().grey.rows;
+    for (const auto& [id, obs] : TracksOf(log)) {
+      const TrackObservation& o = obs.back();
+      if (o.frame + 1 < static_cast<int>(s.frames.size()) && o.x > 20 && o.y > 20 && o.x < w - 20 && o.y < h - 20) {
+        ++inside[reason_of.count(id) ? reason_of[id] : "?"];
+      }
+    }
+    std::printf(" | inside:");
+    for (const auto& [why, n] : inside) std::printf(" %s %d", why.c_str(), n);
     const double n = static_cast<double>(s.frames.size());
     std::printf(") ms/frame: pyramid %.2f init %.2f refine %.2f fb %.2f detect %.2f total %.2f\n", sum.pyramid_ms / n,
                 sum.initialisation_ms / n, sum.refinement_ms / n, sum.forward_backward_ms / n, sum.detection_ms / n,
@@ -204,6 +219,36 @@ KeptStats Kept(const TrackLog& log) {
   return k;
 }
 
+// Share of features kept among those that stayed trackable: alive in frame f-1, and whose 3D point
+// (lifted from the tracked position) projects into frame f inside the image and unoccluded.
+KeptStats KeptTrackable(const Sequence& s, const TrackLog& log) {
+  KeptStats k;
+  std::vector<double> shares;
+  for (std::size_t f = 1; f < log.frames.size(); ++f) {
+    const capture::GroundTruth& before = *s.frames[f - 1].ground_truth;
+    const capture::GroundTruth& after = *s.frames[f].ground_truth;
+    std::set<std::uint64_t> now;
+    for (const TrackPoint& p : log.frames[f]) now.insert(p.id);
+    int trackable = 0, kept = 0;
+    for (const TrackPoint& p : log.frames[f - 1]) {
+      const std::optional<Eigen::Vector3d> point = before.LiftByRay({p.x, p.y});
+      if (!point) continue;
+      const std::optional<Eigen::Vector2d> q = after.Project(*point);
+      if (!q || q->x() < 8 || q->y() < 8 || q->x() > after.depth.cols - 9 || q->y() > after.depth.rows - 9) continue;
+      const float seen = after.depth.at<float>(static_cast<int>(std::lround(q->y())), static_cast<int>(std::lround(q->x())));
+      if (std::isfinite(seen) && seen < (after.cam_from_world * *point).z() * 0.98) continue;
+      ++trackable;
+      kept += now.count(p.id) != 0;
+    }
+    if (trackable == 0) continue;
+    const double share = static_cast<double>(kept) / trackable;
+    shares.push_back(share);
+    k.min = std::min(k.min, share);
+  }
+  k.mean = Mean(shares);
+  return k;
+}
+
 // Median image motion of ground-truth points between consecutive frames, pixels.
 double MedianMotion(const Sequence& s) {
   std::vector<double> motion;
@@ -261,7 +306,14 @@ void PrintLengths(const char* who, const TrackLog& log, int width = 640, int hei
       edge += std::min(std::min(o.x, width - 1 - o.x), std::min(o.y, height - 1 - o.y));
       ++ended;
     }
-    std::printf("; ended tracks' last distance to the border %.1f px\n", ended ? edge / ended : 0.0);
+    double mx = 0, my = 0;
+    for (const TrackPoint& p : log.frames.front()) {
+      mx += p.x;
+      my += p.y;
+    }
+    const double count = static_cast<double>(log.frames.front().size());
+    std::printf("; ended tracks' last distance to the border %.1f px; first features' mean position (%.0f, %.0f)\n",
+                ended ? edge / ended : 0.0, mx / count, my / count);
   }
 }
 
@@ -292,6 +344,16 @@ void LargeMotion(int frames) {
   const Sequence s = Load(uri + "&frames=" + std::to_string(frames), frames);
   std::printf("  median image motion %.1f px/frame\n", MedianMotion(s));
   const TrackLog ours = RunOurs(s, {});
+  if (std::getenv("PARASIGHT_EVAL_VERBOSE") != nullptr) {
+    std::printf("    per frame (motion px: ours kept %%):");
+    for (std::size_t f = 1; f < s.frames.size(); ++f) {
+      Sequence pair;
+      pair.frames = {s.frames[f - 1], s.frames[f]};
+      std::printf(" %.0f:%.0f", MedianMotion(pair),
+                  100.0 * ours.carried[f] / std::max<std::size_t>(1, ours.frames[f - 1].size()));
+    }
+    std::printf("\n");
+  }
   tracking::TrackerOptions pyramidal;
   pyramidal.initialisation = tracking::MotionInitialisation::kPyramidalLk;
   const TrackLog ours_pyr = RunOurs(s, pyramidal);
@@ -302,9 +364,11 @@ void LargeMotion(int frames) {
   for (auto [who, log] : {std::pair<const char*, const TrackLog*>{"ours (sparse flow)", &ours},
                           {"ours (pyramidal LK)", &ours_pyr}, {"peer 21x21 L3", &peer}, {"peer 21x21 L5", &peer_l5}}) {
     const KeptStats k = Kept(*log);
+    const KeptStats t = KeptTrackable(s, *log);
     const GroundTruthStats g = AgainstGroundTruth(s, *log);
-    std::printf("    %-22s kept per frame mean %5.1f%%  min %5.1f%%  error median %.3f px  drift %.1f%%\n", who, 100 * k.mean,
-                100 * k.min, g.median, 100 * g.drift_share);
+    std::printf("    %-22s kept per frame mean %5.1f%%  min %5.1f%%; of those still in view mean %5.1f%%  min %5.1f%%;"
+                "  error median %.3f px  drift %.1f%%\n",
+                who, 100 * k.mean, 100 * k.min, 100 * t.mean, 100 * t.min, g.median, 100 * g.drift_share);
   }
 }
 
@@ -402,17 +466,21 @@ void Speed(int frames) {
   same.window = ours_options.window;
   same.max_level = ours_options.pyramid_levels - 1;
   std::printf("speed (640x480, %d frames, min/max features 250/300)\n", frames);
-  // Alternate the runs so both see the same machine load.
-  std::vector<double> ours_ms, peer_ms, peer_ref_ms;
-  for (int round = 0; round < 3; ++round) {
+  // Alternate the runs so both see the same machine load; the ratio is taken per round (the two
+  // runs of a round are seconds apart) and its median reported.
+  std::vector<double> ours_ms, peer_ms, peer_ref_ms, ratio, ratio_ref;
+  for (int round = 0; round < 5; ++round) {
     ours_ms.push_back(Mean(RunOurs(s, ours_options).milliseconds));
     peer_ms.push_back(Mean(RunPeer(s, same).milliseconds));
     peer_ref_ms.push_back(Mean(RunPeer(s, {}).milliseconds));
+    ratio.push_back(ours_ms.back() / peer_ms.back());
+    ratio_ref.push_back(ours_ms.back() / peer_ref_ms.back());
   }
-  const double o = Quantile(ours_ms, 0.5), p = Quantile(peer_ms, 0.5), r = Quantile(peer_ref_ms, 0.5);
-  std::printf("    ours %.2f ms/frame  peer (window %d, %d levels) %.2f ms/frame  ratio %.2f\n", o, same.window,
-              same.max_level + 1, p, o / p);
-  std::printf("    peer reference (21x21, 3 levels) %.2f ms/frame  ratio %.2f\n", r, o / r);
+  std::printf("    ours %.2f ms/frame  peer (window %d, %d levels) %.2f ms/frame  ratio %.2f (rounds %.2f..%.2f)\n",
+              Quantile(ours_ms, 0.5), same.window, same.max_level + 1, Quantile(peer_ms, 0.5), Quantile(ratio, 0.5),
+              *std::min_element(ratio.begin(), ratio.end()), *std::max_element(ratio.begin(), ratio.end()));
+  std::printf("    peer reference (21x21, 3 levels) %.2f ms/frame  ratio %.2f\n", Quantile(peer_ref_ms, 0.5),
+              Quantile(ratio_ref, 0.5));
 }
 
 }  // namespace

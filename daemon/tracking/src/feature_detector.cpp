@@ -52,7 +52,8 @@ std::vector<DetectedFeature> DetectFeatures(const cv::Mat& grey, const std::vect
   if (max_count <= 0) return out;
   // lambda_min of the window-averaged structure tensor at every pixel (3x3 Sobel gradients).
   cv::Mat eigen;
-  cv::cornerMinEigenVal(grey, eigen, options.window, 3, cv::BORDER_REPLICATE);
+  cv::cornerMinEigenVal(grey, eigen, options.score_window > 0 ? options.score_window : options.window, 3,
+                        cv::BORDER_REPLICATE);
   double best = 0;
   cv::minMaxLoc(eigen, nullptr, &best);
   if (best <= 0) return out;

@@ -224,6 +224,8 @@ LucasKanadeResult TrackPatch(const PatchTemplate& patch, const cv::Mat& image, d
   double x = x0;
   double y = y0;
   double confidence = 0;
+  double last_residue = -1;
+  bool converged = false;
   for (int iteration = 0; iteration < options.max_iterations; ++iteration) {
     if (!SampleGrid(image, x - half, y - half, window, sampled.data())) return result;
     float gain = 1, bias = 0;
@@ -260,10 +262,16 @@ LucasKanadeResult TrackPatch(const PatchTemplate& patch, const cv::Mat& image, d
     const double step = std::hypot(nx - x, ny - y);
     x = nx;
     y = ny;
+    last_residue = residue;
     result.iterations = iteration + 1;
-    if (step < options.epsilon) break;
+    if (step < options.epsilon) {
+      converged = true;
+      break;
+    }
   }
-  const double residue = PatchResidue(patch, image, x, y, options.normalise_brightness);
+  // After convergence the last step moved less than epsilon, so the residue measured before it is
+  // E at the answer to within that step; otherwise measure it where we stopped.
+  const double residue = converged ? last_residue : PatchResidue(patch, image, x, y, options.normalise_brightness);
   if (residue < 0) return result;
   result.ok = true;
   result.x = x;

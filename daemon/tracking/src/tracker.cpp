@@ -170,14 +170,20 @@ TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time)
         Remember(f, before);
         continue;
       }
-      StructureTensor tensor;
-      if (!TensorAt(image, r.x, r.y, window, &tensor) ||
-          tensor.MinEigenvalue() / area < options_.min_eigenvalue_per_pixel) {
-        out.lost.push_back({f.id, LossReason::kLowTexture});
-        Remember(f, before);
-        continue;
+      // lambda_min at the new position: from the backward template when the forward-backward check
+      // extracts it anyway (step 3), else here.
+      double min_eigenvalue = 0;
+      if (!options_.forward_backward) {
+        StructureTensor tensor;
+        if (!TensorAt(image, r.x, r.y, window, &tensor) ||
+            tensor.MinEigenvalue() / area < options_.min_eigenvalue_per_pixel) {
+          out.lost.push_back({f.id, LossReason::kLowTexture});
+          Remember(f, before);
+          continue;
+        }
+        min_eigenvalue = tensor.MinEigenvalue();
       }
-      candidates.push_back({i, r, tensor.MinEigenvalue()});
+      candidates.push_back({i, r, min_eigenvalue});
     }
     out.timings.refinement_ms = MillisecondsSince(stage);
 
@@ -190,14 +196,17 @@ TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time)
       for (std::size_t c = 0; c < candidates.size(); ++c) {
         const Feature& f = features_[candidates[c].index];
         const LucasKanadeResult& r = candidates[c].result;
-        FlowEstimate flow;
-        flow = Initialise(backward, current, previous_, r.x, r.y);
-        bool ok = patch.Extract(image, r.x, r.y, window);
-        if (ok) {
-          const LucasKanadeResult back = TrackPatch(patch, before, r.x + flow.u, r.y + flow.v, options_.lk);
-          ok = back.ok && std::hypot(back.x - f.x, back.y - f.y) <= options_.max_forward_backward_error;
+        if (!patch.Extract(image, r.x, r.y, window) ||
+            patch.min_eigenvalue() / area < options_.min_eigenvalue_per_pixel) {
+          keep[c] = false;
+          out.lost.push_back({f.id, LossReason::kLowTexture});
+          Remember(f, before);
+          continue;
         }
-        if (!ok) {
+        candidates[c].min_eigenvalue = patch.min_eigenvalue();
+        const FlowEstimate flow = Initialise(backward, current, previous_, r.x, r.y);
+        const LucasKanadeResult back = TrackPatch(patch, before, r.x + flow.u, r.y + flow.v, options_.lk);
+        if (!back.ok || std::hypot(back.x - f.x, back.y - f.y) > options_.max_forward_backward_error) {
           keep[c] = false;
           out.lost.push_back({f.id, LossReason::kForwardBackward});
           Remember(f, before);

@@ -13,6 +13,7 @@ namespace parasight::tracking {
 
 struct FeatureDetectorOptions {
   int window = 13;            // side of the square window G is summed over (odd)
+  int score_window = 0;       // window for ranking candidates (0 = `window`)
   // Candidates closer than this compete; only the best survives. The thesis keeps windows from
   // overlapping at all (distance = window); 10 px lets 13 px windows overlap a little, which on the
   // dinosaur gives longer tracks at a lower epipolar error (docs/tracking.md).
