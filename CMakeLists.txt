@@ -11,6 +11,7 @@ endif()
 
 set(PARASIGHT_SANITIZE "" CACHE STRING "Comma-separated sanitizers, e.g. address,undefined")
 option(PARASIGHT_WERROR "Treat warnings in parasight's own code as errors" ON)
+option(PARASIGHT_FUZZ "Build the libFuzzer targets (clang only)" OFF)
 
 list(APPEND CMAKE_MODULE_PATH "${CMAKE_CURRENT_SOURCE_DIR}/cmake")
 include(Parasight)
@@ -26,8 +27,14 @@ enable_testing()
 
 # Layers, bottom to top (DESIGN.md). Each add_subdirectory defines one layer library through
 # parasight_add_layer_library(), which refuses at configure time to link a layer above it.
+if(PARASIGHT_FUZZ)
+  # Coverage instrumentation (and ASan/UBSan) in every library the fuzz targets reach.
+  add_compile_options(-fsanitize=fuzzer-no-link,address,undefined -fno-omit-frame-pointer)
+  add_link_options(-fsanitize=address,undefined)
+endif()
 add_subdirectory(common)
 add_subdirectory(capture)
+add_subdirectory(proto)
 add_subdirectory(daemon)
 add_subdirectory(clients)
 add_subdirectory(tests)

@@ -18,8 +18,13 @@ function(parasight_warnings target)
   if(_type STREQUAL "INTERFACE_LIBRARY")
     return()
   endif()
-  target_compile_options(${target} PRIVATE -Wall -Wextra -Wpedantic -Wshadow=local -Wnon-virtual-dtor
-                                           -Wold-style-cast -Wimplicit-fallthrough)
+  target_compile_options(${target} PRIVATE -Wall -Wextra -Wpedantic -Wnon-virtual-dtor -Wold-style-cast
+                                           -Wimplicit-fallthrough)
+  if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
+    target_compile_options(${target} PRIVATE -Wshadow=local)
+  else()  # clang (the fuzzing build) has no -Wshadow=local
+    target_compile_options(${target} PRIVATE -Wshadow-uncaptured-local)
+  endif()
   if(PARASIGHT_WERROR)
     target_compile_options(${target} PRIVATE -Werror)
   endif()

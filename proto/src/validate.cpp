@@ -1,0 +1,58 @@
+#include "parasight/proto/validate.h"
+
+#include <string>
+
+namespace parasight::proto {
+
+Status ValidateFromClient(const v1::Envelope& message) {
+  switch (message.message_case()) {
+    case v1::Envelope::kHello: {
+      const v1::Hello& hello = message.hello();
+      if (!hello.has_version()) return InvalidArgument("hello.version is missing");
+      if (hello.client_name().size() > 256) return InvalidArgument("hello.client_name is longer than 256 bytes");
+      if (hello.token().size() > 1024) return InvalidArgument("hello.token is longer than 1024 bytes");
+      return Status::Ok();
+    }
+    case v1::Envelope::kSubscribe: {
+      const v1::Subscribe& subscribe = message.subscribe();
+      if (subscribe.streams_size() > 16) return InvalidArgument("subscribe.streams lists more than 16 streams");
+      for (int stream : subscribe.streams()) {
+        if (!v1::Stream_IsValid(stream) || stream == v1::STREAM_UNSPECIFIED) {
+          return InvalidArgument("subscribe.streams holds unknown stream " + std::to_string(stream));
+        }
+      }
+      if (subscribe.decimation() > 10000) return InvalidArgument("subscribe.decimation above 10000");
+      return Status::Ok();
+    }
+    case v1::Envelope::kControlRequest: {
+      const v1::ControlRequest& request = message.control_request();
+      switch (request.request_case()) {
+        case v1::ControlRequest::kExport:
+          if (!v1::ExportFormat_IsValid(request.export_().format()) ||
+              request.export_().format() == v1::EXPORT_UNSPECIFIED) {
+            return InvalidArgument("control_request.export.format is not a known format");
+          }
+          return Status::Ok();
+        case v1::ControlRequest::kStartSession:
+          if (request.start_session().source_uri().size() > 4096) {
+            return InvalidArgument("control_request.start_session.source_uri is longer than 4096 bytes");
+          }
+          return Status::Ok();
+        case v1::ControlRequest::kListSources:
+        case v1::ControlRequest::kStopSession:
+        case v1::ControlRequest::kReset:
+        case v1::ControlRequest::kGetMapSnapshot:
+          return Status::Ok();
+        case v1::ControlRequest::REQUEST_NOT_SET:
+          break;
+      }
+      return InvalidArgument("control_request carries no request");
+    }
+    case v1::Envelope::MESSAGE_NOT_SET:
+      return InvalidArgument("empty envelope");
+    default:
+      return InvalidArgument("a client may send hello, subscribe or control_request, not this message");
+  }
+}
+
+}  // namespace parasight::proto

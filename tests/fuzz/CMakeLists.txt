@@ -1,0 +1,5 @@
+# libFuzzer targets; only with clang and -DPARASIGHT_FUZZ=ON (scripts/dev fuzz).
+add_executable(fuzz_framing framing_fuzz.cpp)
+target_link_libraries(fuzz_framing PRIVATE parasight_proto)
+target_compile_options(fuzz_framing PRIVATE -fsanitize=fuzzer,address,undefined)
+target_link_options(fuzz_framing PRIVATE -fsanitize=fuzzer,address,undefined)

@@ -1,0 +1,1 @@
+parasight_add_test(proto framing framing_test.cpp LINK parasight_proto Threads::Threads)
