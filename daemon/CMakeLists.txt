@@ -1,2 +1,3 @@
 add_subdirectory(reconstruction)
 add_subdirectory(tracking)
+add_subdirectory(server)

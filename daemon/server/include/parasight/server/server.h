@@ -1,0 +1,93 @@
+#pragma once
+// The parasightd server: one epoll loop on its own thread serving Unix and TCP listeners (or the
+// sockets systemd passed in), speaking parasight.v1 (proto/parasight.proto).
+//
+// Back-pressure: the pipeline publishes without ever blocking. Each subscriber has a bounded output
+// buffer; poses and track batches are latest-wins (an unsent one is replaced by the newer one), map
+// updates are versioned deltas, and a subscriber that cannot take a delta (its buffer is full, or it
+// missed one) is sent a whole snapshot once it has drained. A client that sends garbage, an oversized
+// message or a message out of turn gets an Error and is disconnected, alone.
+//
+// Access: Unix sockets get the configured file mode (and group); the peer's uid/gid/pid are logged
+// (SO_PEERCRED). TCP is off unless a tcp: listener is configured, and then Hello must carry the token.
+
+#include <sys/types.h>
+
+#include <atomic>
+#include <cstdint>
+#include <functional>
+#include <memory>
+#include <mutex>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "parasight.pb.h"
+#include "parasight/common/status.h"
+
+namespace parasight::server {
+
+struct ServerOptions {
+  // "unix:/run/parasightd/parasightd.sock" or "tcp:127.0.0.1:7300" (port 0 = any free port).
+  std::vector<std::string> listen;
+  // Use the listening sockets systemd passes (LISTEN_FDS) when there are any, instead of `listen`.
+  bool socket_activation = true;
+  mode_t unix_mode = 0660;
+  std::string unix_group;    // chgrp the Unix socket to this group (empty: leave it)
+  std::string token;         // required in Hello on TCP connections; TCP listeners need one
+  std::size_t max_message_bytes = 16u << 20;          // from clients
+  std::size_t max_buffered_bytes_per_client = 4u << 20;  // output buffer before messages are held back
+  std::string server_name = "parasightd";
+  std::string session_id;
+  std::string source_uri;
+  // Log lines (connections, refusals); default: stderr.
+  std::function<void(const std::string&)> log;
+};
+
+struct ServerStats {
+  std::uint64_t clients = 0;           // connected now
+  std::uint64_t accepted = 0;          // ever
+  std::uint64_t refused = 0;           // disconnected for protocol errors or bad tokens
+  std::uint64_t messages_sent = 0;
+  std::uint64_t bytes_sent = 0;
+  std::uint64_t superseded = 0;        // poses/track batches replaced before they were sent
+  std::uint64_t snapshots_sent = 0;    // to subscribers that fell behind or asked
+  std::uint64_t buffered_bytes = 0;    // across all clients, now
+};
+
+class Server {
+ public:
+  // Answers a client's control request (runs on the server thread; must not block for long).
+  using ControlHandler = std::function<v1::ControlReply(const v1::ControlRequest&, v1::Error* error)>;
+  // The current map, for snapshots (thread-safe; called on the server thread).
+  using SnapshotProvider = std::function<v1::MapSnapshot()>;
+
+  // Binds the listeners and starts the loop. Errors: a listener that cannot be bound, a TCP
+  // listener without a token, an unknown listen address.
+  static Expected<std::unique_ptr<Server>> Start(ServerOptions options, ControlHandler control = nullptr,
+                                                 SnapshotProvider snapshot = nullptr);
+  ~Server();  // stops the loop and closes every socket
+  Server(const Server&) = delete;
+  Server& operator=(const Server&) = delete;
+
+  // Thread-safe, never block: hand the message to the loop.
+  void PublishPose(v1::FramePose pose);
+  void PublishTracks(v1::TrackBatch tracks);
+  void PublishMapDelta(v1::MapDelta delta);
+  void PublishStats(v1::Stats stats);
+  void PublishEvent(v1::Event event);
+
+  // Serve an already-connected socket (tests use socketpair(); treated like a Unix-socket peer).
+  Status AdoptClient(int fd);
+  // What the listeners are bound to, e.g. "tcp:127.0.0.1:40211" for a port-0 request.
+  std::vector<std::string> listening() const;
+  ServerStats Stats() const;
+
+  struct Impl;
+
+ private:
+  explicit Server(std::unique_ptr<Impl> impl);
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace parasight::server

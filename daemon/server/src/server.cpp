@@ -1,0 +1,711 @@
+#include "parasight/server/server.h"
+
+#include <arpa/inet.h>
+#include <fcntl.h>
+#include <grp.h>
+#include <netdb.h>
+#include <netinet/in.h>
+#include <sys/epoll.h>
+#include <sys/eventfd.h>
+#include <sys/socket.h>
+#include <sys/stat.h>
+#include <sys/un.h>
+#include <systemd/sd-daemon.h>
+#include <unistd.h>
+
+#include <cerrno>
+#include <cstdio>
+#include <cstring>
+#include <deque>
+#include <map>
+#include <optional>
+#include <set>
+
+#include "parasight/proto/framing.h"
+#include "parasight/proto/validate.h"
+
+namespace parasight::server {
+namespace {
+
+std::string ErrnoText(int error) {
+  char buffer[256];
+  return strerror_r(error, buffer, sizeof(buffer));
+}
+
+// Constant-time comparison, so a token cannot be guessed byte by byte from response times.
+// (Only the length can leak, which a token of fixed length does not mind.)
+bool SameToken(const std::string& given, const std::string& expected) {
+  if (expected.empty() || given.size() != expected.size()) return false;
+  unsigned char difference = 0;
+  for (std::size_t i = 0; i < given.size(); ++i) difference |= static_cast<unsigned char>(given[i] ^ expected[i]);
+  return difference == 0;
+}
+
+struct Listener {
+  int fd = -1;
+  bool tcp = false;
+  std::string address;    // as listening() reports it
+  std::string unix_path;  // to unlink when we created it
+};
+
+struct Client {
+  int fd = -1;
+  bool tcp = false;
+  std::string peer;
+  proto::MessageDecoder decoder;
+  bool greeted = false;
+  bool closing = false;
+  std::set<int> streams;
+  std::uint32_t decimation = 1;
+  std::uint64_t pose_count = 0, track_count = 0;
+  std::string out;
+  std::size_t out_offset = 0;
+  bool want_write = false;
+  std::optional<std::string> pending_pose, pending_tracks;
+  std::uint64_t map_version = 0;  // the map version this client holds
+  bool need_snapshot = false;
+
+  explicit Client(std::size_t max_message_bytes) : decoder(max_message_bytes) {}
+  std::size_t buffered() const { return out.size() - out_offset; }
+  bool Subscribed(v1::Stream s) const { return streams.count(s) != 0; }
+};
+
+std::string Serialize(const v1::Envelope& e) {
+  std::string bytes;
+  (void)proto::AppendDelimited(e, &bytes, std::size_t{1} << 30);
+  return bytes;
+}
+
+}  // namespace
+
+struct Server::Impl {
+  ServerOptions options;
+  ControlHandler control;
+  SnapshotProvider snapshot;
+  int epoll_fd = -1;
+  int wake_fd = -1;
+  std::vector<Listener> listeners;
+  std::map<int, Client> clients;
+  std::thread thread;
+  std::atomic<bool> stop{false};
+
+  // The inbox: what the pipeline published since the loop last looked.
+  std::mutex inbox_mutex;
+  std::optional<v1::FramePose> inbox_pose;
+  std::optional<v1::TrackBatch> inbox_tracks;
+  std::deque<v1::MapDelta> inbox_deltas;
+  std::optional<v1::Stats> inbox_stats;
+  std::deque<v1::Event> inbox_events;
+  std::uint64_t inbox_superseded = 0;
+  std::vector<int> adopt;  // connected sockets handed in by AdoptClient()
+
+  mutable std::mutex stats_mutex;
+  ServerStats stats;
+
+  void Log(const std::string& line) const {
+    if (options.log) {
+      options.log(line);
+    } else {
+      std::fprintf(stderr, "parasightd: %s\n", line.c_str());
+    }
+  }
+
+  void Wake() const {
+    const std::uint64_t one = 1;
+    (void)!::write(wake_fd, &one, sizeof(one));
+  }
+
+  Status Watch(int fd, std::uint32_t events) const {
+    epoll_event event{};
+    event.events = events;
+    event.data.fd = fd;
+    if (::epoll_ctl(epoll_fd, EPOLL_CTL_ADD, fd, &event) != 0) return Internal("epoll_ctl: " + ErrnoText(errno));
+    return Status::Ok();
+  }
+
+  Status AddUnixListener(const std::string& path) {
+    if (path.size() >= sizeof(sockaddr_un::sun_path)) return InvalidArgument("unix socket path too long: " + path);
+    struct stat existing{};
+    if (::lstat(path.c_str(), &existing) == 0) {
+      if (!S_ISSOCK(existing.st_mode)) return InvalidArgument(path + " exists and is not a socket; refusing to replace it");
+      ::unlink(path.c_str());  // a stale socket from a previous run
+    }
+    const int fd = ::socket(AF_UNIX, SOCK_STREAM | SOCK_NONBLOCK | SOCK_CLOEXEC, 0);
+    if (fd < 0) return Internal("socket: " + ErrnoText(errno));
+    sockaddr_un address{};
+    address.sun_family = AF_UNIX;
+    std::strncpy(address.sun_path, path.c_str(), sizeof(address.sun_path) - 1);
+    // Bind with a restrictive umask so that the socket never exists with looser permissions.
+    const mode_t old_mask = ::umask(0177);
+    const int bound = ::bind(fd, reinterpret_cast<sockaddr*>(&address), sizeof(address));
+    const int bind_error = errno;
+    ::umask(old_mask);
+    if (bound != 0) {
+      ::close(fd);
+      return Status(StatusCode::kUnavailable, "cannot bind " + path + ": " + ErrnoText(bind_error));
+    }
+    if (!options.unix_group.empty()) {
+      group* g = ::getgrnam(options.unix_group.c_str());
+      if (g == nullptr || ::chown(path.c_str(), static_cast<uid_t>(-1), g->gr_gid) != 0) {
+        ::close(fd);
+        ::unlink(path.c_str());
+        return InvalidArgument("cannot give " + path + " to group '" + options.unix_group + "'");
+      }
+    }
+    if (::chmod(path.c_str(), options.unix_mode) != 0 || ::listen(fd, 64) != 0) {
+      const int error = errno;
+      ::close(fd);
+      ::unlink(path.c_str());
+      return Internal("cannot set up " + path + ": " + ErrnoText(error));
+    }
+    listeners.push_back({fd, false, "unix:" + path, path});
+    return Watch(fd, EPOLLIN);
+  }
+
+  Status AddTcpListener(const std::string& host_port) {
+    if (options.token.empty()) {
+      return InvalidArgument("a tcp listener needs a token (clients must present it in Hello)");
+    }
+    const auto colon = host_port.rfind(':');
+    if (colon == std::string::npos) return InvalidArgument("tcp listener needs HOST:PORT, got '" + host_port + "'");
+    std::string host = host_port.substr(0, colon);
+    const std::string port = host_port.substr(colon + 1);
+    if (host.size() >= 2 && host.front() == '[' && host.back() == ']') host = host.substr(1, host.size() - 2);
+    addrinfo hints{};
+    hints.ai_family = AF_UNSPEC;
+    hints.ai_socktype = SOCK_STREAM;
+    hints.ai_flags = AI_PASSIVE | AI_NUMERICSERV;
+    addrinfo* found = nullptr;
+    if (const int e = ::getaddrinfo(host.empty() ? nullptr : host.c_str(), port.c_str(), &hints, &found); e != 0) {
+      return InvalidArgument("tcp listener " + host_port + ": " + gai_strerror(e));
+    }
+    Status result = Status(StatusCode::kUnavailable, "cannot bind tcp:" + host_port);
+    for (addrinfo* a = found; a != nullptr; a = a->ai_next) {
+      const int fd = ::socket(a->ai_family, a->ai_socktype | SOCK_NONBLOCK | SOCK_CLOEXEC, a->ai_protocol);
+      if (fd < 0) continue;
+      const int yes = 1;
+      ::setsockopt(fd, SOL_SOCKET, SO_REUSEADDR, &yes, sizeof(yes));
+      if (::bind(fd, a->ai_addr, a->ai_addrlen) != 0 || ::listen(fd, 64) != 0) {
+        result = Status(StatusCode::kUnavailable, "cannot bind tcp:" + host_port + ": " + ErrnoText(errno));
+        ::close(fd);
+        continue;
+      }
+      sockaddr_storage bound{};
+      socklen_t length = sizeof(bound);
+      ::getsockname(fd, reinterpret_cast<sockaddr*>(&bound), &length);
+      char text[INET6_ADDRSTRLEN] = "?";
+      int actual_port = 0;
+      if (bound.ss_family == AF_INET) {
+        const auto* v4 = reinterpret_cast<const sockaddr_in*>(&bound);
+        ::inet_ntop(AF_INET, &v4->sin_addr, text, sizeof(text));
+        actual_port = ntohs(v4->sin_port);
+      } else if (bound.ss_family == AF_INET6) {
+        const auto* v6 = reinterpret_cast<const sockaddr_in6*>(&bound);
+        ::inet_ntop(AF_INET6, &v6->sin6_addr, text, sizeof(text));
+        actual_port = ntohs(v6->sin6_port);
+      }
+      listeners.push_back({fd, true, std::string("tcp:") + text + ":" + std::to_string(actual_port), ""});
+      result = Watch(fd, EPOLLIN);
+      break;
+    }
+    ::freeaddrinfo(found);
+    return result;
+  }
+
+  Status AdoptActivatedSockets(int count) {
+    for (int fd = SD_LISTEN_FDS_START; fd < SD_LISTEN_FDS_START + count; ++fd) {
+      ::fcntl(fd, F_SETFL, ::fcntl(fd, F_GETFL) | O_NONBLOCK);
+      ::fcntl(fd, F_SETFD, FD_CLOEXEC);
+      if (sd_is_socket_unix(fd, SOCK_STREAM, 1, nullptr, 0) > 0) {
+        listeners.push_back({fd, false, "unix:(systemd fd " + std::to_string(fd) + ")", ""});
+      } else if (sd_is_socket_inet(fd, AF_UNSPEC, SOCK_STREAM, 1, 0) > 0) {
+        if (options.token.empty()) return InvalidArgument("systemd passed a TCP socket but no token is configured");
+        listeners.push_back({fd, true, "tcp:(systemd fd " + std::to_string(fd) + ")", ""});
+      } else {
+        return InvalidArgument("systemd passed fd " + std::to_string(fd) + ", which is not a listening stream socket");
+      }
+      if (Status s = Watch(fd, EPOLLIN); !s.ok()) return s;
+    }
+    return Status::Ok();
+  }
+
+  void AddClient(int fd, bool tcp, const std::string& peer) {
+    auto [it, inserted] = clients.try_emplace(fd, options.max_message_bytes);
+    Client& client = it->second;
+    client.fd = fd;
+    client.tcp = tcp;
+    client.peer = peer;
+    (void)Watch(fd, EPOLLIN | EPOLLRDHUP);
+    std::lock_guard lock(stats_mutex);
+    ++stats.accepted;
+    stats.clients = clients.size();
+  }
+
+  void Accept(const Listener& listener) {
+    while (true) {
+      const int fd = ::accept4(listener.fd, nullptr, nullptr, SOCK_NONBLOCK | SOCK_CLOEXEC);
+      if (fd < 0) {
+        if (errno == EAGAIN || errno == EINTR) return;
+        Log("accept on " + listener.address + ": " + ErrnoText(errno));
+        return;
+      }
+      std::string peer = listener.address;
+      if (!listener.tcp) {
+        ucred credentials{};
+        socklen_t length = sizeof(credentials);
+        if (::getsockopt(fd, SOL_SOCKET, SO_PEERCRED, &credentials, &length) == 0) {
+          peer = "pid " + std::to_string(credentials.pid) + " uid " + std::to_string(credentials.uid) + " gid " +
+                 std::to_string(credentials.gid);
+        }
+      } else {
+        sockaddr_storage address{};
+        socklen_t length = sizeof(address);
+        char text[INET6_ADDRSTRLEN] = "?";
+        if (::getpeername(fd, reinterpret_cast<sockaddr*>(&address), &length) == 0) {
+          const void* where = address.ss_family == AF_INET
+                                  ? static_cast<const void*>(&reinterpret_cast<sockaddr_in*>(&address)->sin_addr)
+                                  : static_cast<const void*>(&reinterpret_cast<sockaddr_in6*>(&address)->sin6_addr);
+          ::inet_ntop(address.ss_family, where, text, sizeof(text));
+        }
+        peer = std::string("tcp ") + text;
+      }
+      Log("client connected on " + listener.address + " (" + peer + ")");
+      AddClient(fd, listener.tcp, peer);
+    }
+  }
+
+  void CloseClient(int fd, const std::string& why) {
+    auto it = clients.find(fd);
+    if (it == clients.end()) return;
+    Log("client " + it->second.peer + " disconnected: " + why);
+    ::epoll_ctl(epoll_fd, EPOLL_CTL_DEL, fd, nullptr);
+    ::close(fd);
+    clients.erase(it);
+    std::lock_guard lock(stats_mutex);
+    stats.clients = clients.size();
+  }
+
+  void Send(Client& client, const v1::Envelope& message) {
+    client.out += Serialize(message);
+  }
+
+  // Sends an Error and disconnects this client (only this one).
+  void Refuse(Client& client, v1::ErrorCode code, const std::string& message) {
+    v1::Envelope e;
+    e.mutable_error()->set_code(code);
+    e.mutable_error()->set_message(message);
+    Send(client, e);
+    client.closing = true;
+    {
+      std::lock_guard lock(stats_mutex);
+      ++stats.refused;
+    }
+    Log("refusing client " + client.peer + ": " + message);
+  }
+
+  void Handle(Client& client, const v1::Envelope& message) {
+    if (Status s = proto::ValidateFromClient(message); !s.ok()) {
+      Refuse(client, v1::ERROR_INVALID_ARGUMENT, s.message());
+      return;
+    }
+    if (!client.greeted) {
+      if (!message.has_hello()) {
+        Refuse(client, v1::ERROR_PROTOCOL, "the first message must be hello");
+        return;
+      }
+      const v1::Hello& hello = message.hello();
+      if (hello.version().major() != proto::kProtocolMajor) {
+        Refuse(client, v1::ERROR_VERSION_MISMATCH,
+               "this server speaks protocol " + std::to_string(proto::kProtocolMajor) + ", the client " +
+                   std::to_string(hello.version().major()));
+        return;
+      }
+      if (client.tcp && !SameToken(hello.token(), options.token)) {
+        Refuse(client, v1::ERROR_UNAUTHENTICATED, "wrong or missing token");
+        return;
+      }
+      client.greeted = true;
+      if (!hello.client_name().empty()) client.peer += " \"" + hello.client_name() + "\"";
+      v1::Envelope welcome;
+      v1::Welcome* w = welcome.mutable_welcome();
+      w->mutable_version()->set_major(proto::kProtocolMajor);
+      w->mutable_version()->set_minor(proto::kProtocolMinor);
+      w->set_server_name(options.server_name);
+      w->set_session_id(options.session_id);
+      w->set_source_uri(options.source_uri);
+      w->set_max_message_bytes(options.max_message_bytes);
+      Send(client, welcome);
+      return;
+    }
+    switch (message.message_case()) {
+      case v1::Envelope::kHello:
+        Refuse(client, v1::ERROR_PROTOCOL, "hello was already received");
+        return;
+      case v1::Envelope::kSubscribe: {
+        const bool had_map = client.Subscribed(v1::STREAM_MAP);
+        client.streams.clear();
+        for (int s : message.subscribe().streams()) client.streams.insert(s);
+        client.decimation = std::max<std::uint32_t>(1, message.subscribe().decimation());
+        if (client.Subscribed(v1::STREAM_MAP) && !had_map) client.need_snapshot = snapshot != nullptr;
+        return;
+      }
+      case v1::Envelope::kControlRequest: {
+        const v1::ControlRequest& request = message.control_request();
+        v1::Envelope reply;
+        if (request.has_get_map_snapshot()) {
+          if (!snapshot) {
+            v1::Error* e = reply.mutable_error();
+            e->set_code(v1::ERROR_UNAVAILABLE);
+            e->set_message("no map in this server");
+            e->set_request_id(request.request_id());
+          } else {
+            reply.mutable_control_reply()->set_request_id(request.request_id());
+            *reply.mutable_control_reply()->mutable_snapshot() = snapshot();
+          }
+        } else if (!control) {
+          v1::Error* e = reply.mutable_error();
+          e->set_code(v1::ERROR_UNAVAILABLE);
+          e->set_message("this server takes no control requests");
+          e->set_request_id(request.request_id());
+        } else {
+          v1::Error error;
+          v1::ControlReply answer = control(request, &error);
+          if (error.code() != v1::ERROR_UNSPECIFIED) {
+            error.set_request_id(request.request_id());
+            *reply.mutable_error() = error;
+          } else {
+            answer.set_request_id(request.request_id());
+            *reply.mutable_control_reply() = std::move(answer);
+          }
+        }
+        Send(client, reply);
+        return;
+      }
+      default:
+        Refuse(client, v1::ERROR_PROTOCOL, "unexpected message");
+    }
+  }
+
+  // Reads what the client sent; false when it is gone.
+  bool Read(Client& client) {
+    char chunk[16384];
+    while (!client.closing) {
+      const ssize_t n = ::read(client.fd, chunk, sizeof(chunk));
+      if (n < 0) {
+        if (errno == EAGAIN || errno == EINTR) return true;
+        return false;
+      }
+      if (n == 0) return false;
+      client.decoder.Feed(std::string_view(chunk, static_cast<std::size_t>(n)));
+      v1::Envelope message;
+      while (!client.closing) {
+        Expected<bool> got = client.decoder.Next(&message);
+        if (!got.ok()) {
+          const bool too_large = got.status().code() == StatusCode::kInvalidArgument;
+          Refuse(client, too_large ? v1::ERROR_MESSAGE_TOO_LARGE : v1::ERROR_MALFORMED, got.status().message());
+          break;
+        }
+        if (!*got) break;
+        Handle(client, message);
+      }
+    }
+    return true;
+  }
+
+  // Writes as much as the socket takes; false when the client is gone or done.
+  bool Flush(Client& client) {
+    while (true) {
+      if (client.buffered() == 0) {
+        client.out.clear();
+        client.out_offset = 0;
+        if (client.closing) return false;
+        if (client.need_snapshot && snapshot) {
+          v1::Envelope e;
+          *e.mutable_map_snapshot() = snapshot();
+          client.map_version = e.map_snapshot().version();
+          client.need_snapshot = false;
+          Send(client, e);
+          std::lock_guard lock(stats_mutex);
+          ++stats.snapshots_sent;
+        }
+        if (client.pending_pose) {
+          client.out += *client.pending_pose;
+          client.pending_pose.reset();
+        }
+        if (client.pending_tracks) {
+          client.out += *client.pending_tracks;
+          client.pending_tracks.reset();
+        }
+        if (client.out.empty()) break;
+      }
+      const ssize_t n = ::send(client.fd, client.out.data() + client.out_offset, client.buffered(), MSG_NOSIGNAL);
+      if (n < 0) {
+        if (errno == EINTR) continue;
+        if (errno == EAGAIN) break;
+        return false;
+      }
+      client.out_offset += static_cast<std::size_t>(n);
+      std::lock_guard lock(stats_mutex);
+      stats.bytes_sent += static_cast<std::uint64_t>(n);
+    }
+    const bool want = client.buffered() > 0;
+    if (want != client.want_write) {
+      epoll_event event{};
+      event.events = EPOLLIN | EPOLLRDHUP | (want ? EPOLLOUT : 0u);
+      event.data.fd = client.fd;
+      ::epoll_ctl(epoll_fd, EPOLL_CTL_MOD, client.fd, &event);
+      client.want_write = want;
+    }
+    return true;
+  }
+
+  void DrainInbox() {
+    std::optional<v1::FramePose> pose;
+    std::optional<v1::TrackBatch> tracks;
+    std::deque<v1::MapDelta> deltas;
+    std::optional<v1::Stats> latest_stats;
+    std::deque<v1::Event> events;
+    std::uint64_t superseded = 0;
+    std::vector<int> adopted;
+    {
+      std::lock_guard lock(inbox_mutex);
+      adopted.swap(adopt);
+      pose.swap(inbox_pose);
+      tracks.swap(inbox_tracks);
+      deltas.swap(inbox_deltas);
+      latest_stats.swap(inbox_stats);
+      events.swap(inbox_events);
+      std::swap(superseded, inbox_superseded);
+    }
+    for (int fd : adopted) AddClient(fd, false, "adopted fd " + std::to_string(fd));
+    std::optional<std::string> pose_bytes, tracks_bytes;
+    if (pose) {
+      v1::Envelope e;
+      *e.mutable_frame_pose() = std::move(*pose);
+      pose_bytes = Serialize(e);
+    }
+    if (tracks) {
+      v1::Envelope e;
+      *e.mutable_track_batch() = std::move(*tracks);
+      tracks_bytes = Serialize(e);
+    }
+    std::vector<std::string> delta_bytes;
+    for (const v1::MapDelta& d : deltas) {
+      v1::Envelope e;
+      *e.mutable_map_delta() = d;
+      delta_bytes.push_back(Serialize(e));
+    }
+    std::string stats_bytes;
+    if (latest_stats) {
+      v1::Envelope e;
+      *e.mutable_stats() = std::move(*latest_stats);
+      stats_bytes = Serialize(e);
+    }
+    std::string events_bytes;
+    for (v1::Event& event : events) {
+      v1::Envelope e;
+      *e.mutable_event() = std::move(event);
+      events_bytes += Serialize(e);
+    }
+    const std::size_t limit = options.max_buffered_bytes_per_client;
+    for (auto& [fd, client] : clients) {
+      if (!client.greeted || client.closing) continue;
+      if (pose_bytes && client.Subscribed(v1::STREAM_POSES) && client.pose_count++ % client.decimation == 0) {
+        superseded += client.pending_pose.has_value();
+        client.pending_pose = pose_bytes;
+      }
+      if (tracks_bytes && client.Subscribed(v1::STREAM_TRACKS) && client.track_count++ % client.decimation == 0) {
+        superseded += client.pending_tracks.has_value();
+        client.pending_tracks = tracks_bytes;
+      }
+      if (client.Subscribed(v1::STREAM_MAP)) {
+        for (std::size_t i = 0; i < deltas.size(); ++i) {
+          if (client.need_snapshot) break;
+          const v1::MapDelta& d = deltas[i];
+          if (d.version() <= client.map_version) continue;  // already in the snapshot it has
+          if (d.base_version() != client.map_version || client.buffered() > limit) {
+            client.need_snapshot = snapshot != nullptr;  // fell behind: a snapshot once drained
+            break;
+          }
+          client.out += delta_bytes[i];
+          client.map_version = d.version();
+        }
+      }
+      if (!stats_bytes.empty() && client.Subscribed(v1::STREAM_STATS) && client.buffered() <= limit) {
+        client.out += stats_bytes;
+      }
+      if (!events_bytes.empty() && client.Subscribed(v1::STREAM_EVENTS) && client.buffered() <= limit) {
+        client.out += events_bytes;
+      }
+    }
+    std::lock_guard lock(stats_mutex);
+    stats.superseded += superseded;
+  }
+
+  void Loop() {
+    std::vector<epoll_event> events(64);
+    while (!stop) {
+      const int n = ::epoll_wait(epoll_fd, events.data(), static_cast<int>(events.size()), 200);
+      if (n < 0 && errno != EINTR) {
+        Log("epoll_wait: " + ErrnoText(errno));
+        break;
+      }
+      std::vector<int> gone;
+      for (int i = 0; i < n; ++i) {
+        const int fd = events[static_cast<std::size_t>(i)].data.fd;
+        const std::uint32_t what = events[static_cast<std::size_t>(i)].events;
+        if (fd == wake_fd) {
+          std::uint64_t count;
+          (void)!::read(wake_fd, &count, sizeof(count));
+          DrainInbox();
+          continue;
+        }
+        bool is_listener = false;
+        for (const Listener& l : listeners) {
+          if (l.fd == fd) {
+            Accept(l);
+            is_listener = true;
+          }
+        }
+        if (is_listener) continue;
+        auto it = clients.find(fd);
+        if (it == clients.end()) continue;
+        Client& client = it->second;
+        if ((what & (EPOLLIN | EPOLLRDHUP | EPOLLHUP | EPOLLERR)) != 0 && !Read(client)) {
+          gone.push_back(fd);
+          continue;
+        }
+      }
+      for (int fd : gone) CloseClient(fd, "connection closed");
+      std::vector<std::pair<int, bool>> done;
+      std::uint64_t buffered = 0;
+      for (auto& [fd, client] : clients) {
+        const bool refused = client.closing;
+        if (!Flush(client)) done.emplace_back(fd, refused);
+        buffered += client.buffered();
+      }
+      for (auto [fd, refused] : done) CloseClient(fd, refused ? "refused" : "connection closed");
+      std::lock_guard lock(stats_mutex);
+      stats.buffered_bytes = buffered;
+    }
+  }
+
+  ~Impl() {
+    for (auto& [fd, client] : clients) ::close(fd);
+    for (const Listener& l : listeners) {
+      ::close(l.fd);
+      if (!l.unix_path.empty()) ::unlink(l.unix_path.c_str());
+    }
+    if (wake_fd >= 0) ::close(wake_fd);
+    if (epoll_fd >= 0) ::close(epoll_fd);
+  }
+};
+
+Server::Server(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
+
+Server::~Server() {
+  impl_->stop = true;
+  impl_->Wake();
+  if (impl_->thread.joinable()) impl_->thread.join();
+}
+
+Expected<std::unique_ptr<Server>> Server::Start(ServerOptions options, ControlHandler control,
+                                                SnapshotProvider snapshot) {
+  auto impl = std::make_unique<Impl>();
+  impl->options = std::move(options);
+  impl->control = std::move(control);
+  impl->snapshot = std::move(snapshot);
+  impl->epoll_fd = ::epoll_create1(EPOLL_CLOEXEC);
+  impl->wake_fd = ::eventfd(0, EFD_NONBLOCK | EFD_CLOEXEC);
+  if (impl->epoll_fd < 0 || impl->wake_fd < 0) return Internal("epoll/eventfd: " + ErrnoText(errno));
+  if (Status s = impl->Watch(impl->wake_fd, EPOLLIN); !s.ok()) return s;
+  const int activated = impl->options.socket_activation ? sd_listen_fds(1) : 0;
+  if (activated > 0) {
+    if (Status s = impl->AdoptActivatedSockets(activated); !s.ok()) return s;
+  } else {
+    for (const std::string& address : impl->options.listen) {
+      Status s;
+      if (address.rfind("unix:", 0) == 0) {
+        s = impl->AddUnixListener(address.substr(5));
+      } else if (address.rfind("tcp:", 0) == 0) {
+        s = impl->AddTcpListener(address.substr(4));
+      } else {
+        s = InvalidArgument("unknown listen address '" + address + "' (use unix:PATH or tcp:HOST:PORT)");
+      }
+      if (!s.ok()) return s;
+    }
+  }
+  for (const Listener& l : impl->listeners) impl->Log("listening on " + l.address);
+  Impl* raw = impl.get();
+  impl->thread = std::thread([raw] { raw->Loop(); });
+  return std::unique_ptr<Server>(new Server(std::move(impl)));
+}
+
+void Server::PublishPose(v1::FramePose pose) {
+  {
+    std::lock_guard lock(impl_->inbox_mutex);
+    impl_->inbox_superseded += impl_->inbox_pose.has_value();
+    impl_->inbox_pose = std::move(pose);
+  }
+  impl_->Wake();
+}
+
+void Server::PublishTracks(v1::TrackBatch tracks) {
+  {
+    std::lock_guard lock(impl_->inbox_mutex);
+    impl_->inbox_superseded += impl_->inbox_tracks.has_value();
+    impl_->inbox_tracks = std::move(tracks);
+  }
+  impl_->Wake();
+}
+
+void Server::PublishMapDelta(v1::MapDelta delta) {
+  {
+    std::lock_guard lock(impl_->inbox_mutex);
+    impl_->inbox_deltas.push_back(std::move(delta));
+    // The loop drains often; this bound only matters if it stalls. Subscribers then get a snapshot.
+    while (impl_->inbox_deltas.size() > 1024) impl_->inbox_deltas.pop_front();
+  }
+  impl_->Wake();
+}
+
+void Server::PublishStats(v1::Stats stats) {
+  {
+    std::lock_guard lock(impl_->inbox_mutex);
+    impl_->inbox_stats = std::move(stats);
+  }
+  impl_->Wake();
+}
+
+void Server::PublishEvent(v1::Event event) {
+  {
+    std::lock_guard lock(impl_->inbox_mutex);
+    impl_->inbox_events.push_back(std::move(event));
+    while (impl_->inbox_events.size() > 256) impl_->inbox_events.pop_front();
+  }
+  impl_->Wake();
+}
+
+Status Server::AdoptClient(int fd) {
+  if (::fcntl(fd, F_SETFL, ::fcntl(fd, F_GETFL) | O_NONBLOCK) != 0) return InvalidArgument("not a descriptor");
+  // The loop owns the clients: hand the descriptor over through the inbox.
+  {
+    std::lock_guard lock(impl_->inbox_mutex);
+    impl_->adopt.push_back(fd);
+  }
+  impl_->Wake();
+  return Status::Ok();
+}
+
+std::vector<std::string> Server::listening() const {
+  std::vector<std::string> out;
+  for (const Listener& l : impl_->listeners) out.push_back(l.address);
+  return out;
+}
+
+ServerStats Server::Stats() const {
+  std::lock_guard lock(impl_->stats_mutex);
+  return impl_->stats;
+}
+
+}  // namespace parasight::server

@@ -1,0 +1,336 @@
+// The server over socketpair() and real sockets: greeting, streams, back-pressure, bad clients,
+// access control.
+
+#include <gtest/gtest.h>
+#include <netdb.h>
+#include <sys/socket.h>
+#include <sys/stat.h>
+#include <sys/un.h>
+#include <unistd.h>
+
+#include <atomic>
+#include <chrono>
+#include <filesystem>
+#include <fstream>
+#include <thread>
+
+#include "parasight/proto/framing.h"
+#include "parasight/server/server.h"
+
+namespace parasight::server {
+namespace {
+
+using namespace std::chrono_literals;
+
+ServerOptions Quiet() {
+  ServerOptions options;
+  options.socket_activation = false;
+  options.log = [](const std::string&) {};
+  return options;
+}
+
+// One end of a socketpair adopted by the server; the test talks on the other.
+class Peer {
+ public:
+  explicit Peer(Server& server) {
+    int fds[2];
+    EXPECT_EQ(::socketpair(AF_UNIX, SOCK_STREAM, 0, fds), 0);
+    fd_ = fds[0];
+    EXPECT_TRUE(server.AdoptClient(fds[1]).ok());
+  }
+  explicit Peer(int connected_fd) : fd_(connected_fd) {}
+  ~Peer() {
+    if (fd_ >= 0) ::close(fd_);
+  }
+  void Send(const v1::Envelope& e) { EXPECT_TRUE(proto::WriteEnvelope(fd_, e).ok()); }
+  void SendRaw(const std::string& bytes) { EXPECT_EQ(::write(fd_, bytes.data(), bytes.size()), static_cast<ssize_t>(bytes.size())); }
+  Status Receive(v1::Envelope* e, int timeout_ms = 3000) { return proto::ReadEnvelope(fd_, &decoder_, e, timeout_ms); }
+  v1::Envelope Hello(const std::string& token = "") {
+    v1::Envelope hello;
+    hello.mutable_hello()->mutable_version()->set_major(proto::kProtocolMajor);
+    hello.mutable_hello()->set_client_name("test");
+    hello.mutable_hello()->set_token(token);
+    Send(hello);
+    v1::Envelope answer;
+    EXPECT_TRUE(Receive(&answer).ok());
+    return answer;
+  }
+  void Subscribe(std::initializer_list<v1::Stream> streams) {
+    v1::Envelope s;
+    for (v1::Stream stream : streams) s.mutable_subscribe()->add_streams(stream);
+    Send(s);
+  }
+  int fd() const { return fd_; }
+
+ private:
+  int fd_ = -1;
+  proto::MessageDecoder decoder_;
+};
+
+v1::FramePose Pose(std::uint64_t frame) {
+  v1::FramePose pose;
+  pose.set_frame_id(frame);
+  pose.set_status(v1::POSE_TRACKING);
+  return pose;
+}
+
+template <typename Predicate>
+bool Eventually(Predicate p, std::chrono::milliseconds limit = 3000ms) {
+  const auto end = std::chrono::steady_clock::now() + limit;
+  while (std::chrono::steady_clock::now() < end) {
+    if (p()) return true;
+    std::this_thread::sleep_for(5ms);
+  }
+  return p();
+}
+
+TEST(Server, GreetsAClientAndStreamsWhatItSubscribedTo) {
+  auto options = Quiet();
+  options.session_id = "session-1";
+  Expected<std::unique_ptr<Server>> server = Server::Start(options);
+  ASSERT_TRUE(server.ok()) << server.status().ToString();
+  Peer peer(**server);
+  const v1::Envelope welcome = peer.Hello();
+  ASSERT_TRUE(welcome.has_welcome()) << welcome.DebugString();
+  EXPECT_EQ(welcome.welcome().session_id(), "session-1");
+  peer.Subscribe({v1::STREAM_POSES});
+  ASSERT_TRUE(Eventually([&] { return (*server)->Stats().clients == 1; }));
+  std::this_thread::sleep_for(50ms);  // the subscription is processed
+  std::atomic<std::uint64_t> last{0};
+  std::atomic<int> received{0};
+  std::thread reader([&] {
+    v1::Envelope e;
+    while (peer.Receive(&e, 1000).ok()) {
+      if (!e.has_frame_pose()) continue;
+      EXPECT_GE(e.frame_pose().frame_id(), last.load());
+      last = e.frame_pose().frame_id();
+      if (++received == 1 && last == 199) break;
+      if (last == 199) break;
+    }
+  });
+  for (std::uint64_t i = 0; i <= 199; ++i) {
+    (*server)->PublishPose(Pose(i));
+    std::this_thread::sleep_for(1ms);
+  }
+  reader.join();
+  EXPECT_EQ(last.load(), 199u);
+  EXPECT_GT(received.load(), 150);  // a client that keeps up gets (nearly) every pose
+  // Tracks were not subscribed: none arrive.
+  (*server)->PublishTracks(v1::TrackBatch());
+  v1::Envelope e;
+  EXPECT_EQ(peer.Receive(&e, 200).code(), StatusCode::kTimeout);
+}
+
+TEST(Server, AClientThatSendsGarbageIsRefusedAloneAndOthersCarryOn) {
+  Expected<std::unique_ptr<Server>> server = Server::Start(Quiet());
+  ASSERT_TRUE(server.ok());
+  Peer good(**server), bad(**server), huge(**server), early(**server);
+  ASSERT_TRUE(good.Hello().has_welcome());
+  good.Subscribe({v1::STREAM_POSES});
+  ASSERT_TRUE(bad.Hello().has_welcome());
+  bad.SendRaw(std::string("\x05\xff\xff\xff\xff\xff", 6));
+  v1::Envelope e;
+  ASSERT_TRUE(bad.Receive(&e).ok());
+  ASSERT_TRUE(e.has_error());
+  EXPECT_EQ(e.error().code(), v1::ERROR_MALFORMED);
+  EXPECT_EQ(bad.Receive(&e).code(), StatusCode::kEndOfStream);  // and disconnected
+
+  huge.SendRaw(std::string("\xff\xff\xff\x7f", 4));  // a 268 MB length prefix
+  ASSERT_TRUE(huge.Receive(&e).ok());
+  EXPECT_EQ(e.error().code(), v1::ERROR_MESSAGE_TOO_LARGE);
+  EXPECT_EQ(huge.Receive(&e).code(), StatusCode::kEndOfStream);
+
+  early.Subscribe({v1::STREAM_POSES});  // before hello
+  ASSERT_TRUE(early.Receive(&e).ok());
+  EXPECT_EQ(e.error().code(), v1::ERROR_PROTOCOL);
+
+  std::this_thread::sleep_for(50ms);
+  (*server)->PublishPose(Pose(42));
+  ASSERT_TRUE(good.Receive(&e).ok());
+  EXPECT_EQ(e.frame_pose().frame_id(), 42u);
+  EXPECT_EQ((*server)->Stats().refused, 3u);
+}
+
+TEST(Server, AClientThatNeverReadsNeitherBlocksPublishingNorGrowsWithoutBound) {
+  auto options = Quiet();
+  options.max_buffered_bytes_per_client = 64 * 1024;
+  Expected<std::unique_ptr<Server>> server = Server::Start(options, nullptr, [] {
+    v1::MapSnapshot s;
+    return s;
+  });
+  ASSERT_TRUE(server.ok());
+  Peer stuck(**server);
+  ASSERT_TRUE(stuck.Hello().has_welcome());
+  stuck.Subscribe({v1::STREAM_POSES, v1::STREAM_TRACKS, v1::STREAM_MAP, v1::STREAM_EVENTS});
+  std::this_thread::sleep_for(50ms);
+  v1::TrackBatch tracks;
+  for (int i = 0; i < 300; ++i) tracks.add_points()->set_feature_id(static_cast<std::uint64_t>(i));
+  const auto start = std::chrono::steady_clock::now();
+  for (std::uint64_t i = 0; i < 20000; ++i) {
+    (*server)->PublishPose(Pose(i));
+    tracks.set_frame_id(i);
+    (*server)->PublishTracks(tracks);
+    if (i % 10 == 0) {
+      v1::MapDelta delta;
+      delta.set_base_version(i / 10);
+      delta.set_version(i / 10 + 1);
+      for (int p = 0; p < 20; ++p) delta.add_points_added()->set_point_id(i * 100 + static_cast<std::uint64_t>(p));
+      (*server)->PublishMapDelta(delta);
+    }
+  }
+  const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  EXPECT_LT(seconds, 5.0);
+  std::this_thread::sleep_for(200ms);
+  const ServerStats stats = (*server)->Stats();
+  // Output buffer limit plus one pending pose, one pending batch and one map delta.
+  EXPECT_LT(stats.buffered_bytes, 64u * 1024 + 64 * 1024);
+  EXPECT_GT(stats.superseded, 1000u);
+}
+
+TEST(Server, ASubscriberThatFellBehindOnTheMapGetsASnapshotThenDeltasAgain) {
+  auto options = Quiet();
+  options.max_buffered_bytes_per_client = 16 * 1024;
+  std::atomic<std::uint64_t> version{0};
+  Expected<std::unique_ptr<Server>> server = Server::Start(options, nullptr, [&] {
+    v1::MapSnapshot s;
+    s.set_version(version.load());
+    return s;
+  });
+  ASSERT_TRUE(server.ok());
+  Peer slow(**server);
+  ASSERT_TRUE(slow.Hello().has_welcome());
+  slow.Subscribe({v1::STREAM_MAP});
+  v1::Envelope e;
+  ASSERT_TRUE(slow.Receive(&e).ok());
+  ASSERT_TRUE(e.has_map_snapshot());  // a new map subscriber starts from a snapshot
+  EXPECT_EQ(e.map_snapshot().version(), 0u);
+  // Publish far more than the socket and the buffer hold while the client does not read.
+  for (std::uint64_t v = 0; v < 3000; ++v) {
+    v1::MapDelta delta;
+    delta.set_base_version(v);
+    delta.set_version(v + 1);
+    for (int p = 0; p < 50; ++p) delta.add_points_added()->set_point_id(v * 100 + static_cast<std::uint64_t>(p));
+    version = v + 1;
+    (*server)->PublishMapDelta(delta);
+  }
+  // Reading now: every delta must apply to the version the client holds, and it ends current.
+  std::uint64_t held = 0;
+  int snapshots = 0;
+  while (held < 3000 && slow.Receive(&e, 3000).ok()) {
+    if (e.has_map_snapshot()) {
+      held = e.map_snapshot().version();
+      ++snapshots;
+    } else if (e.has_map_delta()) {
+      ASSERT_EQ(e.map_delta().base_version(), held);
+      held = e.map_delta().version();
+    }
+  }
+  EXPECT_EQ(held, 3000u);
+  EXPECT_GE(snapshots, 1);
+}
+
+TEST(Server, ControlRequestsAreAnsweredWithTheirRequestId) {
+  Expected<std::unique_ptr<Server>> server = Server::Start(
+      Quiet(),
+      [](const v1::ControlRequest& request, v1::Error* error) {
+        v1::ControlReply reply;
+        if (request.has_export_()) {
+          error->set_code(v1::ERROR_UNAVAILABLE);
+          error->set_message("no map yet");
+        } else {
+          reply.mutable_session()->set_running(true);
+        }
+        return reply;
+      });
+  ASSERT_TRUE(server.ok());
+  Peer peer(**server);
+  ASSERT_TRUE(peer.Hello().has_welcome());
+  v1::Envelope request;
+  request.mutable_control_request()->set_request_id(7);
+  request.mutable_control_request()->mutable_stop_session();
+  peer.Send(request);
+  v1::Envelope e;
+  ASSERT_TRUE(peer.Receive(&e).ok());
+  ASSERT_TRUE(e.has_control_reply());
+  EXPECT_EQ(e.control_reply().request_id(), 7u);
+  request.mutable_control_request()->set_request_id(8);
+  request.mutable_control_request()->mutable_export_()->set_format(v1::EXPORT_PLY);
+  peer.Send(request);
+  ASSERT_TRUE(peer.Receive(&e).ok());
+  ASSERT_TRUE(e.has_error());
+  EXPECT_EQ(e.error().request_id(), 8u);
+  EXPECT_EQ(e.error().code(), v1::ERROR_UNAVAILABLE);
+}
+
+int ConnectUnix(const std::string& path) {
+  const int fd = ::socket(AF_UNIX, SOCK_STREAM, 0);
+  sockaddr_un address{};
+  address.sun_family = AF_UNIX;
+  std::strncpy(address.sun_path, path.c_str(), sizeof(address.sun_path) - 1);
+  if (::connect(fd, reinterpret_cast<sockaddr*>(&address), sizeof(address)) != 0) {
+    ::close(fd);
+    return -1;
+  }
+  return fd;
+}
+
+int ConnectTcp(const std::string& host, const std::string& port) {
+  addrinfo hints{};
+  hints.ai_socktype = SOCK_STREAM;
+  addrinfo* found = nullptr;
+  if (::getaddrinfo(host.c_str(), port.c_str(), &hints, &found) != 0) return -1;
+  const int fd = ::socket(found->ai_family, SOCK_STREAM, 0);
+  const int ok = ::connect(fd, found->ai_addr, found->ai_addrlen);
+  ::freeaddrinfo(found);
+  if (ok != 0) {
+    ::close(fd);
+    return -1;
+  }
+  return fd;
+}
+
+TEST(Server, TheUnixSocketGetsItsModeAndServesClients) {
+  const std::string path = (std::filesystem::temp_directory_path() / ("parasight-test-" + std::to_string(::getpid()) + ".sock")).string();
+  auto options = Quiet();
+  options.listen = {"unix:" + path};
+  options.unix_mode = 0600;
+  {
+    Expected<std::unique_ptr<Server>> server = Server::Start(options);
+    ASSERT_TRUE(server.ok()) << server.status().ToString();
+    struct stat info{};
+    ASSERT_EQ(::stat(path.c_str(), &info), 0);
+    EXPECT_TRUE(S_ISSOCK(info.st_mode));
+    EXPECT_EQ(info.st_mode & 0777, 0600u);
+    Peer peer(ConnectUnix(path));
+    ASSERT_GE(peer.fd(), 0);
+    EXPECT_TRUE(peer.Hello().has_welcome());
+  }
+  EXPECT_FALSE(std::filesystem::exists(path));  // removed when the server stops
+  // A path that is not a socket is never replaced.
+  const std::string file = path + ".txt";
+  { std::ofstream(file) << "data"; }
+  options.listen = {"unix:" + file};
+  EXPECT_FALSE(Server::Start(options).ok());
+  std::filesystem::remove(file);
+}
+
+TEST(Server, TcpNeedsATokenAndRefusesAClientWithoutTheRightOne) {
+  auto options = Quiet();
+  options.listen = {"tcp:127.0.0.1:0"};
+  EXPECT_EQ(Server::Start(options).status().code(), StatusCode::kInvalidArgument);  // no token configured
+  options.token = "s3cret-token";
+  Expected<std::unique_ptr<Server>> server = Server::Start(options);
+  ASSERT_TRUE(server.ok()) << server.status().ToString();
+  const std::string address = (*server)->listening().front();
+  const std::string port = address.substr(address.rfind(':') + 1);
+  Peer wrong(ConnectTcp("127.0.0.1", port));
+  ASSERT_GE(wrong.fd(), 0);
+  const v1::Envelope refused = wrong.Hello("guess");
+  ASSERT_TRUE(refused.has_error());
+  EXPECT_EQ(refused.error().code(), v1::ERROR_UNAUTHENTICATED);
+  Peer right(ConnectTcp("127.0.0.1", port));
+  EXPECT_TRUE(right.Hello("s3cret-token").has_welcome());
+}
+
+}  // namespace
+}  // namespace parasight::server
