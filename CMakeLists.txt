@@ -37,6 +37,7 @@ add_subdirectory(capture)
 add_subdirectory(proto)
 add_subdirectory(daemon)
 add_subdirectory(clients)
+add_subdirectory(systemd)
 add_subdirectory(tests)
 add_subdirectory(bench)
 

@@ -23,5 +23,6 @@ Runner RegisterFactorize(CLI::App& app);
 Runner RegisterRecord(CLI::App& app);
 Runner RegisterSources(CLI::App& app);
 Runner RegisterTrack(CLI::App& app);
+Runner RegisterSubscribe(CLI::App& app);
 
 }  // namespace parasight::cli

@@ -46,8 +46,7 @@ int main(int argc, char** argv) {
   runners["factorize"] = parasight::cli::RegisterFactorize(app);
   runners["reconstruct"] = RegisterPlanned(app, "reconstruct", "Run the whole pipeline: reconstruct SOURCE --out DIR.",
                                            "long sequences");
-  runners["subscribe"] = RegisterPlanned(app, "subscribe", "Print what a running parasightd streams, as JSON lines.",
-                                         "daemon and protocol");
+  runners["subscribe"] = parasight::cli::RegisterSubscribe(app);
   runners["export"] = RegisterPlanned(app, "export", "Ask a running parasightd for its map (PLY, COLMAP, TUM).",
                                       "daemon and protocol");
   try {

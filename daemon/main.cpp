@@ -1,0 +1,225 @@
+// parasightd: reads a camera (or a replay, or the synthetic camera), tracks features, and streams
+// tracks, poses and (with the reconstruction stage) the map to clients over parasight.v1.
+
+#include <sys/stat.h>
+#include <systemd/sd-daemon.h>
+
+#include <csignal>
+#include <cstdio>
+#include <fstream>
+#include <map>
+#include <set>
+#include <string>
+#include <thread>
+
+#include <CLI/CLI.hpp>
+#include <yaml-cpp/yaml.h>
+
+#include "parasight/capture/open_source.h"
+#include "parasight/pipeline/pipeline.h"
+#include "parasight/server/server.h"
+#include "parasight_version.h"
+
+namespace {
+
+using namespace parasight;
+
+volatile std::sig_atomic_t g_stop = 0;
+volatile std::sig_atomic_t g_reload = 0;
+void OnStop(int) { g_stop = 1; }
+void OnReload(int) { g_reload = 1; }
+
+struct Config {
+  std::string source = std::string(capture::kDefaultSourceUri);
+  std::vector<std::string> listen;
+  std::string token;
+  mode_t unix_mode = 0660;
+  std::string group;
+  tracking::TrackerOptions tracker;
+};
+
+// Reads the YAML configuration; every key is checked, so a typo is an error rather than a default.
+Status LoadConfig(const std::string& path, Config* config) {
+  YAML::Node root;
+  try {
+    root = YAML::LoadFile(path);
+  } catch (const YAML::Exception& e) {
+    return InvalidArgument(path + ": " + e.what());
+  }
+  if (!root.IsMap()) return InvalidArgument(path + ": the configuration must be a mapping of keys to values");
+  static const std::set<std::string> kKeys = {"source", "listen", "token", "token_file", "unix_mode", "group", "tracker"};
+  try {
+    for (const auto& item : root) {
+      const std::string key = item.first.as<std::string>();
+      if (kKeys.count(key) == 0) {
+        return InvalidArgument(path + ": unknown key '" + key +
+                               "' (known: source, listen, token, token_file, unix_mode, group, tracker)");
+      }
+    }
+    if (root["source"]) config->source = root["source"].as<std::string>();
+    if (root["listen"]) {
+      config->listen.clear();
+      if (root["listen"].IsSequence()) {
+        for (const auto& l : root["listen"]) config->listen.push_back(l.as<std::string>());
+      } else {
+        config->listen.push_back(root["listen"].as<std::string>());
+      }
+    }
+    if (root["token"]) config->token = root["token"].as<std::string>();
+    if (root["token_file"]) {
+      std::ifstream in(root["token_file"].as<std::string>());
+      if (!in) return InvalidArgument(path + ": cannot read token_file " + root["token_file"].as<std::string>());
+      std::getline(in, config->token);
+    }
+    if (root["unix_mode"]) {
+      const std::string mode = root["unix_mode"].as<std::string>();
+      char* end = nullptr;
+      const long value = std::strtol(mode.c_str(), &end, 8);
+      if (mode.empty() || *end != '\0' || value < 0 || value > 0777) {
+        return InvalidArgument(path + ": unix_mode must be octal like 0660, not '" + mode + "'");
+      }
+      config->unix_mode = static_cast<mode_t>(value);
+    }
+    if (root["group"]) config->group = root["group"].as<std::string>();
+    if (const YAML::Node t = root["tracker"]) {
+      static const std::set<std::string> kTrackerKeys = {"window", "levels", "min_features", "max_features"};
+      for (const auto& item : t) {
+        if (kTrackerKeys.count(item.first.as<std::string>()) == 0) {
+          return InvalidArgument(path + ": unknown tracker key '" + item.first.as<std::string>() +
+                                 "' (known: window, levels, min_features, max_features)");
+        }
+      }
+      if (t["window"]) config->tracker.window = t["window"].as<int>();
+      if (t["levels"]) config->tracker.pyramid_levels = t["levels"].as<int>();
+      if (t["min_features"]) config->tracker.min_features = t["min_features"].as<int>();
+      if (t["max_features"]) config->tracker.max_features = t["max_features"].as<int>();
+    }
+  } catch (const YAML::Exception& e) {
+    return InvalidArgument(path + ": " + e.what());
+  }
+  const auto& k = config->tracker;
+  if (k.window % 2 == 0 || k.window < 5 || k.window > 31) return InvalidArgument(path + ": tracker.window must be odd, 5-31");
+  if (k.pyramid_levels < 1 || k.pyramid_levels > 8) return InvalidArgument(path + ": tracker.levels must be 1-8");
+  if (k.min_features < 1 || k.min_features > k.max_features) {
+    return InvalidArgument(path + ": tracker.min_features must be between 1 and max_features");
+  }
+  return Status::Ok();
+}
+
+class ServerPublisher final : public pipeline::Publisher {
+ public:
+  explicit ServerPublisher(server::Server* server) : server_(server) {}
+  void Pose(v1::FramePose pose) override { server_->PublishPose(std::move(pose)); }
+  void Tracks(v1::TrackBatch tracks) override { server_->PublishTracks(std::move(tracks)); }
+  void Stats(v1::Stats stats) override { server_->PublishStats(std::move(stats)); }
+  void Event(v1::Event event) override { server_->PublishEvent(std::move(event)); }
+
+ private:
+  server::Server* server_;
+};
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{
+      "parasightd: reads a camera, tracks features and streams tracks, poses and the map to clients\n"
+      "over the parasight.v1 protocol (proto/parasight.proto) on Unix and TCP sockets.\n"
+      "Stops cleanly on SIGTERM or SIGINT; tells systemd READY, STATUS and WATCHDOG."};
+  app.set_version_flag("--version", std::string("parasightd ") + PARASIGHT_VERSION);
+  std::string config_path, source, token;
+  std::vector<std::string> listen;
+  bool exit_when_done = false;
+  app.add_option("--config,-c", config_path, "YAML configuration (keys: source, listen, token, token_file, unix_mode, group, tracker)")
+      ->check(CLI::ExistingFile);
+  app.add_option("--source,-s", source, "source URI; overrides the configuration (default synthetic:object)");
+  app.add_option("--listen,-l", listen, "unix:PATH or tcp:HOST:PORT, repeatable; overrides the configuration");
+  app.add_option("--token", token, "token TCP clients must present (overrides the configuration)");
+  app.add_flag("--exit-when-done", exit_when_done, "exit once a finite source (replay, synthetic) has been processed");
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    return app.exit(e);
+  }
+  Config config;
+  if (!config_path.empty()) {
+    if (Status s = LoadConfig(config_path, &config); !s.ok()) {
+      std::fprintf(stderr, "parasightd: %s\n", s.ToString().c_str());
+      return 2;
+    }
+  }
+  if (!source.empty()) config.source = source;
+  if (!listen.empty()) config.listen = listen;
+  if (!token.empty()) config.token = token;
+  if (config.listen.empty() && sd_listen_fds(0) <= 0) {
+    std::fprintf(stderr, "parasightd: nothing to listen on: give --listen unix:PATH (or run under systemd socket activation)\n");
+    return 2;
+  }
+
+  Expected<std::unique_ptr<capture::FrameSource>> opened = capture::OpenSource(config.source);
+  if (!opened.ok()) {
+    std::fprintf(stderr, "parasightd: %s\n", opened.status().ToString().c_str());
+    return opened.status().code() == StatusCode::kInvalidArgument ? 2 : 1;
+  }
+  server::ServerOptions server_options;
+  server_options.listen = config.listen;
+  server_options.token = config.token;
+  server_options.unix_mode = config.unix_mode;
+  server_options.unix_group = config.group;
+  server_options.server_name = std::string("parasightd ") + PARASIGHT_VERSION;
+  server_options.source_uri = config.source;
+  Expected<std::unique_ptr<server::Server>> server = server::Server::Start(server_options);
+  if (!server.ok()) {
+    std::fprintf(stderr, "parasightd: %s\n", server.status().ToString().c_str());
+    return 1;
+  }
+  ServerPublisher publisher(server->get());
+  pipeline::PipelineOptions pipeline_options;
+  pipeline_options.tracker = config.tracker;
+  pipeline::Pipeline pipeline(std::move(*opened), pipeline_options, &publisher);
+  if (Status s = pipeline.Start(); !s.ok()) {
+    std::fprintf(stderr, "parasightd: cannot start %s: %s\n", config.source.c_str(), s.ToString().c_str());
+    return 1;
+  }
+  std::signal(SIGTERM, OnStop);
+  std::signal(SIGINT, OnStop);
+  std::signal(SIGHUP, OnReload);
+  std::signal(SIGPIPE, SIG_IGN);
+  sd_notify(0, "READY=1");
+  std::fprintf(stderr, "parasightd: serving %s\n", config.source.c_str());
+  std::uint64_t watchdog_usec = 0;
+  const bool watchdog = sd_watchdog_enabled(0, &watchdog_usec) > 0;
+  auto last_status = std::chrono::steady_clock::now();
+  while (g_stop == 0) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+    if (watchdog) sd_notify(0, "WATCHDOG=1");
+    if (g_reload != 0) {
+      g_reload = 0;
+      // Nothing in this build changes at run time without a restart; say so rather than pretend.
+      Config fresh;
+      const Status s = config_path.empty() ? Status::Ok() : LoadConfig(config_path, &fresh);
+      std::fprintf(stderr, "parasightd: SIGHUP: configuration %s; source, listeners and tracker options take effect on restart\n",
+                   s.ok() ? "is valid" : s.ToString().c_str());
+    }
+    const pipeline::PipelineStats stats = pipeline.Stats();
+    if (std::chrono::steady_clock::now() - last_status > std::chrono::seconds(2)) {
+      last_status = std::chrono::steady_clock::now();
+      const std::string status = "STATUS=" + std::to_string(stats.frames_tracked) + " frames, " +
+                                 std::to_string(static_cast<int>(stats.frames_per_second)) + " fps, " +
+                                 std::to_string(stats.features_alive) + " features, " +
+                                 std::to_string((*server)->Stats().clients) + " clients";
+      sd_notify(0, status.c_str());
+    }
+    if (stats.finished && exit_when_done) {
+      std::this_thread::sleep_for(std::chrono::milliseconds(500));  // let subscribers drain
+      break;
+    }
+  }
+  sd_notify(0, "STOPPING=1");
+  pipeline.Stop();
+  const pipeline::PipelineStats stats = pipeline.Stats();
+  std::fprintf(stderr, "parasightd: stopped after %llu frames (%llu dropped)%s%s\n",
+               static_cast<unsigned long long>(stats.frames_tracked),
+               static_cast<unsigned long long>(stats.frames_dropped), stats.last_error.empty() ? "" : "; ",
+               stats.last_error.c_str());
+  return 0;
+}

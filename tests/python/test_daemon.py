@@ -1,0 +1,125 @@
+"""parasightd end to end on the synthetic camera, with `parasight subscribe` as the client: every
+frame's pose while subscribed, track batches, stats; bad clients and bad configurations refused;
+SIGTERM stops it cleanly."""
+import json
+import os
+import signal
+import socket
+import stat
+import subprocess
+import time
+
+import pytest
+
+
+@pytest.fixture
+def parasightd(build_dir):
+    exe = build_dir / "daemon" / "parasightd"
+    if not exe.exists():
+        pytest.fail(f"{exe} is missing")
+    return exe
+
+
+def start(parasightd, *args):
+    proc = subprocess.Popen([str(parasightd), *map(str, args)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    return proc
+
+
+def wait_for(path, timeout=20):
+    end = time.time() + timeout
+    while time.time() < end:
+        if os.path.exists(path):
+            return
+        time.sleep(0.02)
+    raise AssertionError(f"{path} never appeared")
+
+
+def test_subscribe_receives_every_pose_and_the_tracks(parasightd, parasight, tmp_path):
+    sock = tmp_path / "d.sock"
+    daemon = start(parasightd, "--source", "synthetic:object?frames=120&rate=realtime&width=320&height=240",
+                   "--listen", f"unix:{sock}", "--exit-when-done")
+    try:
+        wait_for(sock)
+        sub = subprocess.run([str(parasight), "subscribe", "--socket", str(sock), "--streams", "poses,tracks,stats",
+                              "--idle", "5"], capture_output=True, text=True, timeout=60)
+        assert sub.returncode == 0, sub.stderr
+        messages = [json.loads(line) for line in sub.stdout.splitlines()]
+        poses = [int(m["frame_pose"]["frame_id"]) for m in messages if "frame_pose" in m]
+        tracks = [m["track_batch"] for m in messages if "track_batch" in m]
+        assert poses and poses[-1] == 119
+        assert poses == list(range(poses[0], 120)), "a pose for every frame while subscribed"
+        assert len(poses) >= 60
+        assert all(len(t.get("points", [])) >= 250 for t in tracks[1:])
+        assert any("stats" in m for m in messages)
+    finally:
+        daemon.wait(timeout=30)
+    assert daemon.returncode == 0
+    assert not sock.exists()
+
+
+def test_a_client_sending_garbage_is_dropped_alone(parasightd, parasight, tmp_path):
+    sock = tmp_path / "d.sock"
+    daemon = start(parasightd, "--source", "synthetic:object?frames=0&rate=realtime&width=160&height=120",
+                   "--listen", f"unix:{sock}")
+    try:
+        wait_for(sock)
+        good = subprocess.Popen([str(parasight), "subscribe", "--socket", str(sock), "--streams", "poses",
+                                 "--count", "40"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        bad = socket.socket(socket.AF_UNIX)
+        bad.connect(str(sock))
+        bad.sendall(b"\x05\xff\xff\xff\xff\xffnot protobuf at all")
+        bad.settimeout(5)
+        reply = bad.recv(4096)
+        assert reply, "an error message before the disconnect"
+        assert bad.recv(4096) == b"", "then the connection is closed"
+        out, err = good.communicate(timeout=60)
+        assert good.returncode == 0, err
+        assert len(out.splitlines()) == 40
+    finally:
+        daemon.send_signal(signal.SIGTERM)
+        daemon.wait(timeout=30)
+    assert daemon.returncode == 0, "SIGTERM stops cleanly"
+    assert "refusing client" in daemon.stderr.read()
+
+
+def test_configuration_is_validated_and_sets_the_socket_mode(parasightd, parasight, tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("source: synthetic:object\nlisten: unix:/tmp/x.sock\nframerate: 30\n")
+    result = subprocess.run([str(parasightd), "--config", str(bad)], capture_output=True, text=True, timeout=30)
+    assert result.returncode == 2 and "framerate" in result.stderr
+    sock = tmp_path / "m.sock"
+    good = tmp_path / "good.yaml"
+    good.write_text(f"source: synthetic:object?frames=0&rate=realtime&width=320&height=240\n"
+                    f"listen: [unix:{sock}]\nunix_mode: '0600'\ntracker: {{window: 11, min_features: 100, max_features: 150}}\n")
+    daemon = start(parasightd, "--config", good)
+    try:
+        wait_for(sock)
+        assert stat.S_IMODE(os.stat(sock).st_mode) == 0o600
+        sub = subprocess.run([str(parasight), "subscribe", "--socket", str(sock), "--streams", "tracks", "--count", "3"],
+                             capture_output=True, text=True, timeout=60)
+        assert sub.returncode == 0, sub.stderr
+        points = [len(json.loads(line)["track_batch"].get("points", [])) for line in sub.stdout.splitlines()]
+        assert all(100 <= n <= 150 for n in points)
+    finally:
+        daemon.send_signal(signal.SIGTERM)
+        daemon.wait(timeout=30)
+
+
+def test_tcp_needs_the_token(parasightd, parasight, tmp_path):
+    port = 47000 + os.getpid() % 1000
+    daemon = start(parasightd, "--source", "synthetic:object?frames=0&rate=realtime&width=160&height=120",
+                   "--listen", f"tcp:127.0.0.1:{port}", "--token", "letmein")
+    try:
+        time.sleep(1.0)
+        wrong = subprocess.run([str(parasight), "subscribe", "--tcp", f"127.0.0.1:{port}", "--token", "guess",
+                                "--count", "1"], capture_output=True, text=True, timeout=30)
+        assert wrong.returncode == 1 and "token" in wrong.stderr
+        right = subprocess.run([str(parasight), "subscribe", "--tcp", f"127.0.0.1:{port}", "--token", "letmein",
+                                "--streams", "poses", "--count", "2"], capture_output=True, text=True, timeout=30)
+        assert right.returncode == 0, right.stderr
+    finally:
+        daemon.send_signal(signal.SIGTERM)
+        daemon.wait(timeout=30)
+    no_token = subprocess.run([str(parasightd), "--listen", "tcp:127.0.0.1:0"], capture_output=True, text=True, timeout=30)
+    assert no_token.returncode == 1 and "token" in no_token.stderr

@@ -1,0 +1,33 @@
+"""The systemd units the build generates pass `systemd-analyze verify` with no complaint about them
+(the tool exits 0 even for unknown keys, so its messages are checked too), and carry the hardening
+the daemon is meant to run with."""
+import shutil
+import subprocess
+
+import pytest
+
+
+def test_units_verify_cleanly(build_dir, tmp_path):
+    if shutil.which("systemd-analyze") is None:
+        pytest.skip("systemd-analyze is not installed")
+    service = (build_dir / "systemd" / "parasightd@.service").read_text()
+    socket = (build_dir / "systemd" / "parasightd@.socket").read_text()
+    # Point ExecStart at this build's daemon: verify checks that the binary exists.
+    start = next(line for line in service.splitlines() if line.startswith("ExecStart="))
+    installed = start.split("=", 1)[1].split()[0]
+    (tmp_path / "parasightd@.service").write_text(service.replace(installed, str(build_dir / "daemon" / "parasightd")))
+    (tmp_path / "parasightd@.socket").write_text(socket)
+    result = subprocess.run(["systemd-analyze", "verify", "parasightd@ci.service", "parasightd@ci.socket"],
+                            cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    complaints = [line for line in (result.stdout + result.stderr).splitlines() if "parasightd@" in line]
+    assert result.returncode == 0 and not complaints, result.stdout + result.stderr
+
+
+def test_the_service_is_hardened_and_socket_activated(build_dir):
+    service = (build_dir / "systemd" / "parasightd@.service").read_text()
+    for setting in ["Type=notify", "NoNewPrivileges=yes", "ProtectSystem=strict", "ProtectHome=yes", "PrivateTmp=yes",
+                    "RestrictAddressFamilies=", "DeviceAllow=char-video4linux rw", "SupplementaryGroups=video",
+                    "StateDirectory=", "RuntimeDirectory=", "WatchdogSec=", "--config /"]:
+        assert setting in service, setting
+    socket = (build_dir / "systemd" / "parasightd@.socket").read_text()
+    assert "ListenStream=/run/parasight/%i.sock" in socket and "SocketMode=0660" in socket
