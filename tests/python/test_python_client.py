@@ -1,0 +1,48 @@
+"""The Python client package: its generated code matches proto/parasight.proto, it installs with pip,
+and it receives a pose for every frame from a running parasightd."""
+import os
+import pathlib
+import shutil
+import subprocess
+import sys
+import time
+
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+PACKAGE = ROOT / "clients" / "python"
+
+
+def test_generated_code_is_up_to_date(tmp_path):
+    if shutil.which("protoc") is None:
+        pytest.skip("protoc is not installed")
+    subprocess.run(["protoc", f"--proto_path={ROOT / 'proto'}", f"--python_out={tmp_path}", str(ROOT / "proto" / "parasight.proto")],
+                   check=True)
+    assert (tmp_path / "parasight_pb2.py").read_text() == (PACKAGE / "parasight_client" / "parasight_pb2.py").read_text(), \
+        "regenerate: protoc --proto_path=proto --python_out=clients/python/parasight_client proto/parasight.proto"
+
+
+def test_the_package_installs_and_its_client_streams_poses(build_dir, tmp_path):
+    target = tmp_path / "site"
+    install = subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation",
+                              "--target", str(target), str(PACKAGE)], capture_output=True, text=True, timeout=300)
+    assert install.returncode == 0, install.stderr
+    sock = tmp_path / "d.sock"
+    daemon = subprocess.Popen([str(build_dir / "daemon" / "parasightd"), "--source",
+                               "synthetic:object?frames=90&rate=realtime&width=320&height=240", "--listen", f"unix:{sock}",
+                               "--exit-when-done"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        end = time.time() + 20
+        while not sock.exists() and time.time() < end:
+            time.sleep(0.02)
+        env = dict(os.environ, PYTHONPATH=str(target))
+        example = subprocess.run([sys.executable, "-m", "parasight_client.example", "--socket", str(sock)], env=env,
+                                 capture_output=True, text=True, timeout=60)
+        assert example.returncode == 0, example.stderr
+        frames = [int(line.split()[0]) for line in example.stdout.splitlines()]
+        assert frames and frames[-1] == 89
+        assert frames == list(range(frames[0], 90)), "a pose for every frame while connected"
+        assert all(line.split()[2] == "POSE_INITIALISING" for line in example.stdout.splitlines())
+    finally:
+        daemon.wait(timeout=30)
+    assert daemon.returncode == 0
