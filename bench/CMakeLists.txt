@@ -38,3 +38,10 @@ parasight_warnings(bench_tracking_eval)
 add_test(NAME bench/tracking_eval COMMAND bench_tracking_eval --quick)
 set_tests_properties(bench/tracking_eval PROPERTIES LABELS no-sanitize
                      ENVIRONMENT "PARASIGHT_SOURCE_DIR=${PROJECT_SOURCE_DIR}")
+
+# The server under load: 64 subscribers (one never reads) against 1, same run.
+add_executable(bench_daemon_load daemon_load.cpp)
+target_link_libraries(bench_daemon_load PRIVATE parasight_pipeline parasight_server parasight_capture)
+parasight_warnings(bench_daemon_load)
+add_test(NAME bench/daemon_load COMMAND bench_daemon_load --frames 20 --rounds 1 --subscribers 8)
+set_tests_properties(bench/daemon_load PROPERTIES LABELS no-sanitize)
