@@ -45,3 +45,9 @@ target_link_libraries(bench_daemon_load PRIVATE parasight_pipeline parasight_ser
 parasight_warnings(bench_daemon_load)
 add_test(NAME bench/daemon_load COMMAND bench_daemon_load --frames 20 --rounds 1 --subscribers 8)
 set_tests_properties(bench/daemon_load PROPERTIES LABELS no-sanitize)
+
+# Live pose: through-the-lens resection against solvePnP on the same points.
+add_executable(bench_resection_eval resection_eval.cpp)
+target_link_libraries(bench_resection_eval PRIVATE parasight_reconstruction opencv_calib3d opencv_core)
+parasight_warnings(bench_resection_eval)
+add_test(NAME bench/resection_eval COMMAND bench_resection_eval --trials 10)

@@ -6,6 +6,7 @@ parasight_add_layer_library(reconstruction parasight_reconstruction
     src/measurement_block.cpp
     src/paraperspective.cpp
     src/factorizer.cpp
+    src/resection.cpp
   LINK parasight_common)
 # Dense linear algebra dominates; let GCC vectorize it.
 target_compile_options(parasight_reconstruction PRIVATE -O3)
