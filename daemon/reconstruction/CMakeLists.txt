@@ -7,6 +7,7 @@ parasight_add_layer_library(reconstruction parasight_reconstruction
     src/paraperspective.cpp
     src/factorizer.cpp
     src/resection.cpp
+    src/similarity.cpp
   LINK parasight_common)
 # Dense linear algebra dominates; let GCC vectorize it.
 target_compile_options(parasight_reconstruction PRIVATE -O3)
