@@ -21,6 +21,7 @@
 #include "parasight/capture/open_source.h"
 #include "parasight/capture/recording.h"
 #include "parasight/pipeline/pipeline.h"
+#include "parasight/pipeline/server_publisher.h"
 #include "parasight/proto/framing.h"
 #include "parasight/server/server.h"
 
@@ -35,17 +36,6 @@ double ResidentMegabytes() {
   return static_cast<double>(resident) * static_cast<double>(sysconf(_SC_PAGESIZE)) / 1e6;
 }
 
-class ServerPublisher final : public pipeline::Publisher {
- public:
-  explicit ServerPublisher(server::Server* s) : server_(s) {}
-  void Pose(v1::FramePose p) override { server_->PublishPose(std::move(p)); }
-  void Tracks(v1::TrackBatch t) override { server_->PublishTracks(std::move(t)); }
-  void Stats(v1::Stats s) override { server_->PublishStats(std::move(s)); }
-  void Event(v1::Event e) override { server_->PublishEvent(std::move(e)); }
-
- private:
-  server::Server* server_;
-};
 
 int Connect(const std::string& path) {
   const int fd = ::socket(AF_UNIX, SOCK_STREAM, 0);
@@ -113,7 +103,7 @@ Result Run(const std::string& recording, int subscribers) {
     }
   });
   Expected<std::unique_ptr<capture::FrameSource>> source = capture::OpenSource("replay:" + recording);
-  ServerPublisher publisher(server->get());
+  pipeline::ServerPublisher publisher(server->get());
   pipeline::Pipeline pipeline(std::move(*source), {}, &publisher);
   Result result;
   const auto start = std::chrono::steady_clock::now();

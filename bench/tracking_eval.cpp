@@ -43,16 +43,21 @@ Sequence Load(const std::string& uri, int max_frames) {
   return s;
 }
 
-// Experiment overrides: PARASIGHT_EVAL_SET="name=value,name=value" for a few options.
-tracking::TrackerOptions WithOverrides(tracking::TrackerOptions options) {
-  const char* text = std::getenv("PARASIGHT_EVAL_SET");
-  if (text == nullptr) return options;
+// Calls `apply(name, value)` for each "name=value" of a comma-separated environment variable.
+template <typename Apply>
+void ForEachOverride(const char* variable, Apply apply) {
+  const char* text = std::getenv(variable);
+  if (text == nullptr) return;
   std::istringstream in(text);
   for (std::string item; std::getline(in, item, ',');) {
     const auto eq = item.find('=');
-    if (eq == std::string::npos) continue;
-    const std::string key = item.substr(0, eq);
-    const double v = std::stod(item.substr(eq + 1));
+    if (eq != std::string::npos) apply(item.substr(0, eq), std::stod(item.substr(eq + 1)));
+  }
+}
+
+// Experiment overrides: PARASIGHT_EVAL_SET="name=value,name=value" for a few options.
+tracking::TrackerOptions WithOverrides(tracking::TrackerOptions options) {
+  ForEachOverride("PARASIGHT_EVAL_SET", [&](const std::string& key, double v) {
     if (key == "residue") options.max_residue_rms = v;
     else if (key == "eigen") options.min_eigenvalue_per_pixel = v;
     else if (key == "fb") options.max_forward_backward_error = v;
@@ -75,7 +80,7 @@ tracking::TrackerOptions WithOverrides(tracking::TrackerOptions options) {
     else if (key == "normalise") options.lk.normalise_brightness = options.flow.lk.normalise_brightness = v != 0;
     else if (key == "pyramidal") options.initialisation = v != 0 ? tracking::MotionInitialisation::kPyramidalLk : options.initialisation;
     else std::fprintf(stderr, "unknown override %s\n", key.c_str());
-  }
+  });
   return options;
 }
 
@@ -122,20 +127,13 @@ TrackLog RunOurs(const Sequence& s, const tracking::TrackerOptions& base) {
 }
 
 PeerOptions WithPeerOverrides(PeerOptions options) {
-  const char* text = std::getenv("PARASIGHT_EVAL_PEER");
-  if (text == nullptr) return options;
-  std::istringstream in(text);
-  for (std::string item; std::getline(in, item, ',');) {
-    const auto eq = item.find('=');
-    if (eq == std::string::npos) continue;
-    const std::string key = item.substr(0, eq);
-    const double v = std::stod(item.substr(eq + 1));
+  ForEachOverride("PARASIGHT_EVAL_PEER", [&](const std::string& key, double v) {
     if (key == "distance") options.min_distance = v;
     else if (key == "block") options.block_size = static_cast<int>(v);
     else if (key == "quality") options.quality = v;
     else if (key == "window") options.window = static_cast<int>(v);
     else std::fprintf(stderr, "unknown peer override %s\n", key.c_str());
-  }
+  });
   return options;
 }
 

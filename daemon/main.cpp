@@ -17,6 +17,7 @@
 
 #include "parasight/capture/open_source.h"
 #include "parasight/pipeline/pipeline.h"
+#include "parasight/pipeline/server_publisher.h"
 #include "parasight/server/server.h"
 #include "parasight_version.h"
 
@@ -106,17 +107,6 @@ Status LoadConfig(const std::string& path, Config* config) {
   return Status::Ok();
 }
 
-class ServerPublisher final : public pipeline::Publisher {
- public:
-  explicit ServerPublisher(server::Server* server) : server_(server) {}
-  void Pose(v1::FramePose pose) override { server_->PublishPose(std::move(pose)); }
-  void Tracks(v1::TrackBatch tracks) override { server_->PublishTracks(std::move(tracks)); }
-  void Stats(v1::Stats stats) override { server_->PublishStats(std::move(stats)); }
-  void Event(v1::Event event) override { server_->PublishEvent(std::move(event)); }
-
- private:
-  server::Server* server_;
-};
 
 }  // namespace
 
@@ -172,7 +162,7 @@ int main(int argc, char** argv) {
     std::fprintf(stderr, "parasightd: %s\n", server.status().ToString().c_str());
     return 1;
   }
-  ServerPublisher publisher(server->get());
+  pipeline::ServerPublisher publisher(server->get());
   pipeline::PipelineOptions pipeline_options;
   pipeline_options.tracker = config.tracker;
   pipeline::Pipeline pipeline(std::move(*opened), pipeline_options, &publisher);

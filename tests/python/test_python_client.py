@@ -24,8 +24,10 @@ def test_generated_code_is_up_to_date(tmp_path):
 
 def test_the_package_installs_and_its_client_streams_poses(build_dir, tmp_path):
     target = tmp_path / "site"
+    source = tmp_path / "package"  # a copy: building in place would leave build/ and egg-info in the tree
+    shutil.copytree(PACKAGE, source)
     install = subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation",
-                              "--target", str(target), str(PACKAGE)], capture_output=True, text=True, timeout=300)
+                              "--target", str(target), str(source)], capture_output=True, text=True, timeout=300)
     assert install.returncode == 0, install.stderr
     sock = tmp_path / "d.sock"
     daemon = subprocess.Popen([str(build_dir / "daemon" / "parasightd"), "--source",
