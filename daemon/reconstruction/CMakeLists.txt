@@ -1,4 +1,5 @@
 # reconstruction: observations with confidences -> factorization, normalization, pasting,
+find_package(Ceres REQUIRED)
 # refinement. Knows nothing of images, devices or sockets; the only layer that links Ceres.
 parasight_add_layer_library(reconstruction parasight_reconstruction
   SOURCES
@@ -8,6 +9,7 @@ parasight_add_layer_library(reconstruction parasight_reconstruction
     src/factorizer.cpp
     src/resection.cpp
     src/similarity.cpp
-  LINK parasight_common)
+    src/refiner.cpp
+  LINK parasight_common Ceres::ceres)
 # Dense linear algebra dominates; let GCC vectorize it.
 target_compile_options(parasight_reconstruction PRIVATE -O3)

@@ -2,3 +2,4 @@ parasight_add_test(reconstruction low_rank low_rank_test.cpp LINK parasight_reco
 parasight_add_test(reconstruction paraperspective paraperspective_test.cpp LINK parasight_reconstruction)
 parasight_add_test(reconstruction resection resection_test.cpp LINK parasight_reconstruction)
 parasight_add_test(reconstruction similarity similarity_test.cpp LINK parasight_reconstruction)
+parasight_add_test(reconstruction refiner refiner_test.cpp LINK parasight_reconstruction TIMEOUT 600)

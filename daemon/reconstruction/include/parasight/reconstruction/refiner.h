@@ -1,0 +1,77 @@
+#pragma once
+// Bundle adjustment with Ceres (DESIGN.md "Refinement"; Poelman 2.4, 4.2-4.3, 4.4.1.6, 2.7): cameras
+// (unit quaternion on Ceres' EigenQuaternionManifold, translation), points, and per-camera-group
+// intrinsics (focal length, principal point, radial distortion in the Brown k1, k2 or Poelman "3D"
+// model), residuals in pixels weighted by the square root of each measurement's confidence, a Huber
+// loss. Intrinsics are held fixed until shape and motion have converged and only then released;
+// observations far above the typical reprojection error are dropped and the problem solved again.
+// Cameras and points can be held fixed (older blocks).
+
+#include <vector>
+
+#include <Eigen/Core>
+
+#include "parasight/common/intrinsics.h"
+#include "parasight/common/pose.h"
+#include "parasight/common/status.h"
+
+namespace parasight::reconstruction {
+
+struct BundleCamera {
+  Pose cam_from_world;
+  int intrinsics = 0;  // index into BundleProblem::intrinsics
+  bool fixed = false;
+};
+
+struct BundlePoint {
+  Eigen::Vector3d position = Eigen::Vector3d::Zero();
+  bool fixed = false;
+};
+
+struct BundleObservation {
+  int camera = 0;
+  int point = 0;
+  Eigen::Vector2d pixel = Eigen::Vector2d::Zero();
+  double confidence = 1.0;
+  bool dropped = false;  // set by Refine when it removes an outlier
+};
+
+struct BundleProblem {
+  std::vector<BundleCamera> cameras;
+  std::vector<BundlePoint> points;
+  std::vector<Intrinsics> intrinsics;
+  std::vector<BundleObservation> observations;
+};
+
+struct RefinerOptions {
+  double huber_px = 2.0;           // 0: plain least squares
+  int max_iterations = 50;         // per solve
+  // Released after shape and motion converged with them fixed (4.4.1.6).
+  bool refine_focal = false;
+  bool refine_principal_point = false;
+  bool refine_distortion = false;
+  // Outlier rejection (2.7): drop observations whose error exceeds both `outlier_px` and
+  // `outlier_factor` times the median error, then solve again; 0 disables.
+  double outlier_factor = 5.0;
+  double outlier_px = 2.0;
+  int threads = 1;
+};
+
+struct RefinerSummary {
+  int observations = 0;
+  int dropped = 0;
+  int iterations = 0;         // over all solves
+  double initial_rms_px = 0;  // unweighted, over the observations used at the start
+  double final_rms_px = 0;    // over the observations kept
+  bool intrinsics_released = false;
+  double solve_seconds = 0;
+  bool converged = false;
+};
+
+// Refines `problem` in place. kInvalidArgument for indices out of range or invalid intrinsics.
+Expected<RefinerSummary> Refine(BundleProblem* problem, const RefinerOptions& options = {});
+
+// The pixel error of one observation at the problem's current state (NaN behind the camera).
+double ReprojectionError(const BundleProblem& problem, const BundleObservation& observation);
+
+}  // namespace parasight::reconstruction

@@ -1,0 +1,246 @@
+#include "parasight/reconstruction/refiner.h"
+
+#include <algorithm>
+#include <array>
+#include <chrono>
+#include <cmath>
+
+#include <ceres/ceres.h>
+#include <ceres/rotation.h>
+
+namespace parasight::reconstruction {
+namespace {
+
+// Intrinsics as one parameter block: focal (fx), cx, cy, d1, d2. fy = aspect * fx with the aspect
+// held at its initial value; (d1, d2) = (k1, k2) for Brown, (kappa, unused) for Poelman 3D.
+constexpr int kIntrinsicsSize = 5;
+
+struct ReprojectionCost {
+  ReprojectionCost(const Eigen::Vector2d& pixel, double weight, double aspect, DistortionModel model)
+      : pixel_(pixel), weight_(weight), aspect_(aspect), model_(model) {}
+
+  template <typename T>
+  bool operator()(const T* q, const T* t, const T* point, const T* k, T* residual) const {
+    // q is Eigen's (x, y, z, w) order, as EigenQuaternionManifold expects.
+    const Eigen::Quaternion<T> rotation(q[3], q[0], q[1], q[2]);
+    const Eigen::Matrix<T, 3, 1> p(point[0], point[1], point[2]);
+    const Eigen::Matrix<T, 3, 1> c = rotation * p + Eigen::Matrix<T, 3, 1>(t[0], t[1], t[2]);
+    const T x = c[0] / c[2];
+    const T y = c[1] / c[2];
+    const T r2 = x * x + y * y;
+    T factor = T(1);
+    if (model_ == DistortionModel::kBrown) {
+      factor = T(1) + r2 * (k[3] + k[4] * r2);
+    } else if (model_ == DistortionModel::kPoelman3D) {
+      factor = T(1) / (T(1) + k[3] * r2);
+    }
+    residual[0] = T(weight_) * (k[0] * factor * x + k[1] - T(pixel_.x()));
+    residual[1] = T(weight_) * (T(aspect_) * k[0] * factor * y + k[2] - T(pixel_.y()));
+    return true;
+  }
+
+  Eigen::Vector2d pixel_;
+  double weight_;
+  double aspect_;
+  DistortionModel model_;
+};
+
+struct Blocks {
+  std::vector<std::array<double, 4>> rotations;  // x, y, z, w
+  std::vector<std::array<double, 3>> translations;
+  std::vector<std::array<double, 3>> points;
+  std::vector<std::array<double, kIntrinsicsSize>> intrinsics;
+};
+
+Blocks Load(const BundleProblem& p) {
+  Blocks b;
+  for (const BundleCamera& c : p.cameras) {
+    const Eigen::Quaterniond q = c.cam_from_world.rotation().normalized();
+    b.rotations.push_back({q.x(), q.y(), q.z(), q.w()});
+    const Eigen::Vector3d& t = c.cam_from_world.translation();
+    b.translations.push_back({t.x(), t.y(), t.z()});
+  }
+  for (const BundlePoint& point : p.points) b.points.push_back({point.position.x(), point.position.y(), point.position.z()});
+  for (const Intrinsics& k : p.intrinsics) {
+    const double d1 = k.model == DistortionModel::kBrown ? k.k1 : k.kappa;
+    const double d2 = k.model == DistortionModel::kBrown ? k.k2 : 0.0;
+    b.intrinsics.push_back({k.fx, k.cx, k.cy, d1, d2});
+  }
+  return b;
+}
+
+void Store(const Blocks& b, BundleProblem* p) {
+  for (std::size_t i = 0; i < p->cameras.size(); ++i) {
+    const auto& q = b.rotations[i];
+    const auto& t = b.translations[i];
+    p->cameras[i].cam_from_world = Pose(Eigen::Quaterniond(q[3], q[0], q[1], q[2]).normalized(), Eigen::Vector3d(t[0], t[1], t[2]));
+  }
+  for (std::size_t i = 0; i < p->points.size(); ++i) {
+    p->points[i].position = Eigen::Vector3d(b.points[i][0], b.points[i][1], b.points[i][2]);
+  }
+  for (std::size_t i = 0; i < p->intrinsics.size(); ++i) {
+    Intrinsics& k = p->intrinsics[i];
+    const double aspect = k.fy / k.fx;
+    k.fx = b.intrinsics[i][0];
+    k.fy = aspect * k.fx;
+    k.cx = b.intrinsics[i][1];
+    k.cy = b.intrinsics[i][2];
+    if (k.model == DistortionModel::kBrown) {
+      k.k1 = b.intrinsics[i][3];
+      k.k2 = b.intrinsics[i][4];
+    } else if (k.model == DistortionModel::kPoelman3D) {
+      k.kappa = b.intrinsics[i][3];
+    }
+  }
+}
+
+double Rms(const BundleProblem& p) {
+  double sum = 0;
+  int n = 0;
+  for (const BundleObservation& o : p.observations) {
+    if (o.dropped) continue;
+    const double e = ReprojectionError(p, o);
+    if (!std::isfinite(e)) continue;
+    sum += e * e;
+    ++n;
+  }
+  return n ? std::sqrt(sum / n) : 0;
+}
+
+}  // namespace
+
+double ReprojectionError(const BundleProblem& problem, const BundleObservation& o) {
+  const BundleCamera& camera = problem.cameras[static_cast<std::size_t>(o.camera)];
+  const Eigen::Vector3d c = camera.cam_from_world.rotation() * problem.points[static_cast<std::size_t>(o.point)].position +
+                            camera.cam_from_world.translation();
+  if (!(c.z() > 0)) return std::nan("");
+  return (problem.intrinsics[static_cast<std::size_t>(camera.intrinsics)].Project(c) - o.pixel).norm();
+}
+
+Expected<RefinerSummary> Refine(BundleProblem* problem, const RefinerOptions& options) {
+  for (const BundleCamera& c : problem->cameras) {
+    if (c.intrinsics < 0 || c.intrinsics >= static_cast<int>(problem->intrinsics.size())) {
+      return InvalidArgument("refiner: camera intrinsics index out of range");
+    }
+  }
+  for (const Intrinsics& k : problem->intrinsics) {
+    std::string why;
+    if (!k.IsValid(&why)) return InvalidArgument("refiner: " + why);
+  }
+  for (const BundleObservation& o : problem->observations) {
+    if (o.camera < 0 || o.camera >= static_cast<int>(problem->cameras.size()) || o.point < 0 ||
+        o.point >= static_cast<int>(problem->points.size()) || !(o.confidence >= 0)) {
+      return InvalidArgument("refiner: observation refers to a missing camera or point, or has a negative confidence");
+    }
+  }
+  const auto start = std::chrono::steady_clock::now();
+  RefinerSummary summary;
+  summary.initial_rms_px = Rms(*problem);
+  double max_confidence = 0;
+  for (const BundleObservation& o : problem->observations) max_confidence = std::max(max_confidence, o.confidence);
+
+  Blocks blocks = Load(*problem);
+  auto solve = [&](bool release_intrinsics) {
+    ceres::Problem::Options problem_options;
+    problem_options.manifold_ownership = ceres::TAKE_OWNERSHIP;
+    problem_options.loss_function_ownership = ceres::TAKE_OWNERSHIP;
+    ceres::Problem ceres_problem(problem_options);
+    std::vector<bool> camera_used(problem->cameras.size(), false), intrinsics_used(problem->intrinsics.size(), false);
+    for (const BundleObservation& o : problem->observations) {
+      if (o.dropped) continue;
+      const auto ci = static_cast<std::size_t>(o.camera);
+      const auto ki = static_cast<std::size_t>(problem->cameras[ci].intrinsics);
+      const Intrinsics& k = problem->intrinsics[ki];
+      const double weight = max_confidence > 0 ? std::sqrt(o.confidence / max_confidence) : 1.0;
+      auto* cost = new ceres::AutoDiffCostFunction<ReprojectionCost, 2, 4, 3, 3, kIntrinsicsSize>(
+          new ReprojectionCost(o.pixel, weight, k.fy / k.fx, k.model));
+      ceres::LossFunction* loss = options.huber_px > 0 ? new ceres::HuberLoss(options.huber_px) : nullptr;
+      ceres_problem.AddResidualBlock(cost, loss, blocks.rotations[ci].data(), blocks.translations[ci].data(),
+                                     blocks.points[static_cast<std::size_t>(o.point)].data(), blocks.intrinsics[ki].data());
+      camera_used[ci] = true;
+      intrinsics_used[ki] = true;
+    }
+    if (ceres_problem.NumResidualBlocks() == 0) return false;
+    for (std::size_t i = 0; i < problem->cameras.size(); ++i) {
+      if (!camera_used[i]) continue;
+      ceres_problem.SetManifold(blocks.rotations[i].data(), new ceres::EigenQuaternionManifold);
+      if (problem->cameras[i].fixed) {
+        ceres_problem.SetParameterBlockConstant(blocks.rotations[i].data());
+        ceres_problem.SetParameterBlockConstant(blocks.translations[i].data());
+      }
+    }
+    for (std::size_t i = 0; i < problem->points.size(); ++i) {
+      if (problem->points[i].fixed && ceres_problem.HasParameterBlock(blocks.points[i].data())) {
+        ceres_problem.SetParameterBlockConstant(blocks.points[i].data());
+      }
+    }
+    for (std::size_t i = 0; i < problem->intrinsics.size(); ++i) {
+      if (!intrinsics_used[i]) continue;
+      double* k = blocks.intrinsics[i].data();
+      std::vector<int> held;
+      if (!release_intrinsics || !options.refine_focal) held.push_back(0);
+      if (!release_intrinsics || !options.refine_principal_point) {
+        held.push_back(1);
+        held.push_back(2);
+      }
+      const DistortionModel model = problem->intrinsics[i].model;
+      if (!release_intrinsics || !options.refine_distortion || model == DistortionModel::kNone) held.push_back(3);
+      if (!release_intrinsics || !options.refine_distortion || model != DistortionModel::kBrown) held.push_back(4);
+      if (held.size() == kIntrinsicsSize) {
+        ceres_problem.SetParameterBlockConstant(k);
+      } else if (!held.empty()) {
+        ceres_problem.SetManifold(k, new ceres::SubsetManifold(kIntrinsicsSize, held));
+      }
+    }
+    ceres::Solver::Options solver;
+    solver.linear_solver_type = ceres::SPARSE_SCHUR;
+    solver.max_num_iterations = options.max_iterations;
+    solver.num_threads = options.threads;
+    solver.logging_type = ceres::SILENT;
+    ceres::Solver::Summary report;
+    ceres::Solve(solver, &ceres_problem, &report);
+    summary.iterations += static_cast<int>(report.iterations.size());
+    summary.converged = report.termination_type == ceres::CONVERGENCE;
+    return report.IsSolutionUsable();
+  };
+
+  if (!solve(false)) return Status(StatusCode::kNumerical, "refiner: Ceres found no usable solution");
+  Store(blocks, problem);
+  const bool release = options.refine_focal || options.refine_principal_point || options.refine_distortion;
+  if (release) {
+    // Shape and motion have converged with the intrinsics fixed; only now let them move.
+    if (!solve(true)) return Status(StatusCode::kNumerical, "refiner: Ceres failed once the intrinsics were released");
+    Store(blocks, problem);
+    summary.intrinsics_released = true;
+  }
+  if (options.outlier_factor > 0) {
+    std::vector<double> errors;
+    for (const BundleObservation& o : problem->observations) {
+      if (!o.dropped) errors.push_back(ReprojectionError(*problem, o));
+    }
+    std::vector<double> sorted = errors;
+    std::nth_element(sorted.begin(), sorted.begin() + static_cast<std::ptrdiff_t>(sorted.size() / 2), sorted.end());
+    const double median = sorted.empty() ? 0 : sorted[sorted.size() / 2];
+    const double threshold = std::max(options.outlier_px, options.outlier_factor * median);
+    int dropped = 0;
+    for (BundleObservation& o : problem->observations) {
+      if (o.dropped) continue;
+      const double e = ReprojectionError(*problem, o);
+      if (!std::isfinite(e) || e > threshold) {
+        o.dropped = true;
+        ++dropped;
+      }
+    }
+    if (dropped > 0) {
+      if (!solve(release)) return Status(StatusCode::kNumerical, "refiner: Ceres failed after dropping outliers");
+      Store(blocks, problem);
+    }
+    summary.dropped = dropped;
+  }
+  for (const BundleObservation& o : problem->observations) summary.observations += !o.dropped;
+  summary.final_rms_px = Rms(*problem);
+  summary.solve_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  return summary;
+}
+
+}  // namespace parasight::reconstruction

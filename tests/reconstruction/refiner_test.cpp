@@ -1,0 +1,148 @@
+// Bundle adjustment against synthetic ground truth: perturbed cameras and points return to the
+// truth up to the noise, released intrinsics recover the focal length and distortion, outliers are
+// dropped, fixed blocks stay put.
+
+#include <gtest/gtest.h>
+
+#include <random>
+
+#include <Eigen/Geometry>
+
+#include "parasight/reconstruction/refiner.h"
+#include "parasight/reconstruction/similarity.h"
+
+namespace parasight::reconstruction {
+namespace {
+
+struct Truth {
+  BundleProblem problem;  // perturbed, to be refined
+  BundleProblem exact;
+};
+
+Truth MakeScene(double noise_px, double outliers, Intrinsics intrinsics, std::uint32_t seed) {
+  std::mt19937 random(seed);
+  std::uniform_real_distribution<double> unit(-1, 1);
+  std::normal_distribution<double> noise(0, noise_px);
+  Truth t;
+  t.exact.intrinsics = {intrinsics};
+  for (int c = 0; c < 12; ++c) {
+    const double angle = 0.15 * c;
+    const Eigen::Vector3d eye(6 * std::cos(angle), 6 * std::sin(angle), 1.5 + 0.1 * c);
+    t.exact.cameras.push_back({Pose::CamFromWorldLookAt(eye, {0, 0, 0.5}, {0, 0, 1}), 0, false});
+  }
+  for (int p = 0; p < 250; ++p) t.exact.points.push_back({Eigen::Vector3d(1.5 * unit(random), 1.5 * unit(random), 1 + unit(random)), false});
+  for (int c = 0; c < 12; ++c) {
+    for (int p = 0; p < 250; ++p) {
+      const BundleCamera& camera = t.exact.cameras[static_cast<std::size_t>(c)];
+      const Eigen::Vector3d x = camera.cam_from_world.rotation() * t.exact.points[static_cast<std::size_t>(p)].position +
+                                camera.cam_from_world.translation();
+      Eigen::Vector2d pixel = intrinsics.Project(x);
+      if (pixel.x() < 0 || pixel.y() < 0 || pixel.x() >= intrinsics.width || pixel.y() >= intrinsics.height) continue;
+      pixel += Eigen::Vector2d(noise(random), noise(random));
+      if (0.5 + 0.5 * unit(random) < outliers) pixel += Eigen::Vector2d(15 + 10 * unit(random), -15 + 10 * unit(random));
+      t.exact.observations.push_back({c, p, pixel, 1.0, false});
+    }
+  }
+  t.problem = t.exact;
+  for (std::size_t c = 1; c < t.problem.cameras.size(); ++c) {  // camera 0 stays: it fixes the gauge
+    const Pose& pose = t.problem.cameras[c].cam_from_world;
+    const Eigen::Quaterniond turn(Eigen::AngleAxisd(0.02, Eigen::Vector3d(unit(random), unit(random), unit(random)).normalized()));
+    t.problem.cameras[c].cam_from_world = Pose(turn * pose.rotation(), pose.translation() + 0.05 * Eigen::Vector3d(unit(random), unit(random), unit(random)));
+  }
+  for (BundlePoint& p : t.problem.points) p.position += 0.05 * Eigen::Vector3d(unit(random), unit(random), unit(random));
+  t.problem.cameras[0].fixed = true;
+  return t;
+}
+
+// Camera centres after a similarity alignment with the truth (BA leaves scale free), RMS.
+double CentreRms(const BundleProblem& a, const BundleProblem& b) {
+  std::vector<Eigen::Vector3d> from, to;
+  for (std::size_t c = 0; c < a.cameras.size(); ++c) {
+    from.push_back(a.cameras[c].cam_from_world.Center());
+    to.push_back(b.cameras[c].cam_from_world.Center());
+  }
+  Expected<Similarity> s = AlignSimilarity(from, to);
+  double sum = 0;
+  for (std::size_t i = 0; i < from.size(); ++i) sum += ((*s)(from[i]) - to[i]).squaredNorm();
+  return std::sqrt(sum / static_cast<double>(from.size()));
+}
+
+TEST(Refine, PerturbedCamerasAndPointsReturnToTheTruthUpToTheNoise) {
+  Truth t = MakeScene(0.5, 0.0, Intrinsics::FromFieldOfView(640, 480, 60), 1);
+  const double before = CentreRms(t.problem, t.exact);
+  Expected<RefinerSummary> s = Refine(&t.problem);
+  ASSERT_TRUE(s.ok()) << s.status().ToString();
+  EXPECT_GT(s->initial_rms_px, 5.0);
+  EXPECT_NEAR(s->final_rms_px, 0.5 * std::sqrt(2.0), 0.1);
+  EXPECT_LT(CentreRms(t.problem, t.exact), 0.05 * before);
+  EXPECT_EQ(s->dropped, 0);
+}
+
+TEST(Refine, ReleasedIntrinsicsRecoverFocalLengthAndBrownDistortion) {
+  Intrinsics k = Intrinsics::FromFieldOfView(640, 480, 60);
+  k.model = DistortionModel::kBrown;
+  k.k1 = -0.12;
+  k.k2 = 0.02;
+  Truth t = MakeScene(0.3, 0.0, k, 2);
+  t.problem.intrinsics[0].fx *= 1.08;  // a webcam's unknown focal length, guessed 8 % long
+  t.problem.intrinsics[0].fy *= 1.08;
+  t.problem.intrinsics[0].k1 = 0;
+  t.problem.intrinsics[0].k2 = 0;
+  RefinerOptions options;
+  options.refine_focal = true;
+  options.refine_distortion = true;
+  Expected<RefinerSummary> s = Refine(&t.problem, options);
+  ASSERT_TRUE(s.ok());
+  EXPECT_TRUE(s->intrinsics_released);
+  EXPECT_NEAR(t.problem.intrinsics[0].fx / k.fx, 1.0, 0.01);
+  EXPECT_NEAR(t.problem.intrinsics[0].k1, k.k1, 0.02);
+  EXPECT_LT(s->final_rms_px, 0.6);
+}
+
+TEST(Refine, PoelmanThreeDDistortionIsRefinedToo) {
+  Intrinsics k = Intrinsics::FromFieldOfView(640, 480, 60);
+  k.model = DistortionModel::kPoelman3D;
+  k.kappa = 0.08;
+  Truth t = MakeScene(0.3, 0.0, k, 3);
+  t.problem.intrinsics[0].kappa = 0;
+  RefinerOptions options;
+  options.refine_distortion = true;
+  Expected<RefinerSummary> s = Refine(&t.problem, options);
+  ASSERT_TRUE(s.ok());
+  EXPECT_NEAR(t.problem.intrinsics[0].kappa, 0.08, 0.01);
+  EXPECT_DOUBLE_EQ(t.problem.intrinsics[0].fx, k.fx);  // not released
+}
+
+TEST(Refine, GrossOutliersAreDroppedAndTheRestFitsTheNoise) {
+  Truth t = MakeScene(0.5, 0.05, Intrinsics::FromFieldOfView(640, 480, 60), 4);
+  Expected<RefinerSummary> s = Refine(&t.problem);
+  ASSERT_TRUE(s.ok());
+  const int expected = static_cast<int>(0.05 * static_cast<double>(t.problem.observations.size()));
+  EXPECT_GT(s->dropped, expected / 2);
+  EXPECT_LT(s->dropped, expected * 2);
+  EXPECT_LT(s->final_rms_px, 1.0);
+  EXPECT_LT(CentreRms(t.problem, t.exact), 0.01);
+}
+
+TEST(Refine, FixedCamerasAndPointsDoNotMove) {
+  Truth t = MakeScene(0.5, 0.0, Intrinsics::FromFieldOfView(640, 480, 60), 5);
+  t.problem.cameras[3].fixed = true;
+  t.problem.points[7].fixed = true;
+  const Pose before = t.problem.cameras[3].cam_from_world;
+  const Eigen::Vector3d point = t.problem.points[7].position;
+  ASSERT_TRUE(Refine(&t.problem).ok());
+  EXPECT_LT((t.problem.cameras[3].cam_from_world.translation() - before.translation()).norm(), 1e-12);
+  EXPECT_LT((t.problem.points[7].position - point).norm(), 1e-12);
+}
+
+TEST(Refine, MalformedProblemsAreRefused) {
+  Truth t = MakeScene(0.5, 0.0, Intrinsics::FromFieldOfView(640, 480, 60), 6);
+  t.problem.observations[0].point = 100000;
+  EXPECT_EQ(Refine(&t.problem).status().code(), StatusCode::kInvalidArgument);
+  BundleProblem empty;
+  empty.intrinsics = {Intrinsics()};
+  EXPECT_FALSE(Refine(&empty).ok());
+}
+
+}  // namespace
+}  // namespace parasight::reconstruction
