@@ -51,3 +51,9 @@ add_executable(bench_resection_eval resection_eval.cpp)
 target_link_libraries(bench_resection_eval PRIVATE parasight_reconstruction opencv_calib3d opencv_core)
 parasight_warnings(bench_resection_eval)
 add_test(NAME bench/resection_eval COMMAND bench_resection_eval --trials 10)
+
+# Long sequences: the dinosaur from its published tracks.
+add_executable(bench_reconstruct_eval reconstruct_eval.cpp)
+target_link_libraries(bench_reconstruct_eval PRIVATE parasight_reconstruction)
+target_include_directories(bench_reconstruct_eval PRIVATE ${PROJECT_SOURCE_DIR}/tests)
+parasight_warnings(bench_reconstruct_eval)

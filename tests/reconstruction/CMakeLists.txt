@@ -3,3 +3,4 @@ parasight_add_test(reconstruction paraperspective paraperspective_test.cpp LINK 
 parasight_add_test(reconstruction resection resection_test.cpp LINK parasight_reconstruction)
 parasight_add_test(reconstruction similarity similarity_test.cpp LINK parasight_reconstruction)
 parasight_add_test(reconstruction refiner refiner_test.cpp LINK parasight_reconstruction TIMEOUT 600)
+parasight_add_test(reconstruction windowed windowed_test.cpp LINK parasight_reconstruction TIMEOUT 900)

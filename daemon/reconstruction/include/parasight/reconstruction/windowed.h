@@ -1,0 +1,65 @@
+#pragma once
+// Long sequences from tracks (thesis 5.1.2): overlapping windows of frames, each factorized on its
+// own (FactorizeBlock: weighted paraperspective factorization), checked, pasted onto the map by the
+// robust similarity that makes shared points and camera centres coincide, then refined with Ceres
+// (intrinsics fixed first, the focal length released once shape and motion have converged).
+
+#include <optional>
+#include <string>
+#include <vector>
+
+#include <Eigen/Core>
+
+#include "parasight/reconstruction/factorizer.h"
+#include "parasight/reconstruction/measurement_block.h"
+#include "parasight/reconstruction/refiner.h"
+
+namespace parasight::reconstruction {
+
+struct WindowedOptions {
+  int window = 8;               // frames per block
+  int overlap = 4;              // frames shared by neighbouring blocks
+  int min_views_in_window = 3;  // a point joins a block when seen this often in it
+  int min_points_in_window = 20;
+  int block_refinement_iterations = 10;  // Ceres iterations per block before its quality check
+  double max_block_rms_px = 6.0;  // reprojection RMS of a refined block above which it is not pasted (at the start focal)
+  FactorizerOptions factorizer;
+  RefinerOptions refiner;       // the final refinement
+  bool refine_focal = true;     // release the focal length in the final refinement
+  int min_views_to_triangulate = 2;
+  // When the focal length is only a guess (a webcam without calibration): factorize the first
+  // window at the guess times 1/2, 1, 2, 4 and 8 and start from the focal length whose block
+  // reprojects best; the refinement then takes it the rest of the way.
+  bool search_focal = false;
+};
+
+struct BlockReport {
+  int first_frame = 0, last_frame = 0, points = 0;
+  bool accepted = false;
+  double rms_px = 0;
+  double factorize_seconds = 0;
+  std::string message;
+};
+
+struct WindowedSummary {
+  std::vector<BlockReport> blocks;
+  double start_focal = 0;  // after the search, if any
+  int frames_posed = 0;
+  int points = 0;
+  RefinerSummary refinement;
+  double factorize_seconds = 0, paste_seconds = 0, refine_seconds = 0, total_seconds = 0;
+};
+
+struct Reconstruction {
+  std::vector<std::optional<Pose>> cam_from_world;   // per frame
+  std::vector<std::optional<Eigen::Vector3d>> points;  // per track (column of the block)
+  Intrinsics intrinsics;
+  std::vector<BundleObservation> observations;     // as refined (dropped ones flagged)
+};
+
+// `pixels`: frames x tracks in pixels with confidences (0 = not seen). kNumerical when not even one
+// block could be factorized.
+Expected<Reconstruction> ReconstructWindows(const MeasurementBlock& pixels, const Intrinsics& initial,
+                                            const WindowedOptions& options, WindowedSummary* summary);
+
+}  // namespace parasight::reconstruction

@@ -1,0 +1,100 @@
+// Windowed factorization, pasting and refinement on a synthetic turntable-like sequence where each
+// point is seen in only a few consecutive frames (low fill, as in the dinosaur).
+
+#include <gtest/gtest.h>
+
+#include <random>
+
+#include "parasight/reconstruction/similarity.h"
+#include "parasight/reconstruction/windowed.h"
+
+namespace parasight::reconstruction {
+namespace {
+
+struct Sequence {
+  MeasurementBlock pixels;
+  std::vector<Pose> truth;
+  Intrinsics intrinsics = Intrinsics::FromFieldOfView(640, 480, 30);
+};
+
+Sequence MakeSequence(int frames, int points, double noise_px, std::uint32_t seed) {
+  Sequence s;
+  std::mt19937 random(seed);
+  std::uniform_real_distribution<double> unit(-1, 1);
+  std::normal_distribution<double> noise(0, noise_px);
+  for (int f = 0; f < frames; ++f) {
+    const double angle = 0.12 * f;  // about 7 degrees per frame around the object
+    s.truth.push_back(Pose::CamFromWorldLookAt({8 * std::cos(angle), 8 * std::sin(angle), 2.0}, {0, 0, 0}, {0, 0, 1}));
+  }
+  s.pixels.u = Eigen::MatrixXd::Zero(frames, points);
+  s.pixels.v = Eigen::MatrixXd::Zero(frames, points);
+  s.pixels.confidence = Eigen::MatrixXd::Zero(frames, points);
+  for (int p = 0; p < points; ++p) {
+    const Eigen::Vector3d x(unit(random), unit(random), unit(random));
+    // Seen from a random first frame for 3 to 7 frames, like a feature that turns out of view.
+    const int first = static_cast<int>(random() % static_cast<unsigned>(frames - 3));
+    const int length = 3 + static_cast<int>(random() % 5);
+    for (int f = first; f < std::min(frames, first + length); ++f) {
+      const Eigen::Vector3d c = s.truth[static_cast<std::size_t>(f)].rotation() * x + s.truth[static_cast<std::size_t>(f)].translation();
+      const Eigen::Vector2d pixel = s.intrinsics.Project(c);
+      s.pixels.u(f, p) = pixel.x() + noise(random);
+      s.pixels.v(f, p) = pixel.y() + noise(random);
+      s.pixels.confidence(f, p) = 1;
+    }
+  }
+  return s;
+}
+
+double CentreRmsOverRadius(const Reconstruction& r, const std::vector<Pose>& truth) {
+  std::vector<Eigen::Vector3d> ours, theirs;
+  for (std::size_t f = 0; f < truth.size(); ++f) {
+    if (!r.cam_from_world[f]) continue;
+    ours.push_back(r.cam_from_world[f]->Center());
+    theirs.push_back(truth[f].Center());
+  }
+  Expected<Similarity> s = AlignSimilarity(ours, theirs);
+  double sum = 0;
+  for (std::size_t i = 0; i < ours.size(); ++i) sum += ((*s)(ours[i]) - theirs[i]).squaredNorm();
+  return std::sqrt(sum / static_cast<double>(ours.size())) / 8.0;
+}
+
+TEST(ReconstructWindows, PosesEveryFrameOfALowFillSequenceAndMatchesTheTruth) {
+  const Sequence s = MakeSequence(30, 1500, 0.3, 1);
+  ASSERT_LT(s.pixels.FillFraction(), 0.2);
+  WindowedSummary summary;
+  Expected<Reconstruction> r = ReconstructWindows(s.pixels, s.intrinsics, {}, &summary);
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  EXPECT_EQ(summary.frames_posed, 30);
+  EXPECT_GT(std::count_if(summary.blocks.begin(), summary.blocks.end(), [](const BlockReport& b) { return b.accepted; }), 4);
+  EXPECT_LT(summary.refinement.final_rms_px, 0.6);
+  EXPECT_LT(CentreRmsOverRadius(*r, s.truth), 0.005);  // 0.5 % of the orbit radius
+  EXPECT_NEAR(r->intrinsics.fx / s.intrinsics.fx, 1.0, 0.02);  // focal released, stays put
+}
+
+TEST(ReconstructWindows, FindsAPlausibleFocalLengthFromABadGuess) {
+  const Sequence s = MakeSequence(30, 1500, 0.3, 2);
+  Intrinsics guess = s.intrinsics;
+  guess.fx *= 0.3;  // a 0.3x guess: far too wide
+  guess.fy *= 0.3;
+  WindowedOptions options;
+  options.search_focal = true;
+  WindowedSummary summary;
+  Expected<Reconstruction> r = ReconstructWindows(s.pixels, guess, options, &summary);
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  EXPECT_EQ(summary.frames_posed, 30);
+  EXPECT_NEAR(r->intrinsics.fx / s.intrinsics.fx, 1.0, 0.05);
+  EXPECT_LT(CentreRmsOverRadius(*r, s.truth), 0.01);
+}
+
+TEST(ReconstructWindows, RefusesNonsenseWindowsAndEmptyInput) {
+  const Sequence s = MakeSequence(10, 50, 0.3, 3);
+  WindowedOptions bad;
+  bad.window = 3;
+  EXPECT_EQ(ReconstructWindows(s.pixels, s.intrinsics, bad, nullptr).status().code(), StatusCode::kInvalidArgument);
+  WindowedOptions many;
+  many.min_points_in_window = 100000;
+  EXPECT_EQ(ReconstructWindows(s.pixels, s.intrinsics, many, nullptr).status().code(), StatusCode::kNumerical);
+}
+
+}  // namespace
+}  // namespace parasight::reconstruction
