@@ -24,5 +24,6 @@ Runner RegisterRecord(CLI::App& app);
 Runner RegisterSources(CLI::App& app);
 Runner RegisterTrack(CLI::App& app);
 Runner RegisterSubscribe(CLI::App& app);
+Runner RegisterReconstruct(CLI::App& app);
 
 }  // namespace parasight::cli

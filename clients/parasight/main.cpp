@@ -44,8 +44,7 @@ int main(int argc, char** argv) {
   runners["record"] = parasight::cli::RegisterRecord(app);
   runners["track"] = parasight::cli::RegisterTrack(app);
   runners["factorize"] = parasight::cli::RegisterFactorize(app);
-  runners["reconstruct"] = RegisterPlanned(app, "reconstruct", "Run the whole pipeline: reconstruct SOURCE --out DIR.",
-                                           "long sequences");
+  runners["reconstruct"] = parasight::cli::RegisterReconstruct(app);
   runners["subscribe"] = parasight::cli::RegisterSubscribe(app);
   runners["export"] = RegisterPlanned(app, "export", "Ask a running parasightd for its map (PLY, COLMAP, TUM).",
                                       "daemon and protocol");

@@ -1,6 +1,7 @@
 #include "parasight/io/formats.h"
 
 #include <cmath>
+#include <map>
 #include <cstdio>
 #include <cstdlib>
 #include <sstream>
@@ -152,6 +153,108 @@ Expected<MeasurementMatrix> ParseMeasurementMatrix(const std::string& text) {
   while (*p == ' ' || *p == '\t' || *p == '\n' || *p == '\r') ++p;
   if (*p != '\0') return InvalidArgument("matrix file: more numbers than `rows cols` announces");
   return m;
+}
+
+ColmapModel FormatColmapText(const Intrinsics& k, const std::vector<ColmapImage>& images,
+                             const std::vector<ColmapPoint>& points) {
+  ColmapModel model;
+  std::ostringstream cameras, out_images, out_points;
+  cameras.precision(17);
+  out_images.precision(17);
+  out_points.precision(17);
+  cameras << "# Camera list with one line of data per camera:\n#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]\n"
+          << "# Number of cameras: 1\n";
+  if (k.model == DistortionModel::kBrown && k.fx == k.fy) {
+    cameras << "1 RADIAL " << k.width << " " << k.height << " " << k.fx << " " << k.cx << " " << k.cy << " " << k.k1 << " "
+            << k.k2 << "\n";
+  } else {
+    cameras << "1 PINHOLE " << k.width << " " << k.height << " " << k.fx << " " << k.fy << " " << k.cx << " " << k.cy << "\n";
+  }
+  // points3D.txt needs each point's track as (IMAGE_ID, POINT2D_IDX).
+  std::map<std::int64_t, std::vector<std::pair<std::size_t, std::size_t>>> tracks;
+  std::size_t observations = 0;
+  for (std::size_t i = 0; i < images.size(); ++i) {
+    for (std::size_t j = 0; j < images[i].point_ids.size(); ++j) {
+      if (images[i].point_ids[j] >= 0) {
+        tracks[images[i].point_ids[j]].emplace_back(i + 1, j);
+        ++observations;
+      }
+    }
+  }
+  out_images << "# Image list with two lines of data per image:\n"
+             << "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME\n#   POINTS2D[] as (X, Y, POINT3D_ID)\n"
+             << "# Number of images: " << images.size() << ", mean observations per image: "
+             << (images.empty() ? 0.0 : static_cast<double>(observations) / static_cast<double>(images.size())) << "\n";
+  for (std::size_t i = 0; i < images.size(); ++i) {
+    const Eigen::Quaterniond& q = images[i].cam_from_world.rotation();
+    const Eigen::Vector3d& t = images[i].cam_from_world.translation();
+    out_images << i + 1 << " " << q.w() << " " << q.x() << " " << q.y() << " " << q.z() << " " << t.x() << " " << t.y()
+               << " " << t.z() << " 1 " << images[i].name << "\n";
+    for (std::size_t j = 0; j < images[i].keypoints.size(); ++j) {
+      if (j > 0) out_images << " ";
+      out_images << images[i].keypoints[j].x() << " " << images[i].keypoints[j].y() << " " << images[i].point_ids[j];
+    }
+    out_images << "\n";
+  }
+  out_points << "# 3D point list with one line of data per point:\n"
+             << "#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)\n"
+             << "# Number of points: " << points.size() << "\n";
+  for (const ColmapPoint& p : points) {
+    out_points << p.id << " " << p.position.x() << " " << p.position.y() << " " << p.position.z() << " " << int{p.r} << " "
+               << int{p.g} << " " << int{p.b} << " " << p.error;
+    for (const auto& [image, index] : tracks[p.id]) out_points << " " << image << " " << index;
+    out_points << "\n";
+  }
+  model.cameras = cameras.str();
+  model.images = out_images.str();
+  model.points = out_points.str();
+  return model;
+}
+
+Expected<TrackTable> ParseTracks(const std::string& text) {
+  std::istringstream in(text);
+  std::vector<std::vector<double>> rows;
+  std::size_t line_number = 0;
+  for (std::string line; std::getline(in, line);) {
+    ++line_number;
+    if (line.empty() || line[0] == '#') continue;
+    std::istringstream fields(line);
+    std::vector<double> values;
+    for (std::string v; fields >> v;) {
+      if (v == "nan" || v == "NaN") {
+        values.push_back(std::nan(""));
+        continue;
+      }
+      char* end = nullptr;
+      const double x = std::strtod(v.c_str(), &end);
+      if (*end != '\0') return InvalidArgument("tracks line " + std::to_string(line_number) + ": '" + v + "' is not a number");
+      values.push_back(x);
+    }
+    if (values.size() % 2 != 0) return InvalidArgument("tracks line " + std::to_string(line_number) + ": an odd number of values");
+    if (!rows.empty() && values.size() != rows.front().size()) {
+      return InvalidArgument("tracks line " + std::to_string(line_number) + ": " + std::to_string(values.size() / 2) +
+                             " frames, the first track has " + std::to_string(rows.front().size() / 2));
+    }
+    rows.push_back(std::move(values));
+  }
+  if (rows.empty() || rows.front().empty()) return InvalidArgument("no tracks");
+  const auto frames = static_cast<Eigen::Index>(rows.front().size() / 2);
+  const auto count = static_cast<Eigen::Index>(rows.size());
+  TrackTable table;
+  table.u = Eigen::MatrixXd::Zero(frames, count);
+  table.v = Eigen::MatrixXd::Zero(frames, count);
+  table.seen = Eigen::MatrixXd::Zero(frames, count);
+  for (Eigen::Index p = 0; p < count; ++p) {
+    for (Eigen::Index f = 0; f < frames; ++f) {
+      const double x = rows[static_cast<std::size_t>(p)][static_cast<std::size_t>(2 * f)];
+      const double y = rows[static_cast<std::size_t>(p)][static_cast<std::size_t>(2 * f + 1)];
+      if (std::isnan(x) || std::isnan(y)) continue;
+      table.u(f, p) = x;
+      table.v(f, p) = y;
+      table.seen(f, p) = 1;
+    }
+  }
+  return table;
 }
 
 }  // namespace parasight::io

@@ -44,4 +44,32 @@ struct MeasurementMatrix {
 };
 Expected<MeasurementMatrix> ParseMeasurementMatrix(const std::string& text);
 
+// COLMAP's text model (cameras.txt, images.txt, points3D.txt), readable by COLMAP and pycolmap.
+// One camera; PINHOLE, or RADIAL (f, cx, cy, k1, k2) for Brown distortion with square pixels
+// (Poelman's model has no COLMAP equivalent: it is written as PINHOLE and the caller should say so).
+struct ColmapImage {
+  std::string name;
+  Pose cam_from_world;
+  std::vector<Eigen::Vector2d> keypoints;
+  std::vector<std::int64_t> point_ids;  // per keypoint; -1 when it has no 3D point
+};
+struct ColmapPoint {
+  std::int64_t id = 0;
+  Eigen::Vector3d position;
+  double error = 0;  // mean reprojection error, pixels
+  std::uint8_t r = 128, g = 128, b = 128;
+};
+struct ColmapModel {
+  std::string cameras, images, points;
+};
+ColmapModel FormatColmapText(const Intrinsics& intrinsics, const std::vector<ColmapImage>& images,
+                             const std::vector<ColmapPoint>& points);
+
+// Tracks in the layout of ../shared/data/dinosaur/tracks.txt: one line per track, one "x y" pair per
+// frame, "nan nan" where unseen; '#' lines are comments. Rows: frames x tracks, confidence 1 where seen.
+struct TrackTable {
+  Eigen::MatrixXd u, v, seen;  // frames x tracks
+};
+Expected<TrackTable> ParseTracks(const std::string& text);
+
 }  // namespace parasight::io

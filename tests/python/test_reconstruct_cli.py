@@ -1,0 +1,52 @@
+"""`parasight reconstruct --tracks` on the published dinosaur tracks: every camera posed, the COLMAP
+text model read back by pycolmap (a reader we did not write), the TUM poses close to centres.txt."""
+import json
+import re
+
+import numpy as np
+import pytest
+
+from test_cli import run
+
+
+def similarity_rms(a, b):
+    """RMS distance after the least-squares similarity a -> b (Umeyama), in b's units."""
+    ma, mb = a.mean(0), b.mean(0)
+    A, B = a - ma, b - mb
+    U, S, Vt = np.linalg.svd(B.T @ A / len(a))
+    D = np.diag([1, 1, np.sign(np.linalg.det(U @ Vt))])
+    R = U @ D @ Vt
+    s = np.trace(np.diag(S) @ D) / (A ** 2).sum(1).mean()
+    return np.sqrt((((s * (R @ A.T)).T - B) ** 2).sum(1).mean())
+
+
+def test_the_dinosaur_from_its_tracks(parasight, shared_data, tmp_path):
+    pycolmap = pytest.importorskip("pycolmap")
+    out = tmp_path / "dino"
+    result = run(parasight, "reconstruct", "--tracks", shared_data / "dinosaur" / "tracks.txt", "--out", out, "--threads", "2",
+                 timeout=600)
+    assert result.returncode == 0, result.stderr
+    assert re.search(r"posed 36/36 frames", result.stdout)
+    report = json.loads((out / "report.json").read_text())
+    assert report["frames_posed"] == 36 and report["rms_reprojection_px"] < 1.0
+    assert 1000 < report["intrinsics"]["fx"] < 10000, "a plausible focal length for this long-focus turntable"
+
+    model = pycolmap.Reconstruction(str(out / "colmap"))
+    assert model.num_cameras() == 1
+    assert model.num_reg_images() == 36
+    assert model.num_points3D() == report["points"]
+
+    tum = np.array([[float(v) for v in line.split()] for line in (out / "poses.tum").read_text().splitlines()
+                    if line and not line.startswith("#")])
+    assert tum.shape == (36, 8) and (tum[:, 0] == np.arange(36)).all()
+    centres = np.array([[float(v) for v in line.split()[1:]] for line in
+                        (shared_data / "dinosaur" / "centres.txt").read_text().splitlines() if not line.startswith("#")])
+    error = similarity_rms(tum[:, 1:4], centres)
+    assert error < 0.02, f"camera centres {100 * error:.2f} % of the radius off"
+
+
+def test_reconstruct_refuses_malformed_tracks(parasight, tmp_path):
+    bad = tmp_path / "bad.txt"
+    bad.write_text("1 2 3\n")
+    result = run(parasight, "reconstruct", "--tracks", bad, "--out", tmp_path / "o")
+    assert result.returncode == 2 and "odd number" in result.stderr
