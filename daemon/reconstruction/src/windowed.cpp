@@ -35,6 +35,50 @@ std::optional<Eigen::Vector3d> Triangulate(const std::vector<Pose>& poses, const
   return x;
 }
 
+// The columns (tracks) seen at least `min_views` times in frames [first, last), and the sub-block.
+struct WindowBlock {
+  std::vector<int> columns;
+  MeasurementBlock block;
+};
+WindowBlock CutWindow(const MeasurementBlock& normalized, int first, int last, int min_views) {
+  WindowBlock w;
+  for (int p = 0; p < normalized.points(); ++p) {
+    int views = 0;
+    for (int f = first; f < last; ++f) views += normalized.confidence(f, p) > 0;
+    if (views >= min_views) w.columns.push_back(p);
+  }
+  const int n = last - first;
+  const auto m = static_cast<Eigen::Index>(w.columns.size());
+  w.block.u.resize(n, m);
+  w.block.v.resize(n, m);
+  w.block.confidence.resize(n, m);
+  for (Eigen::Index c = 0; c < m; ++c) {
+    const int track = w.columns[static_cast<std::size_t>(c)];
+    for (int f = 0; f < n; ++f) {
+      w.block.u(f, c) = normalized.u(first + f, track);
+      w.block.v(f, c) = normalized.v(first + f, track);
+      w.block.confidence(f, c) = normalized.confidence(first + f, track);
+    }
+  }
+  return w;
+}
+
+// Perspective reprojection RMS of a block's reconstruction, in pixels at focal length `focal`.
+double BlockRms(const EuclideanReconstruction& recon, const MeasurementBlock& block, double focal) {
+  double sum = 0;
+  int count = 0;
+  for (Eigen::Index c = 0; c < block.u.cols(); ++c) {
+    for (Eigen::Index f = 0; f < block.u.rows(); ++f) {
+      if (block.confidence(f, c) <= 0) continue;
+      const Pose& pose = recon.cam_from_world[static_cast<std::size_t>(f)];
+      const Eigen::Vector3d x = pose.rotation() * recon.points.col(c) + pose.translation();
+      sum += x.z() <= 0 ? 1e12 : (focal * (x.head<2>() / x.z() - Eigen::Vector2d(block.u(f, c), block.v(f, c)))).squaredNorm();
+      ++count;
+    }
+  }
+  return std::sqrt(sum / std::max(count, 1));
+}
+
 }  // namespace
 
 Expected<Reconstruction> ReconstructWindows(const MeasurementBlock& pixels, const Intrinsics& initial,
@@ -59,45 +103,12 @@ Expected<Reconstruction> ReconstructWindows(const MeasurementBlock& pixels, cons
       candidate.fy = initial.fy * factor;
       Expected<MeasurementBlock> trial = pixels.Normalized(candidate);
       if (!trial.ok()) continue;
-      const int last = std::min(frames, options.window);
-      std::vector<int> columns;
-      for (int p = 0; p < tracks; ++p) {
-        int views = 0;
-        for (int f = 0; f < last; ++f) views += trial->confidence(f, p) > 0;
-        if (views >= options.min_views_in_window) columns.push_back(p);
-      }
-      if (static_cast<int>(columns.size()) < options.min_points_in_window) break;
-      MeasurementBlock block;
-      block.u.resize(last, static_cast<Eigen::Index>(columns.size()));
-      block.v.resizeLike(block.u);
-      block.confidence.resizeLike(block.u);
-      for (std::size_t c = 0; c < columns.size(); ++c) {
-        for (int f = 0; f < last; ++f) {
-          block.u(f, static_cast<Eigen::Index>(c)) = trial->u(f, columns[c]);
-          block.v(f, static_cast<Eigen::Index>(c)) = trial->v(f, columns[c]);
-          block.confidence(f, static_cast<Eigen::Index>(c)) = trial->confidence(f, columns[c]);
-        }
-      }
+      const WindowBlock w = CutWindow(*trial, 0, std::min(frames, options.window), options.min_views_in_window);
+      if (static_cast<int>(w.columns.size()) < options.min_points_in_window) break;
       FactorizationSummary fs;
-      Expected<EuclideanReconstruction> recon = FactorizeBlock(block, options.factorizer, &fs);
+      Expected<EuclideanReconstruction> recon = FactorizeBlock(w.block, options.factorizer, &fs);
       if (!recon.ok() || !fs.IsSolutionUsable()) continue;
-      double sum = 0;
-      int count = 0;
-      for (std::size_t c = 0; c < columns.size(); ++c) {
-        for (int f = 0; f < last; ++f) {
-          if (block.confidence(f, static_cast<Eigen::Index>(c)) <= 0) continue;
-          const Eigen::Vector3d x = recon->cam_from_world[static_cast<std::size_t>(f)].rotation() *
-                                        recon->points.col(static_cast<Eigen::Index>(c)) +
-                                    recon->cam_from_world[static_cast<std::size_t>(f)].translation();
-          sum += x.z() <= 0 ? 1e12
-                            : (candidate.fx * (x.head<2>() / x.z() -
-                                               Eigen::Vector2d(block.u(f, static_cast<Eigen::Index>(c)),
-                                                               block.v(f, static_cast<Eigen::Index>(c)))))
-                                  .squaredNorm();
-          ++count;
-        }
-      }
-      const double rms = std::sqrt(sum / std::max(count, 1));
+      const double rms = BlockRms(*recon, w.block, candidate.fx);
       if (rms < best_rms) {
         best_rms = rms;
         start_intrinsics = candidate;
@@ -128,29 +139,15 @@ Expected<Reconstruction> ReconstructWindows(const MeasurementBlock& pixels, cons
     BlockReport report;
     report.first_frame = first;
     report.last_frame = last - 1;
-    std::vector<int> columns;
-    for (int p = 0; p < tracks; ++p) {
-      int views = 0;
-      for (int f = first; f < last; ++f) views += normalized->confidence(f, p) > 0;
-      if (views >= options.min_views_in_window) columns.push_back(p);
-    }
+    WindowBlock window = CutWindow(*normalized, first, last, options.min_views_in_window);
+    const std::vector<int>& columns = window.columns;
+    const MeasurementBlock& block = window.block;
+    const int n = last - first;
     report.points = static_cast<int>(columns.size());
     if (report.points < options.min_points_in_window) {
       report.message = "too few points seen often enough";
       s.blocks.push_back(report);
       continue;
-    }
-    MeasurementBlock block;
-    const int n = last - first;
-    block.u.resize(n, report.points);
-    block.v.resize(n, report.points);
-    block.confidence.resize(n, report.points);
-    for (int c = 0; c < report.points; ++c) {
-      for (int f = 0; f < n; ++f) {
-        block.u(f, c) = normalized->u(first + f, columns[static_cast<std::size_t>(c)]);
-        block.v(f, c) = normalized->v(first + f, columns[static_cast<std::size_t>(c)]);
-        block.confidence(f, c) = normalized->confidence(first + f, columns[static_cast<std::size_t>(c)]);
-      }
     }
     auto factor_start = Clock::now();
     FactorizationSummary fs;
