@@ -15,11 +15,6 @@
 namespace parasight::capture {
 namespace {
 
-std::string ErrnoText(int error) {
-  char buffer[256];
-  return strerror_r(error, buffer, sizeof(buffer));
-}
-
 constexpr std::uint32_t kFrameMagic = 0x52465350;  // "PSFR" little-endian
 
 void Put32(std::uint8_t* out, std::uint32_t v) {
@@ -59,7 +54,7 @@ Status WriteAll(int fd, iovec* parts, int count, const std::string& path) {
       if (errno == EINTR) continue;
       const int error = errno;
       return Status(StatusCode::kUnavailable,
-                    "writing " + path + ": " + ErrnoText(error) +
+                    "writing " + path + ": " + ErrnoMessage(error) +
                         (error == ENOSPC ? " (disk full; the recording so far stays readable)" : ""));
     }
     auto left = static_cast<std::size_t>(written);
@@ -101,7 +96,7 @@ RecordingWriter::~RecordingWriter() {
 Expected<std::unique_ptr<RecordingWriter>> RecordingWriter::Create(const std::string& path,
                                                                    const SourceInfo& info) {
   const int fd = ::open(path.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
-  if (fd < 0) return Status(StatusCode::kUnavailable, "cannot create " + path + ": " + ErrnoText(errno));
+  if (fd < 0) return Status(StatusCode::kUnavailable, "cannot create " + path + ": " + ErrnoMessage(errno));
   std::ostringstream metadata;
   const std::time_t now = std::time(nullptr);
   char created[32];
@@ -172,8 +167,8 @@ Status RecordingWriter::Append(const Frame& frame) {
 Status RecordingWriter::Close() {
   if (fd_ < 0) return Status::Ok();
   Status result;
-  if (::fsync(fd_) != 0) result = Status(StatusCode::kUnavailable, "fsync " + path_ + ": " + ErrnoText(errno));
-  if (::close(fd_) != 0 && result.ok()) result = Status(StatusCode::kUnavailable, "close " + path_ + ": " + ErrnoText(errno));
+  if (::fsync(fd_) != 0) result = Status(StatusCode::kUnavailable, "fsync " + path_ + ": " + ErrnoMessage(errno));
+  if (::close(fd_) != 0 && result.ok()) result = Status(StatusCode::kUnavailable, "close " + path_ + ": " + ErrnoMessage(errno));
   fd_ = -1;
   return result;
 }
@@ -187,7 +182,7 @@ Expected<std::unique_ptr<RecordingReader>> RecordingReader::Open(const std::stri
   if (file == nullptr) {
     const int error = errno;
     if (error == ENOENT) return NotFound(path + " does not exist");
-    return Status(StatusCode::kUnavailable, "cannot open " + path + ": " + ErrnoText(error));
+    return Status(StatusCode::kUnavailable, "cannot open " + path + ": " + ErrnoMessage(error));
   }
   auto reader = std::unique_ptr<RecordingReader>(new RecordingReader(file));
   std::uint8_t header[16];

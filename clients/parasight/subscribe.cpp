@@ -30,8 +30,7 @@ Expected<int> Connect(const std::string& socket_path, const std::string& tcp) {
     if (::connect(fd, reinterpret_cast<sockaddr*>(&address), sizeof(address)) != 0) {
       const int error = errno;
       ::close(fd);
-      char text[256];
-      return Status(StatusCode::kUnavailable, "cannot connect to " + socket_path + ": " + strerror_r(error, text, sizeof(text)) +
+      return Status(StatusCode::kUnavailable, "cannot connect to " + socket_path + ": " + ErrnoMessage(error) +
                                                   (error == EACCES ? " (is the user in the socket's group?)" : "") +
                                                   (error == ENOENT || error == ECONNREFUSED ? " (is parasightd running?)" : ""));
     }

@@ -13,11 +13,6 @@
 namespace parasight::proto {
 namespace {
 
-std::string ErrnoText(int error) {
-  char buffer[256];
-  return strerror_r(error, buffer, sizeof(buffer));
-}
-
 // Reads a varint32 from [data, data + size): the value and the bytes it took; 0 bytes when the
 // varint is incomplete; -1 when it is malformed (more than 5 bytes, or above 32 bits).
 int ReadVarint32(const unsigned char* data, std::size_t size, std::uint32_t* value) {
@@ -108,7 +103,7 @@ Status WriteEnvelope(int fd, const v1::Envelope& message) {
         ::poll(&p, 1, 1000);
         continue;
       }
-      return Status(StatusCode::kUnavailable, "write: " + ErrnoText(errno));
+      return Status(StatusCode::kUnavailable, "write: " + ErrnoMessage(errno));
     }
     written += static_cast<std::size_t>(n);
   }
@@ -132,13 +127,13 @@ Status ReadEnvelope(int fd, MessageDecoder* decoder, v1::Envelope* out, int time
     const int ready = ::poll(&p, 1, wait);
     if (ready < 0) {
       if (errno == EINTR) continue;
-      return Status(StatusCode::kUnavailable, "poll: " + ErrnoText(errno));
+      return Status(StatusCode::kUnavailable, "poll: " + ErrnoMessage(errno));
     }
     if (ready == 0) continue;  // the deadline check above decides
     const ssize_t n = ::read(fd, chunk, sizeof(chunk));
     if (n < 0) {
       if (errno == EINTR || errno == EAGAIN) continue;
-      return Status(StatusCode::kUnavailable, "read: " + ErrnoText(errno));
+      return Status(StatusCode::kUnavailable, "read: " + ErrnoMessage(errno));
     }
     if (n == 0) {
       if (decoder->buffered() == 0) return EndOfStream("the peer closed the connection");

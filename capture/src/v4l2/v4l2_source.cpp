@@ -15,12 +15,6 @@
 namespace parasight::capture::v4l2 {
 namespace {
 
-std::string ErrnoText(int error) {
-  char buffer[256];
-  // GNU strerror_r returns the message pointer (thread-safe, unlike strerror).
-  return strerror_r(error, buffer, sizeof(buffer));
-}
-
 std::string FourccText(std::uint32_t fourcc) {
   std::string text(4, ' ');
   for (int i = 0; i < 4; ++i) text[i] = static_cast<char>((fourcc >> (8 * i)) & 0xff);
@@ -54,6 +48,14 @@ std::uint32_t ToFourcc(PixelFormat format) {
 }
 
 bool IsDeviceGone(int error) { return error == ENODEV || error == EIO || error == ENXIO; }
+
+// Why open() of a video node failed, in the terms a user can act on.
+Status OpenError(const std::string& node, int error) {
+  if (error == ENOENT || error == ENODEV) return NotFound(node + ": " + ErrnoMessage(error));
+  if (error == EBUSY) return Status(StatusCode::kUnavailable, node + " is busy (in use by another program)");
+  return Status(StatusCode::kUnavailable, "cannot open " + node + ": " + ErrnoMessage(error) +
+                                              (error == EACCES ? " (is the user in the video group?)" : ""));
+}
 
 std::string ControlName(const char* name) {
   std::string out;
@@ -105,8 +107,8 @@ Expected<DeviceDescription> DescribeOpen(DeviceIo& io, int fd, const std::string
   v4l2_capability capability{};
   if (io.Ioctl(fd, VIDIOC_QUERYCAP, &capability) != 0) {
     const int error = errno;
-    if (IsDeviceGone(error)) return Status(StatusCode::kDeviceLost, node + ": " + ErrnoText(error));
-    return Unsupported(node + " is not a V4L2 device (VIDIOC_QUERYCAP: " + ErrnoText(error) + ")");
+    if (IsDeviceGone(error)) return Status(StatusCode::kDeviceLost, node + ": " + ErrnoMessage(error));
+    return Unsupported(node + " is not a V4L2 device (VIDIOC_QUERYCAP: " + ErrnoMessage(error) + ")");
   }
   description.card = reinterpret_cast<const char*>(capability.card);
   description.driver = reinterpret_cast<const char*>(capability.driver);
@@ -256,13 +258,7 @@ Expected<DeviceDescription> DescribeDevice(DeviceIo& io, const std::string& path
   const std::string node = io.ResolvePath(path);
   if (node.empty()) return NotFound(path + " does not exist (is the camera plugged in?)");
   const int fd = io.Open(node, O_RDWR | O_NONBLOCK | O_CLOEXEC);
-  if (fd < 0) {
-    const int error = errno;
-    if (error == ENOENT || error == ENODEV) return NotFound(node + ": " + ErrnoText(error));
-    if (error == EBUSY) return Status(StatusCode::kUnavailable, node + " is busy (in use by another program)");
-    return Status(StatusCode::kUnavailable, "cannot open " + node + ": " + ErrnoText(error) +
-                                                (error == EACCES ? " (is the user in the video group?)" : ""));
-  }
+  if (fd < 0) return OpenError(node, errno);
   Expected<DeviceDescription> description = DescribeOpen(io, fd, node);
   io.Close(fd);
   return description;
@@ -326,14 +322,7 @@ Status V4l2Source::OpenDevice() {
   const std::string node = io_->ResolvePath(options_.path);
   if (node.empty()) return NotFound(options_.path + " does not exist (is the camera plugged in?)");
   fd_ = io_->Open(node, O_RDWR | O_NONBLOCK | O_CLOEXEC);
-  if (fd_ < 0) {
-    const int error = errno;
-    if (error == ENOENT || error == ENODEV) return NotFound(node + ": " + ErrnoText(error));
-    if (error == EBUSY) return Status(StatusCode::kUnavailable, node + " is busy (in use by another program)");
-    return Status(StatusCode::kUnavailable,
-                  "cannot open " + node + ": " + ErrnoText(error) +
-                      (error == EACCES ? " (is the user in the video group?)" : ""));
-  }
+  if (fd_ < 0) return OpenError(node, errno);
   Expected<DeviceDescription> description = DescribeOpen(*io_, fd_, node);
   if (!description.ok()) {
     ReleaseDevice();
@@ -370,11 +359,11 @@ Status V4l2Source::Negotiate() {
   format.fmt.pix.field = V4L2_FIELD_NONE;
   if (io_->Ioctl(fd_, VIDIOC_S_FMT, &format) != 0) {
     const int error = errno;
-    if (IsDeviceGone(error)) return Status(StatusCode::kDeviceLost, description_.node + ": " + ErrnoText(error));
+    if (IsDeviceGone(error)) return Status(StatusCode::kDeviceLost, description_.node + ": " + ErrnoMessage(error));
     if (error == EBUSY) return Status(StatusCode::kUnavailable, description_.node + " is streaming for another program");
     return Unsupported(description_.node + ": VIDIOC_S_FMT refused " + PixelFormatName(choice->format) +
                        " " + std::to_string(choice->width) + "x" + std::to_string(choice->height) +
-                       ": " + ErrnoText(error));
+                       ": " + ErrnoMessage(error));
   }
   // Drivers adjust what they cannot do; believe what comes back.
   negotiated_ = *choice;
@@ -407,7 +396,7 @@ Status V4l2Source::Negotiate() {
     control.id = query.id & ~V4L2_CTRL_FLAG_NEXT_CTRL;
     control.value = static_cast<std::int32_t>(value);
     if (io_->Ioctl(fd_, VIDIOC_S_CTRL, &control) != 0) {
-      return InvalidArgument("cannot set control " + name + ": " + ErrnoText(errno));
+      return InvalidArgument("cannot set control " + name + ": " + ErrnoMessage(errno));
     }
   }
 
@@ -435,7 +424,7 @@ Status V4l2Source::StartStreaming() {
   if (io_->Ioctl(fd_, VIDIOC_REQBUFS, &request) != 0) {
     const int error = errno;
     if (IsDeviceGone(error)) return Lost("VIDIOC_REQBUFS", error);
-    return Status(StatusCode::kUnavailable, description_.node + ": VIDIOC_REQBUFS: " + ErrnoText(error));
+    return Status(StatusCode::kUnavailable, description_.node + ": VIDIOC_REQBUFS: " + ErrnoMessage(error));
   }
   if (request.count < 2) {
     return Status(StatusCode::kUnavailable, description_.node + ": the driver gave fewer than 2 buffers");
@@ -487,7 +476,7 @@ void V4l2Source::ReleaseDevice() {
 
 Status V4l2Source::Lost(const std::string& during, int error) {
   if (!IsDeviceGone(error)) {
-    return Status(StatusCode::kUnavailable, description_.node + ": " + during + ": " + ErrnoText(error));
+    return Status(StatusCode::kUnavailable, description_.node + ": " + during + ": " + ErrnoMessage(error));
   }
   state_ = State::kLost;  // ReleaseDevice keeps kLost
   ReleaseDevice();
@@ -497,7 +486,7 @@ Status V4l2Source::Lost(const std::string& during, int error) {
   reported_lost_ = true;
   return Status(StatusCode::kDeviceLost, description_.node + " (" + options_.path +
                                              ") went away during " + during + ": " +
-                                             ErrnoText(error) + " (unplugged?)");
+                                             ErrnoMessage(error) + " (unplugged?)");
 }
 
 Status V4l2Source::Start() {

@@ -13,9 +13,7 @@ namespace parasight::io {
 namespace {
 
 Status ErrnoStatus(const std::string& what, int error) {
-  // std::system_category().message() is thread-safe, unlike strerror().
-  return Status(error == ENOENT ? StatusCode::kNotFound : StatusCode::kUnavailable,
-                what + ": " + std::system_category().message(error));
+  return Status(error == ENOENT ? StatusCode::kNotFound : StatusCode::kUnavailable, what + ": " + ErrnoMessage(error));
 }
 
 }  // namespace

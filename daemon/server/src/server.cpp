@@ -27,11 +27,6 @@
 namespace parasight::server {
 namespace {
 
-std::string ErrnoText(int error) {
-  char buffer[256];
-  return strerror_r(error, buffer, sizeof(buffer));
-}
-
 // Constant-time comparison, so a token cannot be guessed byte by byte from response times.
 // (Only the length can leak, which a token of fixed length does not mind.)
 bool SameToken(const std::string& given, const std::string& expected) {
@@ -119,7 +114,7 @@ struct Server::Impl {
     epoll_event event{};
     event.events = events;
     event.data.fd = fd;
-    if (::epoll_ctl(epoll_fd, EPOLL_CTL_ADD, fd, &event) != 0) return Internal("epoll_ctl: " + ErrnoText(errno));
+    if (::epoll_ctl(epoll_fd, EPOLL_CTL_ADD, fd, &event) != 0) return Internal("epoll_ctl: " + ErrnoMessage(errno));
     return Status::Ok();
   }
 
@@ -131,7 +126,7 @@ struct Server::Impl {
       ::unlink(path.c_str());  // a stale socket from a previous run
     }
     const int fd = ::socket(AF_UNIX, SOCK_STREAM | SOCK_NONBLOCK | SOCK_CLOEXEC, 0);
-    if (fd < 0) return Internal("socket: " + ErrnoText(errno));
+    if (fd < 0) return Internal("socket: " + ErrnoMessage(errno));
     sockaddr_un address{};
     address.sun_family = AF_UNIX;
     std::strncpy(address.sun_path, path.c_str(), sizeof(address.sun_path) - 1);
@@ -142,7 +137,7 @@ struct Server::Impl {
     ::umask(old_mask);
     if (bound != 0) {
       ::close(fd);
-      return Status(StatusCode::kUnavailable, "cannot bind " + path + ": " + ErrnoText(bind_error));
+      return Status(StatusCode::kUnavailable, "cannot bind " + path + ": " + ErrnoMessage(bind_error));
     }
     if (!options.unix_group.empty()) {
       group* g = ::getgrnam(options.unix_group.c_str());
@@ -156,7 +151,7 @@ struct Server::Impl {
       const int error = errno;
       ::close(fd);
       ::unlink(path.c_str());
-      return Internal("cannot set up " + path + ": " + ErrnoText(error));
+      return Internal("cannot set up " + path + ": " + ErrnoMessage(error));
     }
     listeners.push_back({fd, false, "unix:" + path, path});
     return Watch(fd, EPOLLIN);
@@ -186,7 +181,7 @@ struct Server::Impl {
       const int yes = 1;
       ::setsockopt(fd, SOL_SOCKET, SO_REUSEADDR, &yes, sizeof(yes));
       if (::bind(fd, a->ai_addr, a->ai_addrlen) != 0 || ::listen(fd, 64) != 0) {
-        result = Status(StatusCode::kUnavailable, "cannot bind tcp:" + host_port + ": " + ErrnoText(errno));
+        result = Status(StatusCode::kUnavailable, "cannot bind tcp:" + host_port + ": " + ErrnoMessage(errno));
         ::close(fd);
         continue;
       }
@@ -246,7 +241,7 @@ struct Server::Impl {
       const int fd = ::accept4(listener.fd, nullptr, nullptr, SOCK_NONBLOCK | SOCK_CLOEXEC);
       if (fd < 0) {
         if (errno == EAGAIN || errno == EINTR) return;
-        Log("accept on " + listener.address + ": " + ErrnoText(errno));
+        Log("accept on " + listener.address + ": " + ErrnoMessage(errno));
         return;
       }
       std::string peer = listener.address;
@@ -547,7 +542,7 @@ struct Server::Impl {
     while (!stop) {
       const int n = ::epoll_wait(epoll_fd, events.data(), static_cast<int>(events.size()), 200);
       if (n < 0 && errno != EINTR) {
-        Log("epoll_wait: " + ErrnoText(errno));
+        Log("epoll_wait: " + ErrnoMessage(errno));
         break;
       }
       std::vector<int> gone;
@@ -617,7 +612,7 @@ Expected<std::unique_ptr<Server>> Server::Start(ServerOptions options, ControlHa
   impl->snapshot = std::move(snapshot);
   impl->epoll_fd = ::epoll_create1(EPOLL_CLOEXEC);
   impl->wake_fd = ::eventfd(0, EFD_NONBLOCK | EFD_CLOEXEC);
-  if (impl->epoll_fd < 0 || impl->wake_fd < 0) return Internal("epoll/eventfd: " + ErrnoText(errno));
+  if (impl->epoll_fd < 0 || impl->wake_fd < 0) return Internal("epoll/eventfd: " + ErrnoMessage(errno));
   if (Status s = impl->Watch(impl->wake_fd, EPOLLIN); !s.ok()) return s;
   const int activated = impl->options.socket_activation ? sd_listen_fds(1) : 0;
   if (activated > 0) {

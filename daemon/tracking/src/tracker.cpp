@@ -61,7 +61,6 @@ Tracker::Tracker(const TrackerOptions& options) : options_(options) {
 
 void Tracker::Reset() {
   previous_ = ImagePyramid();
-  for (const Feature& f : features_) memory_.erase(f.id.value());
   features_.clear();
   memory_.clear();
   proposals_.clear();
