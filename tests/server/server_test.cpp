@@ -98,23 +98,25 @@ TEST(Server, GreetsAClientAndStreamsWhatItSubscribedTo) {
   std::this_thread::sleep_for(50ms);  // the subscription is processed
   std::atomic<std::uint64_t> last{0};
   std::atomic<int> received{0};
+  std::atomic<bool> in_order{true};
   std::thread reader([&] {
     v1::Envelope e;
     while (peer.Receive(&e, 1000).ok()) {
       if (!e.has_frame_pose()) continue;
-      EXPECT_GE(e.frame_pose().frame_id(), last.load());
+      if (e.frame_pose().frame_id() != static_cast<std::uint64_t>(received.load())) in_order = false;
       last = e.frame_pose().frame_id();
-      if (++received == 1 && last == 199) break;
+      ++received;
       if (last == 199) break;
     }
   });
-  for (std::uint64_t i = 0; i <= 199; ++i) {
-    (*server)->PublishPose(Pose(i));
-    std::this_thread::sleep_for(1ms);
-  }
+  // Published in one burst, faster than the server thread wakes: a client that keeps up still
+  // gets every pose, in order.
+  for (std::uint64_t i = 0; i <= 199; ++i) (*server)->PublishPose(Pose(i));
   reader.join();
   EXPECT_EQ(last.load(), 199u);
-  EXPECT_GT(received.load(), 150);  // a client that keeps up gets (nearly) every pose
+  EXPECT_EQ(received.load(), 200);
+  EXPECT_TRUE(in_order.load());
+  EXPECT_EQ((*server)->Stats().superseded, 0u);
   // Tracks were not subscribed: none arrive.
   (*server)->PublishTracks(v1::TrackBatch());
   v1::Envelope e;

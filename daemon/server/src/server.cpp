@@ -16,6 +16,7 @@
 #include <cerrno>
 #include <cstdio>
 #include <cstring>
+#include <algorithm>
 #include <deque>
 #include <map>
 #include <optional>
@@ -26,6 +27,9 @@
 
 namespace parasight::server {
 namespace {
+
+// Poses plus track batches held between the pipeline and the server thread: two seconds at 30 fps.
+constexpr std::size_t kInboxFrameMessages = 120;
 
 // Constant-time comparison, so a token cannot be guessed byte by byte from response times.
 // (Only the length can leak, which a token of fixed length does not mind.)
@@ -86,8 +90,10 @@ struct Server::Impl {
 
   // The inbox: what the pipeline published since the loop last looked.
   std::mutex inbox_mutex;
-  std::optional<v1::FramePose> inbox_pose;
-  std::optional<v1::TrackBatch> inbox_tracks;
+  // Poses and track batches in publishing order. The pipeline and this thread are decoupled by
+  // this short queue so a late wake-up of the server thread loses nothing; only a client that does
+  // not keep up gets latest-wins (see Offer).
+  std::deque<v1::Envelope> inbox_frames;
   std::deque<v1::MapDelta> inbox_deltas;
   std::optional<v1::Stats> inbox_stats;
   std::deque<v1::Event> inbox_events;
@@ -454,9 +460,31 @@ struct Server::Impl {
     return true;
   }
 
+  // A client whose unsent output is short gets every pose and track batch in order; one that has
+  // fallen behind holds only the newest (latest-wins), sent once its buffer drains. Returns whether
+  // an older held message was replaced.
+  bool Offer(Client& client, std::optional<std::string>& pending, const std::string& bytes) const {
+    if (!pending && client.buffered() <= std::min(options.lossless_buffer_bytes, options.max_buffered_bytes_per_client)) {
+      client.out += bytes;
+      return false;
+    }
+    const bool replaced = pending.has_value();
+    pending = bytes;
+    return replaced;
+  }
+
+  // Called with inbox_mutex held. Bounded so a stalled server thread cannot grow memory without end.
+  template <typename Fill>
+  void QueueFrameMessage(Fill fill) {
+    if (inbox_frames.size() >= kInboxFrameMessages) {
+      inbox_frames.pop_front();
+      ++inbox_superseded;
+    }
+    fill(inbox_frames.emplace_back());
+  }
+
   void DrainInbox() {
-    std::optional<v1::FramePose> pose;
-    std::optional<v1::TrackBatch> tracks;
+    std::deque<v1::Envelope> frames;
     std::deque<v1::MapDelta> deltas;
     std::optional<v1::Stats> latest_stats;
     std::deque<v1::Event> events;
@@ -465,25 +493,16 @@ struct Server::Impl {
     {
       std::lock_guard lock(inbox_mutex);
       adopted.swap(adopt);
-      pose.swap(inbox_pose);
-      tracks.swap(inbox_tracks);
+      frames.swap(inbox_frames);
       deltas.swap(inbox_deltas);
       latest_stats.swap(inbox_stats);
       events.swap(inbox_events);
       std::swap(superseded, inbox_superseded);
     }
     for (int fd : adopted) AddClient(fd, false, "adopted fd " + std::to_string(fd));
-    std::optional<std::string> pose_bytes, tracks_bytes;
-    if (pose) {
-      v1::Envelope e;
-      *e.mutable_frame_pose() = std::move(*pose);
-      pose_bytes = Serialize(e);
-    }
-    if (tracks) {
-      v1::Envelope e;
-      *e.mutable_track_batch() = std::move(*tracks);
-      tracks_bytes = Serialize(e);
-    }
+    std::vector<std::string> frame_bytes;
+    frame_bytes.reserve(frames.size());
+    for (const v1::Envelope& e : frames) frame_bytes.push_back(Serialize(e));
     std::vector<std::string> delta_bytes;
     for (const v1::MapDelta& d : deltas) {
       v1::Envelope e;
@@ -505,13 +524,14 @@ struct Server::Impl {
     const std::size_t limit = options.max_buffered_bytes_per_client;
     for (auto& [fd, client] : clients) {
       if (!client.greeted || client.closing) continue;
-      if (pose_bytes && client.Subscribed(v1::STREAM_POSES) && client.pose_count++ % client.decimation == 0) {
-        superseded += client.pending_pose.has_value();
-        client.pending_pose = pose_bytes;
-      }
-      if (tracks_bytes && client.Subscribed(v1::STREAM_TRACKS) && client.track_count++ % client.decimation == 0) {
-        superseded += client.pending_tracks.has_value();
-        client.pending_tracks = tracks_bytes;
+      for (std::size_t i = 0; i < frames.size(); ++i) {
+        if (frames[i].has_frame_pose()) {
+          if (client.Subscribed(v1::STREAM_POSES) && client.pose_count++ % client.decimation == 0) {
+            superseded += Offer(client, client.pending_pose, frame_bytes[i]);
+          }
+        } else if (client.Subscribed(v1::STREAM_TRACKS) && client.track_count++ % client.decimation == 0) {
+          superseded += Offer(client, client.pending_tracks, frame_bytes[i]);
+        }
       }
       if (client.Subscribed(v1::STREAM_MAP)) {
         for (std::size_t i = 0; i < deltas.size(); ++i) {
@@ -639,8 +659,7 @@ Expected<std::unique_ptr<Server>> Server::Start(ServerOptions options, ControlHa
 void Server::PublishPose(v1::FramePose pose) {
   {
     std::lock_guard lock(impl_->inbox_mutex);
-    impl_->inbox_superseded += impl_->inbox_pose.has_value();
-    impl_->inbox_pose = std::move(pose);
+    impl_->QueueFrameMessage([&](v1::Envelope& e) { *e.mutable_frame_pose() = std::move(pose); });
   }
   impl_->Wake();
 }
@@ -648,8 +667,7 @@ void Server::PublishPose(v1::FramePose pose) {
 void Server::PublishTracks(v1::TrackBatch tracks) {
   {
     std::lock_guard lock(impl_->inbox_mutex);
-    impl_->inbox_superseded += impl_->inbox_tracks.has_value();
-    impl_->inbox_tracks = std::move(tracks);
+    impl_->QueueFrameMessage([&](v1::Envelope& e) { *e.mutable_track_batch() = std::move(tracks); });
   }
   impl_->Wake();
 }

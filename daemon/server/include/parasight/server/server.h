@@ -37,6 +37,9 @@ struct ServerOptions {
   std::string token;         // required in Hello on TCP connections; TCP listeners need one
   std::size_t max_message_bytes = 16u << 20;          // from clients
   std::size_t max_buffered_bytes_per_client = 4u << 20;  // output buffer before messages are held back
+  // Below this much unsent output a client gets every pose and track batch; above it only the newest
+  // of each (latest-wins), so a slow client sees fresh poses rather than a growing backlog.
+  std::size_t lossless_buffer_bytes = 256u << 10;
   std::string server_name = "parasightd";
   std::string session_id;
   std::string source_uri;
