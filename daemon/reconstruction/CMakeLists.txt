@@ -10,7 +10,9 @@ parasight_add_layer_library(reconstruction parasight_reconstruction
     src/resection.cpp
     src/similarity.cpp
     src/refiner.cpp
+    src/block_steps.cpp
     src/windowed.cpp
+    src/mapper.cpp
   LINK parasight_common Ceres::ceres)
 # Dense linear algebra dominates; let GCC vectorize it.
 target_compile_options(parasight_reconstruction PRIVATE -O3)

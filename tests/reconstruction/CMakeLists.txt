@@ -4,3 +4,4 @@ parasight_add_test(reconstruction resection resection_test.cpp LINK parasight_re
 parasight_add_test(reconstruction similarity similarity_test.cpp LINK parasight_reconstruction)
 parasight_add_test(reconstruction refiner refiner_test.cpp LINK parasight_reconstruction TIMEOUT 600)
 parasight_add_test(reconstruction windowed windowed_test.cpp LINK parasight_reconstruction TIMEOUT 900)
+parasight_add_test(reconstruction mapper mapper_test.cpp LINK parasight_reconstruction TIMEOUT 900)

@@ -7,6 +7,7 @@
 
 #include <Eigen/Dense>
 
+#include "block_steps.h"
 #include "parasight/reconstruction/similarity.h"
 
 namespace parasight::reconstruction {
@@ -15,32 +16,13 @@ namespace {
 using Clock = std::chrono::steady_clock;
 double Since(Clock::time_point t) { return std::chrono::duration<double>(Clock::now() - t).count(); }
 
-// Linear triangulation from normalized observations (DLT), then a check that it is in front.
-std::optional<Eigen::Vector3d> Triangulate(const std::vector<Pose>& poses, const std::vector<Eigen::Vector2d>& rays) {
-  Eigen::MatrixXd A(2 * poses.size(), 4);
-  for (std::size_t i = 0; i < poses.size(); ++i) {
-    Eigen::Matrix<double, 3, 4> P;
-    P.leftCols<3>() = poses[i].rotation().toRotationMatrix();
-    P.col(3) = poses[i].translation();
-    A.row(static_cast<Eigen::Index>(2 * i)) = rays[i].x() * P.row(2) - P.row(0);
-    A.row(static_cast<Eigen::Index>(2 * i + 1)) = rays[i].y() * P.row(2) - P.row(1);
-  }
-  Eigen::JacobiSVD<Eigen::MatrixXd> svd(A, Eigen::ComputeFullV);
-  const Eigen::Vector4d h = svd.matrixV().col(3);
-  if (std::abs(h(3)) < 1e-12) return std::nullopt;
-  const Eigen::Vector3d x = h.head<3>() / h(3);
-  for (const Pose& p : poses) {
-    if ((p.rotation() * x + p.translation()).z() <= 0) return std::nullopt;
-  }
-  return x;
-}
-
-// The columns (tracks) seen at least `min_views` times in frames [first, last), and the sub-block.
+// The columns (tracks) seen at least `min_views` times in frames [first, last), and the sub-blocks.
 struct WindowBlock {
   std::vector<int> columns;
-  MeasurementBlock block;
+  detail::WindowObservations observations;
 };
-WindowBlock CutWindow(const MeasurementBlock& normalized, int first, int last, int min_views) {
+WindowBlock CutWindow(const MeasurementBlock& pixels, const MeasurementBlock& normalized, int first, int last,
+                      int min_views) {
   WindowBlock w;
   for (int p = 0; p < normalized.points(); ++p) {
     int views = 0;
@@ -49,34 +31,22 @@ WindowBlock CutWindow(const MeasurementBlock& normalized, int first, int last, i
   }
   const int n = last - first;
   const auto m = static_cast<Eigen::Index>(w.columns.size());
-  w.block.u.resize(n, m);
-  w.block.v.resize(n, m);
-  w.block.confidence.resize(n, m);
-  for (Eigen::Index c = 0; c < m; ++c) {
-    const int track = w.columns[static_cast<std::size_t>(c)];
-    for (int f = 0; f < n; ++f) {
-      w.block.u(f, c) = normalized.u(first + f, track);
-      w.block.v(f, c) = normalized.v(first + f, track);
-      w.block.confidence(f, c) = normalized.confidence(first + f, track);
+  auto cut = [&](const MeasurementBlock& from, MeasurementBlock& to) {
+    to.u.resize(n, m);
+    to.v.resize(n, m);
+    to.confidence.resize(n, m);
+    for (Eigen::Index c = 0; c < m; ++c) {
+      const int track = w.columns[static_cast<std::size_t>(c)];
+      for (int f = 0; f < n; ++f) {
+        to.u(f, c) = from.u(first + f, track);
+        to.v(f, c) = from.v(first + f, track);
+        to.confidence(f, c) = from.confidence(first + f, track);
+      }
     }
-  }
+  };
+  cut(pixels, w.observations.pixels);
+  cut(normalized, w.observations.normalized);
   return w;
-}
-
-// Perspective reprojection RMS of a block's reconstruction, in pixels at focal length `focal`.
-double BlockRms(const EuclideanReconstruction& recon, const MeasurementBlock& block, double focal) {
-  double sum = 0;
-  int count = 0;
-  for (Eigen::Index c = 0; c < block.u.cols(); ++c) {
-    for (Eigen::Index f = 0; f < block.u.rows(); ++f) {
-      if (block.confidence(f, c) <= 0) continue;
-      const Pose& pose = recon.cam_from_world[static_cast<std::size_t>(f)];
-      const Eigen::Vector3d x = pose.rotation() * recon.points.col(c) + pose.translation();
-      sum += x.z() <= 0 ? 1e12 : (focal * (x.head<2>() / x.z() - Eigen::Vector2d(block.u(f, c), block.v(f, c)))).squaredNorm();
-      ++count;
-    }
-  }
-  return std::sqrt(sum / std::max(count, 1));
 }
 
 }  // namespace
@@ -103,12 +73,12 @@ Expected<Reconstruction> ReconstructWindows(const MeasurementBlock& pixels, cons
       candidate.fy = initial.fy * factor;
       Expected<MeasurementBlock> trial = pixels.Normalized(candidate);
       if (!trial.ok()) continue;
-      const WindowBlock w = CutWindow(*trial, 0, std::min(frames, options.window), options.min_views_in_window);
+      const WindowBlock w = CutWindow(pixels, *trial, 0, std::min(frames, options.window), options.min_views_in_window);
       if (static_cast<int>(w.columns.size()) < options.min_points_in_window) break;
       FactorizationSummary fs;
-      Expected<EuclideanReconstruction> recon = FactorizeBlock(w.block, options.factorizer, &fs);
+      Expected<EuclideanReconstruction> recon = FactorizeBlock(w.observations.normalized, options.factorizer, &fs);
       if (!recon.ok() || !fs.IsSolutionUsable()) continue;
-      const double rms = BlockRms(*recon, w.block, candidate.fx);
+      const double rms = detail::BlockRms(*recon, w.observations.normalized, candidate.fx);
       if (rms < best_rms) {
         best_rms = rms;
         start_intrinsics = candidate;
@@ -139,9 +109,8 @@ Expected<Reconstruction> ReconstructWindows(const MeasurementBlock& pixels, cons
     BlockReport report;
     report.first_frame = first;
     report.last_frame = last - 1;
-    WindowBlock window = CutWindow(*normalized, first, last, options.min_views_in_window);
+    const WindowBlock window = CutWindow(pixels, *normalized, first, last, options.min_views_in_window);
     const std::vector<int>& columns = window.columns;
-    const MeasurementBlock& block = window.block;
     const int n = last - first;
     report.points = static_cast<int>(columns.size());
     if (report.points < options.min_points_in_window) {
@@ -149,74 +118,34 @@ Expected<Reconstruction> ReconstructWindows(const MeasurementBlock& pixels, cons
       s.blocks.push_back(report);
       continue;
     }
-    auto factor_start = Clock::now();
-    FactorizationSummary fs;
-    Expected<EuclideanReconstruction> recon = FactorizeBlock(block, options.factorizer, &fs);
-    report.factorize_seconds = Since(factor_start);
-    s.factorize_seconds += report.factorize_seconds;
-    if (!recon.ok() || !fs.IsSolutionUsable()) {
-      report.message = recon.ok() ? fs.BriefReport() : recon.status().ToString();
-      s.blocks.push_back(report);
-      continue;
-    }
-    // Each block is refined on its own first (a few Ceres iterations, intrinsics fixed): the
-    // paraperspective solution is an approximation whose perspective error can be pixels, and the
-    // quality check and the paste both want the perspective block.
-    {
-      BundleProblem block_problem;
-      block_problem.intrinsics = {start_intrinsics};
-      for (int f = 0; f < n; ++f) block_problem.cameras.push_back({recon->cam_from_world[static_cast<std::size_t>(f)], 0, f == 0});
-      for (int c = 0; c < report.points; ++c) block_problem.points.push_back({recon->points.col(c), false});
-      for (int c = 0; c < report.points; ++c) {
-        for (int f = 0; f < n; ++f) {
-          const int track = columns[static_cast<std::size_t>(c)];
-          if (pixels.confidence(first + f, track) <= 0) continue;
-          block_problem.observations.push_back({f, c, Eigen::Vector2d(pixels.u(first + f, track), pixels.v(first + f, track)),
-                                        pixels.confidence(first + f, track), false});
-        }
-      }
-      RefinerOptions quick;
-      quick.max_iterations = options.block_refinement_iterations;
-      quick.outlier_factor = 0;
-      quick.threads = options.refiner.threads;
-      Expected<RefinerSummary> refined = Refine(&block_problem, quick);
-      if (refined.ok()) {
-        for (int f = 0; f < n; ++f) recon->cam_from_world[static_cast<std::size_t>(f)] = block_problem.cameras[static_cast<std::size_t>(f)].cam_from_world;
-        for (int c = 0; c < report.points; ++c) recon->points.col(c) = block_problem.points[static_cast<std::size_t>(c)].position;
-        report.rms_px = refined->final_rms_px;
-      } else {
-        report.rms_px = std::numeric_limits<double>::infinity();
-      }
-    }
-    if (report.rms_px > options.max_block_rms_px) {
-      report.message = "reprojection RMS too high";
+    const detail::SolvedBlock solved = detail::SolveBlock(window.observations, start_intrinsics, options);
+    report.factorize_seconds = solved.factorize_seconds;
+    s.factorize_seconds += solved.factorize_seconds;
+    report.rms_px = solved.rms_px;
+    if (!solved.usable) {
+      report.message = solved.message;
       s.blocks.push_back(report);
       continue;
     }
     // Paste: the similarity from the block's world to the map's, by shared points and centres.
     const auto paste_start = Clock::now();
-    std::vector<Eigen::Vector3d> from, to;
-    std::vector<double> weights;
+    std::vector<Eigen::Vector3d> block_points, map_points, block_centres, map_centres;
     for (int c = 0; c < report.points; ++c) {
       const auto& known = map.points[static_cast<std::size_t>(columns[static_cast<std::size_t>(c)])];
       if (!known) continue;
-      from.push_back(recon->points.col(c));
-      to.push_back(*known);
-      weights.push_back(1.0);
+      block_points.push_back(solved.points.col(c));
+      map_points.push_back(*known);
     }
     for (int f = 0; f < n; ++f) {
       const auto& known = map.cam_from_world[static_cast<std::size_t>(first + f)];
       if (!known) continue;
-      from.push_back(recon->cam_from_world[static_cast<std::size_t>(f)].Center());
-      to.push_back(known->Center());
-      weights.push_back(std::max(1.0, 0.05 * static_cast<double>(report.points)));  // a camera is many points' worth
+      block_centres.push_back(solved.cam_from_world[static_cast<std::size_t>(f)].Center());
+      map_centres.push_back(known->Center());
     }
     Similarity to_map;  // identity for the first block
-    bool empty_map = std::none_of(map.cam_from_world.begin(), map.cam_from_world.end(), [](const auto& p) { return p.has_value(); });
+    const bool empty_map = std::none_of(map.cam_from_world.begin(), map.cam_from_world.end(), [](const auto& p) { return p.has_value(); });
     if (!empty_map) {
-      SimilarityOptions robust;
-      robust.huber = 2.5;
-      Expected<Similarity> aligned = AlignSimilarity(from, to, weights, robust);
+      Expected<Similarity> aligned = detail::PasteSimilarity(block_points, map_points, block_centres, map_centres, report.points);
       if (!aligned.ok()) {
         report.message = "cannot paste: " + aligned.status().message();
         s.blocks.push_back(report);
@@ -228,14 +157,11 @@ Expected<Reconstruction> ReconstructWindows(const MeasurementBlock& pixels, cons
     for (int f = 0; f < n; ++f) {
       auto& slot = map.cam_from_world[static_cast<std::size_t>(first + f)];
       if (slot) continue;  // the map's pose wins where it already has one
-      const Pose& pose = recon->cam_from_world[static_cast<std::size_t>(f)];
-      const Eigen::Quaterniond rotation(pose.rotation().toRotationMatrix() * to_map.rotation.transpose());
-      const Eigen::Vector3d centre = to_map(pose.Center());
-      slot = Pose(rotation, -(rotation * centre));
+      slot = detail::MovePose(solved.cam_from_world[static_cast<std::size_t>(f)], to_map);
     }
     for (int c = 0; c < report.points; ++c) {
       auto& slot = map.points[static_cast<std::size_t>(columns[static_cast<std::size_t>(c)])];
-      if (!slot) slot = to_map(recon->points.col(c));
+      if (!slot) slot = to_map(solved.points.col(c));
     }
     s.paste_seconds += Since(paste_start);
     report.accepted = true;
@@ -256,7 +182,7 @@ Expected<Reconstruction> ReconstructWindows(const MeasurementBlock& pixels, cons
       rays.emplace_back(normalized->u(f, p), normalized->v(f, p));
     }
     if (static_cast<int>(poses.size()) >= options.min_views_to_triangulate) {
-      map.points[static_cast<std::size_t>(p)] = Triangulate(poses, rays);
+      map.points[static_cast<std::size_t>(p)] = detail::Triangulate(poses, rays);
     }
   }
 

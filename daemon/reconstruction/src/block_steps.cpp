@@ -1,0 +1,116 @@
+#include "block_steps.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <limits>
+
+#include <Eigen/Dense>
+
+#include "parasight/reconstruction/factorizer.h"
+#include "parasight/reconstruction/refiner.h"
+
+namespace parasight::reconstruction::detail {
+
+std::optional<Eigen::Vector3d> Triangulate(const std::vector<Pose>& poses, const std::vector<Eigen::Vector2d>& rays) {
+  Eigen::MatrixXd A(2 * poses.size(), 4);
+  for (std::size_t i = 0; i < poses.size(); ++i) {
+    Eigen::Matrix<double, 3, 4> P;
+    P.leftCols<3>() = poses[i].rotation().toRotationMatrix();
+    P.col(3) = poses[i].translation();
+    A.row(static_cast<Eigen::Index>(2 * i)) = rays[i].x() * P.row(2) - P.row(0);
+    A.row(static_cast<Eigen::Index>(2 * i + 1)) = rays[i].y() * P.row(2) - P.row(1);
+  }
+  Eigen::JacobiSVD<Eigen::MatrixXd> svd(A, Eigen::ComputeFullV);
+  const Eigen::Vector4d h = svd.matrixV().col(3);
+  if (std::abs(h(3)) < 1e-12) return std::nullopt;
+  const Eigen::Vector3d x = h.head<3>() / h(3);
+  for (const Pose& p : poses) {
+    if ((p.rotation() * x + p.translation()).z() <= 0) return std::nullopt;
+  }
+  return x;
+}
+
+double BlockRms(const EuclideanReconstruction& recon, const MeasurementBlock& block, double focal) {
+  double sum = 0;
+  int count = 0;
+  for (Eigen::Index c = 0; c < block.u.cols(); ++c) {
+    for (Eigen::Index f = 0; f < block.u.rows(); ++f) {
+      if (block.confidence(f, c) <= 0) continue;
+      const Pose& pose = recon.cam_from_world[static_cast<std::size_t>(f)];
+      const Eigen::Vector3d x = pose.rotation() * recon.points.col(c) + pose.translation();
+      sum += x.z() <= 0 ? 1e12 : (focal * (x.head<2>() / x.z() - Eigen::Vector2d(block.u(f, c), block.v(f, c)))).squaredNorm();
+      ++count;
+    }
+  }
+  return std::sqrt(sum / std::max(count, 1));
+}
+
+SolvedBlock SolveBlock(const WindowObservations& window, const Intrinsics& intrinsics, const WindowedOptions& options) {
+  SolvedBlock out;
+  const int n = window.normalized.frames();
+  const int points = window.normalized.points();
+  const auto start = std::chrono::steady_clock::now();
+  FactorizationSummary fs;
+  Expected<EuclideanReconstruction> recon = FactorizeBlock(window.normalized, options.factorizer, &fs);
+  out.factorize_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  if (!recon.ok() || !fs.IsSolutionUsable()) {
+    out.message = recon.ok() ? fs.BriefReport() : recon.status().ToString();
+    return out;
+  }
+  BundleProblem problem;
+  problem.intrinsics = {intrinsics};
+  for (int f = 0; f < n; ++f) problem.cameras.push_back({recon->cam_from_world[static_cast<std::size_t>(f)], 0, f == 0});
+  for (int c = 0; c < points; ++c) problem.points.push_back({recon->points.col(c), false});
+  for (int c = 0; c < points; ++c) {
+    for (int f = 0; f < n; ++f) {
+      const double w = window.pixels.confidence(f, c);
+      if (w <= 0) continue;
+      problem.observations.push_back({f, c, Eigen::Vector2d(window.pixels.u(f, c), window.pixels.v(f, c)), w, false});
+    }
+  }
+  RefinerOptions quick;
+  quick.max_iterations = options.block_refinement_iterations;
+  quick.outlier_factor = 0;
+  quick.threads = options.refiner.threads;
+  Expected<RefinerSummary> refined = Refine(&problem, quick);
+  if (!refined.ok()) {
+    out.message = "block refinement failed: " + refined.status().message();
+    return out;
+  }
+  out.rms_px = refined->final_rms_px;
+  out.points.resize(3, points);
+  for (int f = 0; f < n; ++f) out.cam_from_world.push_back(problem.cameras[static_cast<std::size_t>(f)].cam_from_world);
+  for (int c = 0; c < points; ++c) out.points.col(c) = problem.points[static_cast<std::size_t>(c)].position;
+  if (!(out.rms_px <= options.max_block_rms_px)) {
+    out.message = "reprojection RMS too high";
+    return out;
+  }
+  out.usable = true;
+  return out;
+}
+
+Expected<Similarity> PasteSimilarity(const std::vector<Eigen::Vector3d>& block_points,
+                                     const std::vector<Eigen::Vector3d>& map_points,
+                                     const std::vector<Eigen::Vector3d>& block_centres,
+                                     const std::vector<Eigen::Vector3d>& map_centres, int block_point_count) {
+  std::vector<Eigen::Vector3d> from = block_points, to = map_points;
+  std::vector<double> weights(from.size(), 1.0);
+  const double camera_weight = std::max(1.0, 0.05 * static_cast<double>(block_point_count));
+  for (std::size_t i = 0; i < block_centres.size(); ++i) {
+    from.push_back(block_centres[i]);
+    to.push_back(map_centres[i]);
+    weights.push_back(camera_weight);
+  }
+  SimilarityOptions robust;
+  robust.huber = 2.5;
+  return AlignSimilarity(from, to, weights, robust);
+}
+
+Pose MovePose(const Pose& cam_from_block, const Similarity& to_map) {
+  const Eigen::Quaterniond rotation(cam_from_block.rotation().toRotationMatrix() * to_map.rotation.transpose());
+  const Eigen::Vector3d centre = to_map(cam_from_block.Center());
+  return Pose(rotation, -(rotation * centre));
+}
+
+}  // namespace parasight::reconstruction::detail

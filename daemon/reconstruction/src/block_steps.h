@@ -1,0 +1,56 @@
+#pragma once
+// The steps one window goes through, shared by the batch reconstruction (windowed.cpp) and the
+// streaming mapper (mapper.cpp): factorize, refine the block on its own, check it, find the
+// similarity that pastes it onto the map, triangulate what the blocks did not cover.
+
+#include <optional>
+#include <string>
+#include <vector>
+
+#include <Eigen/Core>
+
+#include "parasight/common/intrinsics.h"
+#include "parasight/common/pose.h"
+#include "parasight/reconstruction/measurement_block.h"
+#include "parasight/reconstruction/similarity.h"
+#include "parasight/reconstruction/windowed.h"
+
+namespace parasight::reconstruction::detail {
+
+// A window's observations in pixels and normalized by the intrinsics, same layout (frames x points).
+struct WindowObservations {
+  MeasurementBlock pixels;
+  MeasurementBlock normalized;
+};
+
+struct SolvedBlock {
+  bool usable = false;
+  std::string message;  // why not
+  std::vector<Pose> cam_from_world;  // per frame of the window, in the block's own world
+  Eigen::Matrix3Xd points;           // per column
+  double rms_px = 0;                 // perspective reprojection RMS after the block's own refinement
+  double factorize_seconds = 0;
+};
+
+// Factorization, a few Ceres iterations with the intrinsics fixed (the paraperspective solution is
+// an approximation whose perspective error can be pixels, and both the check and the paste want the
+// perspective block), then the RMS check against options.max_block_rms_px.
+SolvedBlock SolveBlock(const WindowObservations& window, const Intrinsics& intrinsics, const WindowedOptions& options);
+
+// Perspective reprojection RMS of a factorization in pixels at focal length `focal` (no refinement).
+double BlockRms(const EuclideanReconstruction& recon, const MeasurementBlock& normalized, double focal);
+
+// The similarity block -> map from shared points and shared camera centres (a camera counts as
+// many points: it is better determined than one point). kInvalidArgument when too little is shared.
+Expected<Similarity> PasteSimilarity(const std::vector<Eigen::Vector3d>& block_points,
+                                     const std::vector<Eigen::Vector3d>& map_points,
+                                     const std::vector<Eigen::Vector3d>& block_centres,
+                                     const std::vector<Eigen::Vector3d>& map_centres, int block_point_count);
+
+// cam_from_world of a camera whose world is moved by `to_map`.
+Pose MovePose(const Pose& cam_from_block, const Similarity& to_map);
+
+// Linear triangulation from normalized rays (DLT); nullopt when degenerate or behind a camera.
+std::optional<Eigen::Vector3d> Triangulate(const std::vector<Pose>& poses, const std::vector<Eigen::Vector2d>& rays);
+
+}  // namespace parasight::reconstruction::detail

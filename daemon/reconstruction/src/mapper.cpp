@@ -1,0 +1,354 @@
+#include "parasight/reconstruction/mapper.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <limits>
+#include <set>
+
+#include "block_steps.h"
+#include "parasight/reconstruction/factorizer.h"
+#include "parasight/reconstruction/refiner.h"
+
+namespace parasight::reconstruction {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+double Since(Clock::time_point t) { return std::chrono::duration<double>(Clock::now() - t).count(); }
+
+void SortUnique(std::vector<std::uint64_t>* ids) {
+  std::sort(ids->begin(), ids->end());
+  ids->erase(std::unique(ids->begin(), ids->end()), ids->end());
+}
+
+}  // namespace
+
+Mapper::Mapper(const Intrinsics& initial, MapperOptions options)
+    : intrinsics_(initial), options_(std::move(options)), snapshot_(std::make_shared<MapSnapshot>()) {
+  auto empty = std::make_shared<MapSnapshot>();
+  empty->intrinsics = intrinsics_;
+  snapshot_ = std::move(empty);
+}
+
+Status Mapper::AddFrame(MapperFrame frame) {
+  if (!frames_.empty() && frame.frame_id <= frames_.back().frame_id) {
+    return InvalidArgument("frame " + std::to_string(frame.frame_id) + " does not follow frame " +
+                           std::to_string(frames_.back().frame_id));
+  }
+  frames_.push_back(std::move(frame));
+  return Status::Ok();
+}
+
+bool Mapper::HasBlockReady() const {
+  return frames_.size() >= next_first_ + static_cast<std::size_t>(options_.windows.window);
+}
+
+Expected<MapUpdate> Mapper::SolveNextBlock() {
+  if (!HasBlockReady()) return FailedPrecondition("no window of frames is ready");
+  const std::size_t first = next_first_;
+  const std::size_t last = first + static_cast<std::size_t>(options_.windows.window);
+  next_first_ += static_cast<std::size_t>(options_.windows.window - options_.windows.overlap);
+  return SolveWindow(first, last);
+}
+
+Expected<MapUpdate> Mapper::Finish() {
+  const auto start = Clock::now();
+  MapUpdate update;
+  const std::size_t window = static_cast<std::size_t>(options_.windows.window);
+  if (solved_until_ < frames_.size() && frames_.size() >= 4) {
+    const std::size_t first = frames_.size() > window ? frames_.size() - window : 0;
+    Expected<MapUpdate> tail = SolveWindow(first, frames_.size());
+    if (!tail.ok()) return tail.status();
+    update = std::move(*tail);
+  }
+  if (cameras_.empty()) return Status(StatusCode::kNumerical, "no block of the sequence could be factorized and checked");
+  const Intrinsics before = intrinsics_;
+  if (Status s = RefineRange(0, true, options_.final_iterations, &update); !s.ok()) return s;
+  update.intrinsics_changed = update.intrinsics_changed || before.fx != intrinsics_.fx;
+  SortUnique(&update.points_updated);
+  SortUnique(&update.cameras_updated);
+  update.seconds = Since(start);
+  return update;
+}
+
+Expected<MapUpdate> Mapper::SolveWindow(std::size_t first, std::size_t last) {
+  const auto start = Clock::now();
+  MapUpdate update;
+  BlockReport& report = update.block;
+  report.first_frame = static_cast<int>(frames_[first].frame_id);
+  report.last_frame = static_cast<int>(frames_[last - 1].frame_id);
+  const int n = static_cast<int>(last - first);
+  solved_until_ = std::max(solved_until_, last);
+
+  // The tracks seen often enough in the window, in id order (deterministic column order).
+  std::unordered_map<std::uint64_t, int> views;
+  for (std::size_t f = first; f < last; ++f) {
+    for (const TrackObservation& o : frames_[f].observations) ++views[o.track];
+  }
+  std::vector<std::uint64_t> tracks;
+  for (const auto& [track, count] : views) {
+    if (count >= options_.windows.min_views_in_window) tracks.push_back(track);
+  }
+  std::sort(tracks.begin(), tracks.end());
+  report.points = static_cast<int>(tracks.size());
+  if (report.points < options_.windows.min_points_in_window) {
+    report.message = "too few points seen often enough (" + std::to_string(report.points) + ")";
+    update.seconds = Since(start);
+    return update;
+  }
+  std::unordered_map<std::uint64_t, Eigen::Index> column;
+  for (std::size_t c = 0; c < tracks.size(); ++c) column[tracks[c]] = static_cast<Eigen::Index>(c);
+  detail::WindowObservations window;
+  window.pixels.u = Eigen::MatrixXd::Zero(n, report.points);
+  window.pixels.v = Eigen::MatrixXd::Zero(n, report.points);
+  window.pixels.confidence = Eigen::MatrixXd::Zero(n, report.points);
+  for (std::size_t f = first; f < last; ++f) {
+    const auto row = static_cast<Eigen::Index>(f - first);
+    for (const TrackObservation& o : frames_[f].observations) {
+      auto it = column.find(o.track);
+      if (it == column.end() || !(o.confidence > 0)) continue;
+      window.pixels.u(row, it->second) = o.pixel.x();
+      window.pixels.v(row, it->second) = o.pixel.y();
+      window.pixels.confidence(row, it->second) = o.confidence;
+    }
+  }
+
+  if (cameras_.empty() && options_.windows.search_focal) {
+    // Unknown focal length: the first block decides between the guess times 1/2 .. 8.
+    double best_rms = std::numeric_limits<double>::infinity();
+    const Intrinsics guess = intrinsics_;
+    for (double factor : {0.5, 1.0, 2.0, 4.0, 8.0}) {
+      Intrinsics candidate = guess;
+      candidate.fx = guess.fx * factor;
+      candidate.fy = guess.fy * factor;
+      Expected<MeasurementBlock> trial = window.pixels.Normalized(candidate);
+      if (!trial.ok()) continue;
+      FactorizationSummary fs;
+      Expected<EuclideanReconstruction> recon = FactorizeBlock(*trial, options_.windows.factorizer, &fs);
+      if (!recon.ok() || !fs.IsSolutionUsable()) continue;
+      const double rms = detail::BlockRms(*recon, *trial, candidate.fx);
+      if (rms < best_rms) {
+        best_rms = rms;
+        intrinsics_ = candidate;
+      }
+    }
+    update.intrinsics_changed = intrinsics_.fx != guess.fx;
+  }
+  Expected<MeasurementBlock> normalized = window.pixels.Normalized(intrinsics_);
+  if (!normalized.ok()) {
+    report.message = normalized.status().message();
+    update.seconds = Since(start);
+    return update;
+  }
+  window.normalized = std::move(*normalized);
+  const detail::SolvedBlock solved = detail::SolveBlock(window, intrinsics_, options_.windows);
+  report.factorize_seconds = solved.factorize_seconds;
+  report.rms_px = solved.rms_px;
+  if (!solved.usable) {
+    report.message = solved.message;
+    update.seconds = Since(start);
+    return update;
+  }
+
+  Similarity to_map;  // identity for the first block: its world is the map's
+  if (!cameras_.empty()) {
+    std::vector<Eigen::Vector3d> block_points, map_points, block_centres, map_centres;
+    for (std::size_t c = 0; c < tracks.size(); ++c) {
+      auto it = points_.find(tracks[c]);
+      if (it == points_.end()) continue;
+      block_points.push_back(solved.points.col(static_cast<Eigen::Index>(c)));
+      map_points.push_back(it->second.position);
+    }
+    for (int f = 0; f < n; ++f) {
+      auto it = cameras_.find(first + static_cast<std::size_t>(f));
+      if (it == cameras_.end()) continue;
+      block_centres.push_back(solved.cam_from_world[static_cast<std::size_t>(f)].Center());
+      map_centres.push_back(it->second.Center());
+    }
+    Expected<Similarity> aligned =
+        detail::PasteSimilarity(block_points, map_points, block_centres, map_centres, report.points);
+    if (!aligned.ok()) {
+      report.message = "cannot paste: " + aligned.status().message();
+      update.seconds = Since(start);
+      return update;
+    }
+    to_map = *aligned;
+  }
+  for (int f = 0; f < n; ++f) {
+    const std::size_t index = first + static_cast<std::size_t>(f);
+    if (cameras_.count(index) != 0) continue;  // the map's pose wins where it already has one
+    cameras_[index] = detail::MovePose(solved.cam_from_world[static_cast<std::size_t>(f)], to_map);
+    update.cameras_added.push_back(frames_[index].frame_id);
+  }
+  for (std::size_t c = 0; c < tracks.size(); ++c) {
+    if (points_.count(tracks[c]) != 0) continue;
+    points_[tracks[c]].position = to_map(solved.points.col(static_cast<Eigen::Index>(c)));
+    update.points_added.push_back(tracks[c]);
+  }
+  report.accepted = true;
+  accepted_firsts_.push_back(first);
+  TriangulateNewPoints(first, last, &update);
+
+  const std::size_t blocks = accepted_firsts_.size();
+  const std::size_t local_first =
+      accepted_firsts_[blocks > static_cast<std::size_t>(options_.local_blocks) ? blocks - static_cast<std::size_t>(options_.local_blocks) : 0];
+  if (Status s = RefineRange(local_first, false, options_.local_iterations, &update); !s.ok()) return s;
+  if (options_.release_focal_after_blocks > 0 && !focal_released_ &&
+      static_cast<int>(blocks) >= options_.release_focal_after_blocks) {
+    const double before = intrinsics_.fx;
+    if (Status s = RefineRange(0, true, options_.final_iterations, &update); !s.ok()) return s;
+    focal_released_ = true;
+    update.intrinsics_changed = update.intrinsics_changed || before != intrinsics_.fx;
+  }
+  // Added ones are reported once, as added.
+  const std::set<std::uint64_t> added_points(update.points_added.begin(), update.points_added.end());
+  const std::set<std::uint64_t> added_cameras(update.cameras_added.begin(), update.cameras_added.end());
+  std::erase_if(update.points_updated, [&](std::uint64_t id) { return added_points.count(id) != 0; });
+  std::erase_if(update.cameras_updated, [&](std::uint64_t id) { return added_cameras.count(id) != 0; });
+  SortUnique(&update.points_updated);
+  SortUnique(&update.cameras_updated);
+  update.seconds = Since(start);
+  return update;
+}
+
+void Mapper::TriangulateNewPoints(std::size_t first, std::size_t last, MapUpdate* update) {
+  // Tracks seen in this window with no point yet, looked up in the posed frames of the recent blocks.
+  const std::size_t reach = static_cast<std::size_t>(options_.windows.window * options_.local_blocks + options_.anchor_frames);
+  const std::size_t scan_first = last > reach ? last - reach : 0;
+  std::unordered_map<std::uint64_t, std::pair<std::vector<Pose>, std::vector<Eigen::Vector2d>>> rays;
+  std::set<std::uint64_t> wanted;
+  for (std::size_t f = first; f < last; ++f) {
+    for (const TrackObservation& o : frames_[f].observations) {
+      if (points_.count(o.track) == 0) wanted.insert(o.track);
+    }
+  }
+  if (wanted.empty()) return;
+  for (std::size_t f = scan_first; f < last; ++f) {
+    auto camera = cameras_.find(f);
+    if (camera == cameras_.end()) continue;
+    for (const TrackObservation& o : frames_[f].observations) {
+      if (wanted.count(o.track) == 0 || !(o.confidence > 0)) continue;
+      const std::optional<Eigen::Vector3d> ray = intrinsics_.Unproject(o.pixel);
+      if (!ray) continue;
+      auto& [poses, normalized] = rays[o.track];
+      poses.push_back(camera->second);
+      normalized.emplace_back(ray->x(), ray->y());
+    }
+  }
+  for (auto& [track, views] : rays) {
+    if (static_cast<int>(views.first.size()) < options_.min_views_to_triangulate) continue;
+    // A short baseline triangulates badly: ask for some angle between the first and last rays.
+    const Eigen::Vector3d a = views.first.front().rotation().inverse() * Eigen::Vector3d(views.second.front().x(), views.second.front().y(), 1.0);
+    const Eigen::Vector3d b = views.first.back().rotation().inverse() * Eigen::Vector3d(views.second.back().x(), views.second.back().y(), 1.0);
+    if (a.normalized().dot(b.normalized()) > std::cos(0.5 * 3.14159265358979 / 180.0)) continue;
+    std::optional<Eigen::Vector3d> x = detail::Triangulate(views.first, views.second);
+    if (!x) continue;
+    points_[track].position = *x;
+    update->points_added.push_back(track);
+  }
+}
+
+Status Mapper::RefineRange(std::size_t free_first, bool whole, int iterations, MapUpdate* update) {
+  const std::size_t anchor_first =
+      whole ? 0 : (free_first > static_cast<std::size_t>(options_.anchor_frames) ? free_first - static_cast<std::size_t>(options_.anchor_frames) : 0);
+  BundleProblem problem;
+  problem.intrinsics = {intrinsics_};
+  std::vector<std::size_t> frame_of_camera;
+  bool any_fixed = false;
+  for (auto it = cameras_.lower_bound(anchor_first); it != cameras_.end(); ++it) {
+    const bool fixed = !whole && it->first < free_first;
+    any_fixed = any_fixed || fixed;
+    problem.cameras.push_back({it->second, 0, fixed});
+    frame_of_camera.push_back(it->first);
+  }
+  if (problem.cameras.empty()) return Status::Ok();
+  if (!any_fixed) problem.cameras.front().fixed = true;  // the gauge
+  // Points seen by a free camera.
+  std::unordered_map<std::uint64_t, int> point_index;
+  std::vector<std::uint64_t> track_of_point;
+  for (std::size_t c = 0; c < problem.cameras.size(); ++c) {
+    if (problem.cameras[c].fixed && !whole) continue;
+    for (const TrackObservation& o : frames_[frame_of_camera[c]].observations) {
+      auto it = points_.find(o.track);
+      if (it == points_.end() || point_index.count(o.track) != 0) continue;
+      point_index[o.track] = static_cast<int>(problem.points.size());
+      problem.points.push_back({it->second.position, false});
+      track_of_point.push_back(o.track);
+    }
+  }
+  for (std::size_t c = 0; c < problem.cameras.size(); ++c) {
+    for (const TrackObservation& o : frames_[frame_of_camera[c]].observations) {
+      auto it = point_index.find(o.track);
+      if (it == point_index.end() || !(o.confidence > 0)) continue;
+      problem.observations.push_back({static_cast<int>(c), it->second, o.pixel, o.confidence, false});
+    }
+  }
+  RefinerOptions refine = options_.windows.refiner;
+  refine.max_iterations = iterations;
+  refine.refine_focal = whole && options_.windows.refine_focal;
+  Expected<RefinerSummary> summary = Refine(&problem, refine);
+  if (!summary.ok()) return summary.status();
+  for (std::size_t c = 0; c < problem.cameras.size(); ++c) {
+    if (problem.cameras[c].fixed) continue;
+    cameras_[frame_of_camera[c]] = problem.cameras[c].cam_from_world;
+    update->cameras_updated.push_back(frames_[frame_of_camera[c]].frame_id);
+  }
+  // Per point: observations kept and their RMS; a point left with fewer than two is removed.
+  std::vector<int> kept(problem.points.size(), 0);
+  std::vector<double> squared(problem.points.size(), 0.0);
+  for (const BundleObservation& o : problem.observations) {
+    if (o.dropped) continue;
+    const double e = ReprojectionError(problem, o);
+    if (!std::isfinite(e)) continue;
+    ++kept[static_cast<std::size_t>(o.point)];
+    squared[static_cast<std::size_t>(o.point)] += e * e;
+  }
+  for (std::size_t p = 0; p < problem.points.size(); ++p) {
+    const std::uint64_t track = track_of_point[p];
+    if (kept[p] < 2) {
+      points_.erase(track);
+      update->points_removed.push_back(track);
+      continue;
+    }
+    PointState& state = points_[track];
+    state.position = problem.points[p].position;
+    state.observations = kept[p];
+    state.rms_px = std::sqrt(squared[p] / kept[p]);
+    update->points_updated.push_back(track);
+  }
+  if (whole) intrinsics_ = problem.intrinsics.front();
+  // Removed points are not also added or updated.
+  const std::set<std::uint64_t> removed(update->points_removed.begin(), update->points_removed.end());
+  std::erase_if(update->points_added, [&](std::uint64_t id) { return removed.count(id) != 0; });
+  std::erase_if(update->points_updated, [&](std::uint64_t id) { return removed.count(id) != 0; });
+  Publish(summary->final_rms_px);
+  return Status::Ok();
+}
+
+void Mapper::Publish(double rms_px) {
+  auto next = std::make_shared<MapSnapshot>();
+  next->version = ++version_;
+  next->intrinsics = intrinsics_;
+  next->blocks_accepted = static_cast<int>(accepted_firsts_.size());
+  next->rms_px = rms_px;
+  for (const auto& [index, pose] : cameras_) next->cameras[frames_[index].frame_id] = {frames_[index].time_ns, pose};
+  next->points.reserve(points_.size());
+  for (const auto& [track, state] : points_) next->points[track] = {state.position, state.observations, state.rms_px};
+  snapshot_ = std::move(next);
+}
+
+Expected<ResectionSummary> LocalizeFrame(const MapSnapshot& map, const std::vector<TrackObservation>& observations,
+                                         const Pose& start, const ResectionOptions& options) {
+  if (map.empty()) return FailedPrecondition("the map is empty");
+  ResectionProblem problem;
+  for (const TrackObservation& o : observations) {
+    auto it = map.points.find(o.track);
+    if (it == map.points.end()) continue;
+    problem.points.push_back(it->second.position);
+    problem.pixels.push_back(o.pixel);
+    problem.confidences.push_back(o.confidence);
+  }
+  return Resect(problem, map.intrinsics, start, options);
+}
+
+}  // namespace parasight::reconstruction

@@ -1,0 +1,125 @@
+// The streaming mapper on the low-fill synthetic sequence: frames arrive one at a time, blocks are
+// solved as windows fill, the map keeps stable ids, and the live pose agrees with the map.
+
+#include <gtest/gtest.h>
+
+#include <set>
+
+#include "low_fill_sequence.h"
+#include "parasight/reconstruction/mapper.h"
+#include "parasight/reconstruction/similarity.h"
+
+namespace parasight::reconstruction {
+namespace {
+
+using testing::MakeSequence;
+using testing::Sequence;
+
+MapperFrame FrameOf(const Sequence& s, int f) {
+  MapperFrame frame;
+  frame.frame_id = static_cast<std::uint64_t>(100 + f);  // ids need not start at zero
+  frame.time_ns = static_cast<std::int64_t>(f) * 33'000'000;
+  for (int p = 0; p < s.pixels.points(); ++p) {
+    if (s.pixels.confidence(f, p) <= 0) continue;
+    frame.observations.push_back({static_cast<std::uint64_t>(p), {s.pixels.u(f, p), s.pixels.v(f, p)}, 1.0});
+  }
+  return frame;
+}
+
+double CentreRmsOverRadius(const MapSnapshot& map, const std::vector<Pose>& truth) {
+  std::vector<Eigen::Vector3d> ours, theirs;
+  for (const auto& [id, camera] : map.cameras) {
+    ours.push_back(camera.cam_from_world.Center());
+    theirs.push_back(truth[id - 100].Center());
+  }
+  Expected<Similarity> s = AlignSimilarity(ours, theirs);
+  if (!s.ok()) return 1e9;
+  double sum = 0;
+  for (std::size_t i = 0; i < ours.size(); ++i) sum += ((*s)(ours[i]) - theirs[i]).squaredNorm();
+  return std::sqrt(sum / static_cast<double>(ours.size())) / 8.0;
+}
+
+TEST(Mapper, BuildsTheMapBlockByBlockAsFramesArriveAndMatchesTheTruth) {
+  const Sequence s = MakeSequence(40, 2000, 0.3, 3);
+  Mapper mapper(s.intrinsics, {});
+  std::set<std::uint64_t> cameras_seen, points_seen;
+  std::uint64_t last_version = 0;
+  int accepted = 0;
+  for (int f = 0; f < 40; ++f) {
+    ASSERT_TRUE(mapper.AddFrame(FrameOf(s, f)).ok());
+    while (mapper.HasBlockReady()) {
+      Expected<MapUpdate> update = mapper.SolveNextBlock();
+      ASSERT_TRUE(update.ok()) << update.status().ToString();
+      if (!update->block.accepted) continue;
+      ++accepted;
+      for (std::uint64_t id : update->cameras_added) EXPECT_TRUE(cameras_seen.insert(id).second) << "camera added twice";
+      for (std::uint64_t id : update->points_added) EXPECT_TRUE(points_seen.insert(id).second) << "point added twice";
+      for (std::uint64_t id : update->points_removed) points_seen.erase(id);
+      for (std::uint64_t id : update->cameras_updated) EXPECT_TRUE(cameras_seen.count(id)) << "updated before added";
+      const auto map = mapper.snapshot();
+      EXPECT_GT(map->version, last_version);
+      last_version = map->version;
+      EXPECT_EQ(map->cameras.size(), cameras_seen.size());
+      EXPECT_EQ(map->points.size(), points_seen.size());
+      // The newest camera is already close to the truth, before the final refinement.
+      EXPECT_LT(CentreRmsOverRadius(*map, s.truth), 0.02) << "after block ending at " << update->block.last_frame;
+    }
+  }
+  EXPECT_GE(accepted, 8);
+  Expected<MapUpdate> last = mapper.Finish();
+  ASSERT_TRUE(last.ok()) << last.status().ToString();
+  const auto map = mapper.snapshot();
+  EXPECT_EQ(map->cameras.size(), 40u);
+  EXPECT_EQ(map->cameras.begin()->first, 100u);
+  EXPECT_LT(CentreRmsOverRadius(*map, s.truth), 0.005);
+  EXPECT_LT(map->rms_px, 0.6);
+  EXPECT_NEAR(map->intrinsics.fx / s.intrinsics.fx, 1.0, 0.02);
+}
+
+TEST(Mapper, LiveResectionOfAFrameAgreesWithTheMapsCamera) {
+  const Sequence s = MakeSequence(30, 2000, 0.3, 4);
+  Mapper mapper(s.intrinsics, {});
+  for (int f = 0; f < 30; ++f) {
+    ASSERT_TRUE(mapper.AddFrame(FrameOf(s, f)).ok());
+    while (mapper.HasBlockReady()) ASSERT_TRUE(mapper.SolveNextBlock().ok());
+  }
+  const auto map = mapper.snapshot();
+  ASSERT_FALSE(map->empty());
+  // A frame inside the map, resected from its own tracks and started from its neighbour's pose.
+  const std::uint64_t id = 100 + 20;
+  ASSERT_TRUE(map->cameras.count(id) && map->cameras.count(id - 1));
+  Expected<ResectionSummary> live = LocalizeFrame(*map, FrameOf(s, 20).observations, map->cameras.at(id - 1).cam_from_world);
+  ASSERT_TRUE(live.ok()) << live.status().ToString();
+  EXPECT_EQ(live->status, ResectionStatus::kTracking);
+  const Pose& mapped = map->cameras.at(id).cam_from_world;
+  const double scale = (map->cameras.at(100 + 27).cam_from_world.Center() - map->cameras.at(100).cam_from_world.Center()).norm();
+  EXPECT_LT((live->cam_from_world.Center() - mapped.Center()).norm(), 0.01 * scale);
+  EXPECT_LT(live->cam_from_world.rotation().angularDistance(mapped.rotation()), 0.2 * 3.14159 / 180);
+  EXPECT_LT(live->rms_px, 1.0);
+}
+
+TEST(Mapper, AnEmptyMapCannotLocalizeAndOutOfOrderFramesAreRefused) {
+  const Sequence s = MakeSequence(10, 500, 0.3, 5);
+  Mapper mapper(s.intrinsics, {});
+  EXPECT_EQ(LocalizeFrame(*mapper.snapshot(), FrameOf(s, 0).observations, Pose()).status().code(),
+            StatusCode::kFailedPrecondition);
+  ASSERT_TRUE(mapper.AddFrame(FrameOf(s, 1)).ok());
+  EXPECT_EQ(mapper.AddFrame(FrameOf(s, 0)).code(), StatusCode::kInvalidArgument);
+  EXPECT_EQ(mapper.SolveNextBlock().status().code(), StatusCode::kFailedPrecondition);
+}
+
+TEST(Mapper, AWindowWithTooFewPointsIsRejectedAndLeavesTheMapEmpty) {
+  const Sequence s = MakeSequence(12, 15, 0.3, 6);  // 15 points over 12 frames: too few per window
+  Mapper mapper(s.intrinsics, {});
+  for (int f = 0; f < 12; ++f) ASSERT_TRUE(mapper.AddFrame(FrameOf(s, f)).ok());
+  ASSERT_TRUE(mapper.HasBlockReady());
+  Expected<MapUpdate> update = mapper.SolveNextBlock();
+  ASSERT_TRUE(update.ok());
+  EXPECT_FALSE(update->block.accepted);
+  EXPECT_NE(update->block.message.find("too few points"), std::string::npos) << update->block.message;
+  EXPECT_TRUE(mapper.snapshot()->empty());
+  EXPECT_EQ(mapper.Finish().status().code(), StatusCode::kNumerical);
+}
+
+}  // namespace
+}  // namespace parasight::reconstruction
