@@ -103,7 +103,8 @@ Result Run(const std::string& recording, int subscribers) {
     }
   });
   Expected<std::unique_ptr<capture::FrameSource>> source = capture::OpenSource("replay:" + recording);
-  pipeline::ServerPublisher publisher(server->get());
+  pipeline::MapBoard board;
+  pipeline::ServerPublisher publisher(server->get(), &board);
   pipeline::Pipeline pipeline(std::move(*source), {}, &publisher);
   Result result;
   const auto start = std::chrono::steady_clock::now();

@@ -9,6 +9,7 @@
 #include <vector>
 
 #include "commands.h"
+#include "parasight/io/atomic_file.h"
 #include "parasight/io/formats.h"
 #include "parasight/reconstruction/low_rank.h"
 #include "progress.h"
@@ -38,14 +39,12 @@ double Median(std::vector<double> v) {
 }
 
 int RunFactorize(const FactorizeArgs& args) {
-  std::ifstream in(args.matrix);
-  if (!in) {
+  Expected<std::string> text = io::ReadWholeFile(args.matrix);
+  if (!text.ok()) {
     std::fprintf(stderr, "parasight factorize: cannot open %s\n", args.matrix.c_str());
     return kExitUsage;
   }
-  std::stringstream buffer;
-  buffer << in.rdbuf();
-  Expected<io::MeasurementMatrix> matrix = io::ParseMeasurementMatrix(buffer.str());
+  Expected<io::MeasurementMatrix> matrix = io::ParseMeasurementMatrix(*text);
   if (!matrix.ok()) {
     std::fprintf(stderr, "parasight factorize: %s: %s\n", args.matrix.c_str(), matrix.status().ToString().c_str());
     return kExitUsage;

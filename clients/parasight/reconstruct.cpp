@@ -1,7 +1,14 @@
-// parasight reconstruct --tracks TRACKS [--calib FILE] --out DIR: windowed factorization, pasting and
-// Ceres refinement from tracks, written as TUM poses, PLY points, COLMAP text and a JSON report.
+// parasight reconstruct (SOURCE | --tracks TRACKS) [--calib FILE] --out DIR: windowed factorization,
+// pasting and Ceres refinement, written as TUM poses, PLY points, COLMAP text and a JSON report.
+// From a SOURCE it runs parasightd's own pipeline (tracker, live pose, streaming mapper) in-process
+// and, on the synthetic camera, scores the result against the ground truth.
 
+#include <algorithm>
+#include <numeric>
 #include <chrono>
+#include <unordered_map>
+#include <map>
+#include <limits>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
@@ -9,6 +16,12 @@
 #include <sstream>
 
 #include "commands.h"
+#include "live_run.h"
+#include "parasight/capture/source_uri.h"
+#include "parasight/capture/synthetic_source.h"
+#include "parasight/io/map_files.h"
+#include "parasight/reconstruction/resection.h"
+#include "parasight/reconstruction/similarity.h"
 #include "parasight/io/atomic_file.h"
 #include "parasight/io/formats.h"
 #include "parasight/reconstruction/windowed.h"
@@ -16,19 +29,223 @@
 namespace parasight::cli {
 namespace {
 
-Expected<std::string> ReadFile(const std::string& path) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) return NotFound("cannot read " + path);
-  std::ostringstream text;
-  text << in.rdbuf();
-  return text.str();
-}
-
 std::string Json(double v) {
   if (!std::isfinite(v)) return "null";
   char b[64];
   std::snprintf(b, sizeof(b), "%.9g", v);
   return b;
+}
+
+
+double PercentileOf(std::vector<double> v, double q) {
+  if (v.empty()) return 0;
+  std::sort(v.begin(), v.end());
+  return v[static_cast<std::size_t>(q * static_cast<double>(v.size() - 1))];
+}
+
+Pose PoseOf(const v1::Pose& m) {
+  const Eigen::Quaterniond q(m.rotation().w(), m.rotation().x(), m.rotation().y(), m.rotation().z());
+  return Pose(q.normalized(), Eigen::Vector3d(m.translation().x(), m.translation().y(), m.translation().z()));
+}
+
+// Scores a map of the synthetic camera against its ground truth: camera centres after the
+// similarity that best aligns them with the true ones, rotations after that alignment, and points
+// against the true surface along the ray of a camera that sees them. Lengths relative to the
+// scene size: the diagonal of the box holding the true camera centres and the true surface points.
+std::string EvaluateSynthetic(const std::string& uri, const v1::MapSnapshot& map) {
+  Expected<capture::SourceUri> parsed = capture::SourceUri::Parse(uri);
+  if (!parsed.ok() || parsed->scheme() != "synthetic" || map.cameras_size() < 3) return "null";
+  Expected<capture::SyntheticSourceOptions> options = capture::SyntheticSourceOptions::FromUri(*parsed);
+  if (!options.ok()) return "null";
+  const capture::synthetic::SyntheticCamera camera(options->camera);
+  std::vector<Eigen::Vector3d> ours, truth;
+  std::vector<Pose> ours_pose, true_pose;
+  for (const v1::MapCamera& c : map.cameras()) {
+    ours_pose.push_back(PoseOf(c.cam_from_world()));
+    true_pose.push_back(camera.CamFromWorld(static_cast<std::int64_t>(c.frame_id())));
+    ours.push_back(ours_pose.back().Center());
+    truth.push_back(true_pose.back().Center());
+  }
+  Expected<reconstruction::Similarity> align = reconstruction::AlignSimilarity(ours, truth);
+  if (!align.ok()) return "null";
+  Eigen::AlignedBox3d box;
+  for (const Eigen::Vector3d& t : truth) box.extend(t);
+  std::vector<double> centre_errors, rotation_errors, point_errors;
+  // Rotations relative to the first posed camera, which no alignment can hide or cause.
+  const Eigen::Matrix3d ours_first = ours_pose.front().rotation().toRotationMatrix();
+  const Eigen::Matrix3d true_first = true_pose.front().rotation().toRotationMatrix();
+  for (std::size_t i = 0; i < ours.size(); ++i) {
+    centre_errors.push_back(((*align)(ours[i]) - truth[i]).norm());
+    const Eigen::Matrix3d ours_relative = ours_pose[i].rotation().toRotationMatrix() * ours_first.transpose();
+    const Eigen::Matrix3d true_relative = true_pose[i].rotation().toRotationMatrix() * true_first.transpose();
+    rotation_errors.push_back(Eigen::AngleAxisd(ours_relative.transpose() * true_relative).angle() * 180.0 / M_PI);
+  }
+  capture::GroundTruth gt;
+  gt.intrinsics = camera.intrinsics();
+  gt.scene = camera.scene();
+  // A point is scored against the true surface along the rays of up to 20 cameras spread over the
+  // sequence, keeping the closest hit: some of them see it unoccluded when it is right.
+  for (const v1::MapPoint& p : map.points()) {
+    const Eigen::Vector3d x = (*align)(Eigen::Vector3d(p.position().x(), p.position().y(), p.position().z()));
+    double best = std::numeric_limits<double>::infinity();
+    Eigen::Vector3d best_hit;
+    for (std::size_t i = 0; i < true_pose.size(); i += std::max<std::size_t>(1, true_pose.size() / 20)) {
+      const Eigen::Vector3d in_camera = true_pose[i] * x;
+      if (in_camera.z() <= 0) continue;
+      const Eigen::Vector2d pixel = gt.intrinsics.Project(in_camera);
+      if (pixel.x() < 0 || pixel.y() < 0 || pixel.x() >= gt.intrinsics.width || pixel.y() >= gt.intrinsics.height) continue;
+      gt.cam_from_world = true_pose[i];
+      const std::optional<Eigen::Vector3d> hit = gt.LiftByRay(pixel);
+      if (!hit || (*hit - x).norm() >= best) continue;
+      best = (*hit - x).norm();
+      best_hit = *hit;
+    }
+    if (!std::isfinite(best)) continue;
+    point_errors.push_back(best);
+    box.extend(best_hit);
+  }
+  const double size = box.diagonal().norm();
+  double centre_sq = 0;
+  for (double e : centre_errors) centre_sq += e * e;
+  char b[640];
+  std::snprintf(b, sizeof b,
+                "{\"scene_size\": %.6g, \"cameras\": %zu, \"trajectory_rms\": %.6g, \"trajectory_rms_percent\": %.4f, "
+                "\"trajectory_max_percent\": %.4f, \"rotation_mean_deg\": %.4f, \"rotation_max_deg\": %.4f, "
+                "\"points_scored\": %zu, \"point_median_percent\": %.4f, \"point_p90_percent\": %.4f, \"focal_truth\": %.6g}",
+                size, ours.size(), std::sqrt(centre_sq / static_cast<double>(ours.size())),
+                100 * std::sqrt(centre_sq / static_cast<double>(ours.size())) / size,
+                100 * PercentileOf(centre_errors, 1.0) / size, std::accumulate(rotation_errors.begin(), rotation_errors.end(), 0.0) / static_cast<double>(rotation_errors.size()),
+                PercentileOf(rotation_errors, 1.0), point_errors.size(), 100 * PercentileOf(point_errors, 0.5) / size,
+                100 * PercentileOf(point_errors, 0.9) / size, camera.intrinsics().fx);
+  return b;
+}
+
+struct SourceArgs {
+  std::string source, calib, out;
+  int window = 0, overlap = 0;
+};
+
+int ReconstructSource(const SourceArgs& args) {
+  LiveRunOptions options;
+  options.label = "reconstruct";
+  if (!args.calib.empty()) {
+    Expected<std::string> yaml = io::ReadWholeFile(args.calib);
+    Expected<Intrinsics> parsed = yaml.ok() ? io::ParseOpenCvCalibration(*yaml) : Expected<Intrinsics>(yaml.status());
+    if (!parsed.ok()) {
+      std::fprintf(stderr, "parasight reconstruct: %s: %s\n", args.calib.c_str(), parsed.status().message().c_str());
+      return kExitUsage;
+    }
+    options.pipeline.intrinsics = *parsed;
+  }
+  if (args.window > 0) options.pipeline.mapper.windows.window = args.window;
+  if (args.overlap > 0) options.pipeline.mapper.windows.overlap = args.overlap;
+  if (options.pipeline.mapper.windows.overlap >= options.pipeline.mapper.windows.window) {
+    std::fprintf(stderr, "parasight reconstruct: --overlap must be smaller than --window\n");
+    return kExitUsage;
+  }
+  options.collect_tracks = true;
+  Expected<LiveRunResult> run = RunLive(args.source, options);
+  if (!run.ok()) {
+    std::fprintf(stderr, "parasight reconstruct: %s\n", run.status().ToString().c_str());
+    return run.status().code() == StatusCode::kInvalidArgument ? kExitUsage : kExitFailure;
+  }
+  for (const std::string& w : run->warnings) std::fprintf(stderr, "parasight reconstruct: %s\n", w.c_str());
+  if (run->map->cameras_size() == 0) {
+    std::fprintf(stderr, "parasight reconstruct: no map: no block of %s could be factorized and checked\n", args.source.c_str());
+    return kExitFailure;
+  }
+  // The map holds the keyframes; every other frame is resected against the final map from the
+  // nearest keyframe's pose, so that poses.tum and the COLMAP images cover the whole sequence.
+  const int keyframes = run->map->cameras_size();
+  v1::MapSnapshot map = *run->map;
+  {
+    std::map<std::uint64_t, Pose> keyframe_pose;
+    for (const v1::MapCamera& c : run->map->cameras()) keyframe_pose[c.frame_id()] = PoseOf(c.cam_from_world());
+    std::unordered_map<std::uint64_t, Eigen::Vector3d> points;
+    for (const v1::MapPoint& p : run->map->points()) points[p.point_id()] = {p.position().x(), p.position().y(), p.position().z()};
+    const v1::Intrinsics intrinsics_message = run->map->cameras(keyframes - 1).intrinsics();
+    const Intrinsics intrinsics = io::FromMessage(intrinsics_message);
+    std::vector<v1::MapCamera> all(run->map->cameras().begin(), run->map->cameras().end());
+    for (const v1::TrackBatch& batch : run->tracks) {
+      if (keyframe_pose.count(batch.frame_id()) != 0) continue;
+      auto nearest = keyframe_pose.lower_bound(batch.frame_id());
+      if (nearest == keyframe_pose.end() || (nearest != keyframe_pose.begin() &&
+                                             batch.frame_id() - std::prev(nearest)->first < nearest->first - batch.frame_id())) {
+        nearest = std::prev(nearest);
+      }
+      reconstruction::ResectionProblem problem;
+      for (const v1::TrackedPoint& t : batch.points()) {
+        auto it = points.find(t.feature_id());
+        if (it == points.end()) continue;
+        problem.points.push_back(it->second);
+        problem.pixels.emplace_back(t.x(), t.y());
+        problem.confidences.push_back(t.confidence());
+      }
+      Expected<reconstruction::ResectionSummary> posed = reconstruction::Resect(problem, intrinsics, nearest->second);
+      if (!posed.ok() || posed->status != reconstruction::ResectionStatus::kTracking) continue;
+      v1::MapCamera c;
+      c.set_frame_id(batch.frame_id());
+      c.set_device_time_ns(batch.device_time_ns());
+      *c.mutable_cam_from_world() = pipeline::ToMessage(posed->cam_from_world);
+      *c.mutable_intrinsics() = intrinsics_message;
+      all.push_back(c);
+    }
+    std::sort(all.begin(), all.end(), [](const v1::MapCamera& a, const v1::MapCamera& b) { return a.frame_id() < b.frame_id(); });
+    map.clear_cameras();
+    for (v1::MapCamera& c : all) *map.add_cameras() = std::move(c);
+  }
+  if (Status s = io::EnsureDirectory(args.out + "/colmap"); !s.ok()) {
+    std::fprintf(stderr, "parasight reconstruct: %s\n", s.ToString().c_str());
+    return kExitFailure;
+  }
+  std::vector<io::NamedFile> files;
+  for (v1::ExportFormat format : {v1::EXPORT_TUM, v1::EXPORT_PLY, v1::EXPORT_COLMAP_TEXT}) {
+    Expected<std::vector<io::NamedFile>> made = io::MapFiles(map, format);
+    if (made.ok()) files.insert(files.end(), made->begin(), made->end());
+  }
+  // Live pose figures over the frames after the first map.
+  std::vector<double> latency;
+  std::uint64_t tracking = 0, lost = 0, initialising = 0;
+  for (const v1::FramePose& p : run->poses) {
+    latency.push_back(p.latency_ms());
+    tracking += p.status() == v1::POSE_TRACKING;
+    lost += p.status() == v1::POSE_LOST;
+    initialising += p.status() == v1::POSE_INITIALISING;
+  }
+  double weighted_sq = 0, observations = 0;
+  for (const v1::MapPoint& p : map.points()) {
+    weighted_sq += static_cast<double>(p.observations()) * p.rms_error_px() * p.rms_error_px();
+    observations += p.observations();
+  }
+  const v1::Intrinsics& k = map.cameras(map.cameras_size() - 1).intrinsics();
+  const auto pasted = std::count_if(run->blocks.begin(), run->blocks.end(), [](const v1::BlockSummary& b) { return b.accepted(); });
+  double solve_ms = 0;
+  for (const v1::BlockSummary& b : run->blocks) solve_ms += b.solve_ms();
+  const double frames = static_cast<double>(run->stats.frames_tracked);
+  std::ostringstream report;
+  report << "{\n  \"source\": \"" << args.source << "\",\n  \"frames\": " << run->stats.frames_tracked
+         << ",\n  \"frames_posed\": " << map.cameras_size() << ",\n  \"keyframes\": " << keyframes
+         << ",\n  \"points\": " << map.points_size()
+         << ",\n  \"rms_reprojection_px\": " << Json(observations > 0 ? std::sqrt(weighted_sq / observations) : 0.0)
+         << ",\n  \"intrinsics\": {\"width\": " << k.width() << ", \"height\": " << k.height() << ", \"fx\": " << Json(k.fx())
+         << ", \"fy\": " << Json(k.fy()) << ", \"cx\": " << Json(k.cx()) << ", \"cy\": " << Json(k.cy())
+         << ", \"calibrated\": " << (args.calib.empty() ? "false" : "true") << "},\n  \"blocks\": " << run->blocks.size()
+         << ",\n  \"blocks_pasted\": " << pasted << ",\n  \"live_pose\": {\"tracking\": " << tracking << ", \"lost\": " << lost
+         << ", \"initialising\": " << initialising << ", \"latency_p50_ms\": " << Json(PercentileOf(latency, 0.5))
+         << ", \"latency_p99_ms\": " << Json(PercentileOf(latency, 0.99)) << "},\n  \"frames_per_second\": "
+         << Json(frames / run->seconds) << ",\n  \"seconds\": {\"blocks\": " << Json(solve_ms / 1e3) << ", \"total\": "
+         << Json(run->seconds) << "},\n  \"ground_truth\": " << EvaluateSynthetic(args.source, map) << "\n}\n";
+  files.push_back({"report.json", report.str()});
+  for (const io::NamedFile& f : files) {
+    if (Status s = io::WriteFileAtomically(args.out + "/" + f.name, f.content); !s.ok()) {
+      std::fprintf(stderr, "parasight reconstruct: %s\n", s.ToString().c_str());
+      return kExitFailure;
+    }
+  }
+  std::printf("posed %d/%.0f frames (%d keyframes), %d points, focal %.1f px, %.1f fps, live pose tracking %llu/%.0f -> %s\n",
+              map.cameras_size(), frames, keyframes, map.points_size(), k.fx(), frames / run->seconds,
+              static_cast<unsigned long long>(tracking), frames, args.out.c_str());
+  return kExitOk;
 }
 
 }  // namespace
@@ -38,6 +255,7 @@ Runner RegisterReconstruct(CLI::App& app) {
     std::string tracks, calib, out;
     int width = 0, height = 0;
     reconstruction::WindowedOptions options;
+    bool window_given = false, overlap_given = false;
   };
   auto args = std::make_shared<Args>();
   CLI::App* sub = app.add_subcommand(
@@ -47,20 +265,39 @@ Runner RegisterReconstruct(CLI::App& app) {
       "Writes DIR/poses.tum (time tx ty tz qx qy qz qw, camera-to-world; time = frame index),\n"
       "DIR/points.ply, DIR/colmap/{cameras,images,points3D}.txt and DIR/report.json.\n"
       "Without --calib the focal length is searched for and refined (webcams are uncalibrated).\n"
-      "(Reading a SOURCE through the tracker is not in this build yet: give --tracks.)");
+      "From a SOURCE (a replay, a camera, the synthetic camera) it runs parasightd's pipeline:\n"
+      "the tracker, the live pose, and the streaming mapper (--window/--overlap default 40/10);\n"
+      "report.json then also has the live-pose figures, frames per second and, for the\n"
+      "synthetic camera, the errors against its ground truth.");
+  auto source_args = std::make_shared<SourceArgs>();
+  sub->add_option("source", source_args->source, "source URI, e.g. synthetic:object?frames=300&noise=0.5 or replay:DIR");
   sub->add_option("--tracks", args->tracks, "tracks in the layout of ../shared/data/dinosaur/tracks.txt (parasight track writes it)")
-      ->required()
       ->check(CLI::ExistingFile);
   sub->add_option("--calib", args->calib, "OpenCV camera-calibration YAML (parasight synth writes one)")->check(CLI::ExistingFile);
   sub->add_option("--width", args->width, "image width in pixels (default: from the tracks header or the largest x)");
   sub->add_option("--height", args->height, "image height in pixels");
   sub->add_option("--out,-o", args->out, "output folder (created)")->required();
-  sub->add_option("--window", args->options.window, "frames per factorization block")->check(CLI::Range(4, 1000))->capture_default_str();
-  sub->add_option("--overlap", args->options.overlap, "frames shared by neighbouring blocks")->check(CLI::Range(1, 999))->capture_default_str();
-  sub->add_option("--threads", args->options.refiner.threads, "Ceres threads")->check(CLI::Range(1, 64))->capture_default_str();
-  return [args] {
+  sub->add_option("--window", args->options.window, "frames per factorization block (--tracks default 8, SOURCE 40)")
+      ->check(CLI::Range(4, 1000))
+      ->each([args](const std::string&) { args->window_given = true; });
+  sub->add_option("--overlap", args->options.overlap, "frames shared by neighbouring blocks (--tracks default 4, SOURCE 10)")
+      ->check(CLI::Range(1, 999))
+      ->each([args](const std::string&) { args->overlap_given = true; });
+  sub->add_option("--threads", args->options.refiner.threads, "Ceres threads (--tracks)")->check(CLI::Range(1, 64))->capture_default_str();
+  return [args, source_args] {
+    if (args->tracks.empty() == source_args->source.empty()) {
+      std::fprintf(stderr, "parasight reconstruct: give either a SOURCE or --tracks FILE\n");
+      return kExitUsage;
+    }
+    if (!source_args->source.empty()) {
+      source_args->calib = args->calib;
+      source_args->out = args->out;
+      if (args->window_given) source_args->window = args->options.window;
+      if (args->overlap_given) source_args->overlap = args->options.overlap;
+      return ReconstructSource(*source_args);
+    }
     const auto start = std::chrono::steady_clock::now();
-    Expected<std::string> text = ReadFile(args->tracks);
+    Expected<std::string> text = io::ReadWholeFile(args->tracks);
     if (!text.ok()) {
       std::fprintf(stderr, "parasight reconstruct: %s\n", text.status().message().c_str());
       return kExitFailure;
@@ -76,7 +313,7 @@ Runner RegisterReconstruct(CLI::App& app) {
     }
     Intrinsics intrinsics;
     if (!args->calib.empty()) {
-      Expected<std::string> yaml = ReadFile(args->calib);
+      Expected<std::string> yaml = io::ReadWholeFile(args->calib);
       Expected<Intrinsics> parsed = yaml.ok() ? io::ParseOpenCvCalibration(*yaml) : Expected<Intrinsics>(yaml.status());
       if (!parsed.ok()) {
         std::fprintf(stderr, "parasight reconstruct: %s: %s\n", args->calib.c_str(), parsed.status().message().c_str());

@@ -1,5 +1,8 @@
 #include "parasight/io/atomic_file.h"
 
+#include <fstream>
+#include <sstream>
+
 #include <fcntl.h>
 #include <sys/stat.h>
 #include <unistd.h>
@@ -72,6 +75,15 @@ Status EnsureDirectory(const std::string& path) {
   std::filesystem::create_directories(path, ec);
   if (ec) return Status(StatusCode::kUnavailable, "cannot create directory " + path + ": " + ec.message());
   return Status::Ok();
+}
+
+Expected<std::string> ReadWholeFile(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) return NotFound("cannot read " + path);
+  std::ostringstream text;
+  text << in.rdbuf();
+  if (in.bad()) return Internal("error reading " + path);
+  return text.str();
 }
 
 }  // namespace parasight::io

@@ -2,9 +2,12 @@
 
 #include <algorithm>
 #include <chrono>
+#include <set>
 
 namespace parasight::pipeline {
 namespace {
+
+using reconstruction::MapSnapshot;
 
 std::int64_t WallNanoseconds() {
   return std::chrono::duration_cast<std::chrono::nanoseconds>(std::chrono::system_clock::now().time_since_epoch())
@@ -18,10 +21,99 @@ double Percentile(std::vector<double> values, double q) {
   return values[k];
 }
 
+v1::MapPoint PointMessage(std::uint64_t id, const reconstruction::MapPointEstimate& p) {
+  v1::MapPoint m;
+  m.set_point_id(id);
+  m.mutable_position()->set_x(p.position.x());
+  m.mutable_position()->set_y(p.position.y());
+  m.mutable_position()->set_z(p.position.z());
+  m.set_observations(static_cast<std::uint32_t>(p.observations));
+  m.set_rms_error_px(static_cast<float>(p.rms_px));
+  return m;
+}
+
+v1::MapCamera CameraMessage(std::uint64_t frame, const reconstruction::MapCameraEstimate& c, const Intrinsics& k) {
+  v1::MapCamera m;
+  m.set_frame_id(frame);
+  m.set_device_time_ns(c.time_ns);
+  *m.mutable_cam_from_world() = ToMessage(c.cam_from_world);
+  *m.mutable_intrinsics() = ToMessage(k);
+  return m;
+}
+
 }  // namespace
 
+reconstruction::MapperOptions PipelineOptions::DefaultMapperOptions() {
+  reconstruction::MapperOptions o;
+  // Live windows: long enough that a handheld camera turns enough inside one for the metric
+  // constraints (a few degrees; 12 frames of synthetic:object turn 2.4 degrees and fail as
+  // "insufficient rotation"), short enough that a block is solved well within the time its new
+  // frames take to arrive. Tracks are long and the fill high, so Poelman's greedy start polished
+  // by VarPro replaces the random probes (40x faster on a 40 x 300 block), and bad tracks are
+  // dropped from the block by their error.
+  o.windows.window = 40;
+  o.windows.overlap = 10;
+  o.windows.min_views_in_window = 10;
+  o.windows.factorizer.solver = reconstruction::DecompositionSolver::kWarmVarPro;
+  o.windows.factorizer.robust_rounds = 2;
+  o.windows.factorizer.normalization.approximate_when_degenerate = true;
+  o.local_blocks = 1;
+  o.windows.block_refinement_iterations = 30;
+  o.final_iterations = 20;
+  return o;
+}
+
+v1::Pose ToMessage(const Pose& pose) {
+  v1::Pose m;
+  const Eigen::Quaterniond& q = pose.rotation();
+  m.mutable_rotation()->set_w(q.w());
+  m.mutable_rotation()->set_x(q.x());
+  m.mutable_rotation()->set_y(q.y());
+  m.mutable_rotation()->set_z(q.z());
+  m.mutable_translation()->set_x(pose.translation().x());
+  m.mutable_translation()->set_y(pose.translation().y());
+  m.mutable_translation()->set_z(pose.translation().z());
+  return m;
+}
+
+v1::Intrinsics ToMessage(const Intrinsics& k) {
+  v1::Intrinsics m;
+  m.set_width(static_cast<std::uint32_t>(k.width));
+  m.set_height(static_cast<std::uint32_t>(k.height));
+  m.set_fx(k.fx);
+  m.set_fy(k.fy);
+  m.set_cx(k.cx);
+  m.set_cy(k.cy);
+  switch (k.model) {
+    case DistortionModel::kBrown: m.set_distortion(v1::DISTORTION_BROWN); break;
+    case DistortionModel::kPoelman3D: m.set_distortion(v1::DISTORTION_POELMAN_3D); break;
+    default: m.set_distortion(v1::DISTORTION_NONE); break;
+  }
+  m.set_k1(k.k1);
+  m.set_k2(k.k2);
+  m.set_kappa(k.kappa);
+  return m;
+}
+
+v1::MapSnapshot ToMessage(const MapSnapshot& map, std::uint64_t version) {
+  v1::MapSnapshot m;
+  m.set_version(version);
+  std::vector<std::uint64_t> ids;
+  ids.reserve(map.points.size());
+  for (const auto& [id, p] : map.points) ids.push_back(id);
+  std::sort(ids.begin(), ids.end());
+  for (std::uint64_t id : ids) *m.add_points() = PointMessage(id, map.points.at(id));
+  for (const auto& [frame, c] : map.cameras) *m.add_cameras() = CameraMessage(frame, c, map.intrinsics);
+  return m;
+}
+
 Pipeline::Pipeline(std::unique_ptr<capture::FrameSource> source, PipelineOptions options, Publisher* publisher)
-    : source_(std::move(source)), options_(std::move(options)), publisher_(publisher), frames_(options_.frame_queue) {
+    : source_(std::move(source)),
+      options_(std::move(options)),
+      publisher_(publisher),
+      frames_(options_.frame_queue),
+      mapper_frames_(1u << 16),
+      map_(std::make_shared<MapSnapshot>()) {
   info_ = source_->Info();
 }
 
@@ -32,14 +124,25 @@ Status Pipeline::Start() {
   stop_ = false;
   capture_thread_ = std::thread([this] { CaptureLoop(); });
   tracking_thread_ = std::thread([this] { TrackingLoop(); });
+  if (options_.reconstruct) recon_thread_ = std::thread([this] { ReconstructionLoop(); });
   return Status::Ok();
 }
 
 void Pipeline::Stop() {
   stop_ = true;
+  {
+    std::lock_guard lock(lockstep_mutex_);
+    lockstep_cv_.notify_all();
+  }
   frames_.Close();
   if (capture_thread_.joinable()) capture_thread_.join();
   if (tracking_thread_.joinable()) tracking_thread_.join();
+  mapper_frames_.Close();
+  {
+    std::lock_guard lock(intrinsics_mutex_);
+    intrinsics_cv_.notify_all();
+  }
+  if (recon_thread_.joinable()) recon_thread_.join();
   (void)source_->Stop();
 }
 
@@ -51,6 +154,11 @@ bool Pipeline::WaitUntilFinished(std::chrono::milliseconds timeout) {
 PipelineStats Pipeline::Stats() const {
   std::lock_guard lock(stats_mutex_);
   return stats_;
+}
+
+std::shared_ptr<const MapSnapshot> Pipeline::CurrentMap() const {
+  std::lock_guard lock(map_mutex_);
+  return map_;
 }
 
 void Pipeline::CaptureLoop() {
@@ -95,6 +203,8 @@ void Pipeline::TrackingLoop() {
   auto window_start = std::chrono::steady_clock::now();
   std::uint64_t window_frames = 0;
   std::optional<std::pair<int, int>> size;
+  std::optional<Pose> last_good;   // the newest pose solved from the map
+  Intrinsics intrinsics;           // as used for the live pose (the map's once there is one)
   while (true) {
     std::optional<capture::Frame> frame = frames_.Pop(std::chrono::milliseconds(200));
     if (!frame) {
@@ -102,6 +212,20 @@ void Pipeline::TrackingLoop() {
       continue;
     }
     if (size && (frame->grey.cols != size->first || frame->grey.rows != size->second)) tracker.Reset();
+    if (!size) {
+      // The mapper's starting intrinsics, decided once from the first frame.
+      std::lock_guard lock(intrinsics_mutex_);
+      if (options_.intrinsics) {
+        mapping_intrinsics_ = options_.intrinsics;
+      } else if (frame->ground_truth) {
+        mapping_intrinsics_ = frame->ground_truth->intrinsics;
+      } else {
+        mapping_intrinsics_ = Intrinsics::FromFieldOfView(frame->grey.cols, frame->grey.rows, 50.0);
+        search_focal_ = true;
+      }
+      intrinsics = *mapping_intrinsics_;
+      intrinsics_cv_.notify_all();
+    }
     size = std::make_pair(frame->grey.cols, frame->grey.rows);
     const tracking::TrackedFrame tracked = tracker.Track(frame->grey, frame->id, frame->device_time);
 
@@ -109,32 +233,85 @@ void Pipeline::TrackingLoop() {
     batch.set_frame_id(frame->id.value());
     batch.set_device_time_ns(frame->device_time.nanoseconds());
     batch.mutable_points()->Reserve(tracked.alive());
+    reconstruction::MapperFrame mapped;
+    mapped.frame_id = frame->id.value();
+    mapped.time_ns = frame->device_time.nanoseconds();
+    mapped.observations.reserve(tracked.observations.size());
     for (const tracking::Observation& o : tracked.observations) {
       v1::TrackedPoint* p = batch.add_points();
       p->set_feature_id(o.id.value());
       p->set_x(static_cast<float>(o.x));
       p->set_y(static_cast<float>(o.y));
       p->set_confidence(static_cast<float>(o.confidence));
+      mapped.observations.push_back({o.id.value(), Eigen::Vector2d(o.x, o.y), o.confidence});
     }
     for (FeatureId id : tracked.born) batch.add_born(id.value());
     for (const tracking::LostFeature& l : tracked.lost) batch.add_lost(l.id.value());
     for (FeatureId id : tracked.resumed) batch.add_resumed(id.value());
 
+    // The live pose: resection against the newest map, from the previous pose.
     v1::FramePose pose;
     pose.set_frame_id(frame->id.value());
     pose.set_device_time_ns(frame->device_time.nanoseconds());
-    pose.set_status(v1::POSE_INITIALISING);  // no map yet: the live solver comes with reconstruction
+    const std::shared_ptr<const MapSnapshot> map = options_.reconstruct ? CurrentMap() : nullptr;
+    v1::PoseStatus status = v1::POSE_INITIALISING;
+    std::uint64_t refinds = 0;
+    if (map && !map->empty()) {
+      intrinsics = map->intrinsics;
+      const Pose start = last_good ? *last_good : map->cameras.rbegin()->second.cam_from_world;
+      Expected<reconstruction::ResectionSummary> live =
+          reconstruction::LocalizeFrame(*map, mapped.observations, start, options_.resection);
+      if (live.ok() && live->status == reconstruction::ResectionStatus::kTracking) {
+        status = v1::POSE_TRACKING;
+        last_good = live->cam_from_world;
+        pose.set_inliers(static_cast<std::uint32_t>(live->inliers));
+      } else {
+        status = v1::POSE_LOST;
+        if (live.ok()) pose.set_inliers(static_cast<std::uint32_t>(live->inliers));
+      }
+      if (last_good) *pose.mutable_cam_from_world() = ToMessage(*last_good);
+      *pose.mutable_intrinsics() = ToMessage(intrinsics);
+      // Re-finding (5.1.1): lost features with map points, predicted where the current pose
+      // projects them; the tracker searches there in the next frame.
+      if (status == v1::POSE_TRACKING && options_.refind_map_points) {
+        for (FeatureId id : tracker.RefindableIds()) {
+          auto it = map->points.find(id.value());
+          if (it == map->points.end()) continue;
+          const Eigen::Vector3d in_camera = *last_good * it->second.position;
+          if (in_camera.z() <= 0) continue;
+          const Eigen::Vector2d predicted = intrinsics.Project(in_camera);
+          if (predicted.x() < 0 || predicted.y() < 0 || predicted.x() > size->first - 1 || predicted.y() > size->second - 1) continue;
+          refinds += tracker.ProposeRefind(id, predicted) ? 1 : 0;
+        }
+      }
+    }
+    pose.set_status(status);
     const double latency_ms =
         std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - frame->received).count();
     pose.set_latency_ms(latency_ms);
     publisher_->Tracks(std::move(batch));
     publisher_->Pose(std::move(pose));
+    if (options_.reconstruct && stats_.frames_tracked % static_cast<std::uint64_t>(std::max(1, options_.keyframe_interval)) == 0) {
+      const bool wait = options_.lockstep_replay && !info_.live;
+      std::uint64_t sent = 0;
+      if (wait) {
+        std::lock_guard lock(lockstep_mutex_);
+        sent = ++keyframes_sent_;
+      }
+      (void)mapper_frames_.Push(std::move(mapped), Overflow::kBlock);
+      if (wait) {
+        std::unique_lock lock(lockstep_mutex_);
+        lockstep_cv_.wait(lock, [&] { return keyframes_done_ >= sent || mapper_gone_ || stop_; });
+      }
+    }
 
     ++window_frames;
     const auto now = std::chrono::steady_clock::now();
     std::lock_guard lock(stats_mutex_);
     ++stats_.frames_tracked;
     stats_.features_alive = tracked.alive();
+    stats_.refinds_proposed += refinds;
+    (status == v1::POSE_TRACKING ? stats_.poses_tracking : status == v1::POSE_LOST ? stats_.poses_lost : stats_.poses_initialising)++;
     recent_latency_ms_.push_back(latency_ms);
     if (now - window_start >= options_.stats_interval) {
       stats_.frames_per_second = static_cast<double>(window_frames) / std::chrono::duration<double>(now - window_start).count();
@@ -149,15 +326,163 @@ void Pipeline::TrackingLoop() {
       s.set_pose_latency_p99_ms(stats_.latency_p99_ms);
       s.set_features_alive(static_cast<std::uint32_t>(stats_.features_alive));
       s.set_capture_queue_depth(static_cast<std::uint32_t>(frames_.size()));
+      s.set_reconstruction_queue_depth(static_cast<std::uint32_t>(mapper_frames_.size()));
       s.set_frames_dropped(stats_.frames_dropped + frames_.dropped());
       s.set_frames_total(stats_.frames_tracked);
+      s.set_map_version(stats_.map_version);
+      s.set_map_points(stats_.map_points);
       publisher_->Stats(std::move(s));
     }
   }
+  mapper_frames_.Close();  // the recon thread maps what is queued, then the final map
   std::lock_guard lock(stats_mutex_);
   stats_.frames_dropped += frames_.dropped();
+  if (!options_.reconstruct) {
+    stats_.finished = true;
+    finished_cv_.notify_all();
+  }
+}
+
+void Pipeline::ReconstructionLoop() {
+  std::optional<Intrinsics> start;
+  bool search = false;
+  {
+    std::unique_lock lock(intrinsics_mutex_);
+    intrinsics_cv_.wait(lock, [&] { return mapping_intrinsics_.has_value() || mapper_frames_.closed_and_empty(); });
+    start = mapping_intrinsics_;
+    search = search_focal_;
+  }
+  if (start) {
+    reconstruction::MapperOptions mapper_options = options_.mapper;
+    mapper_options.windows.search_focal = mapper_options.windows.search_focal || search;
+    // A calibrated camera keeps its focal length; a guessed one is refined once the shape and
+    // motion have converged (4.4.1.6).
+    mapper_options.windows.refine_focal = search;
+    reconstruction::Mapper mapper(*start, mapper_options);
+    const std::size_t window = static_cast<std::size_t>(mapper_options.windows.window);
+    while (true) {
+      std::optional<reconstruction::MapperFrame> frame = mapper_frames_.Pop(std::chrono::milliseconds(200));
+      if (!frame) {
+        if (mapper_frames_.closed_and_empty()) break;
+        continue;
+      }
+      if (Status s = mapper.AddFrame(std::move(*frame)); !s.ok()) {
+        v1::Event event;
+        event.set_wall_time_ns(WallNanoseconds());
+        event.set_warning("mapper: " + s.message());
+        publisher_->Event(event);
+        std::lock_guard lock(lockstep_mutex_);
+        ++keyframes_done_;
+        lockstep_cv_.notify_all();
+        continue;
+      }
+      if (stop_) continue;  // stopping: take the queued frames, solve only the final map
+      if (info_.live && mapper.pending_frames() > window * static_cast<std::size_t>(std::max(1, options_.max_pending_windows))) {
+        const std::size_t skipped = mapper.SkipToNewest();
+        std::lock_guard lock(stats_mutex_);
+        stats_.frames_skipped_by_mapper += skipped;
+      }
+      auto done_with_frame = [&] {
+        std::lock_guard lock(lockstep_mutex_);
+        ++keyframes_done_;
+        lockstep_cv_.notify_all();
+      };
+      while (mapper.HasBlockReady() && !stop_) {
+        Expected<reconstruction::MapUpdate> update = mapper.SolveNextBlock();
+        if (!update.ok()) {
+          std::lock_guard lock(stats_mutex_);
+          stats_.last_error = "mapper: " + update.status().ToString();
+          break;
+        }
+        {
+          std::lock_guard lock(map_mutex_);
+          map_ = mapper.snapshot();
+        }
+        PublishUpdate(*update, false);
+      }
+      done_with_frame();
+    }
+    Expected<reconstruction::MapUpdate> final_update = mapper.Finish();
+    if (final_update.ok()) {
+      {
+        std::lock_guard lock(map_mutex_);
+        map_ = mapper.snapshot();
+      }
+      PublishUpdate(*final_update, true);
+    } else {
+      v1::Event event;
+      event.set_wall_time_ns(WallNanoseconds());
+      event.set_warning("no final map: " + final_update.status().message());
+      publisher_->Event(event);
+    }
+  }
+  {
+    std::lock_guard lock(lockstep_mutex_);
+    mapper_gone_ = true;
+    lockstep_cv_.notify_all();
+  }
+  std::lock_guard lock(stats_mutex_);
   stats_.finished = true;
   finished_cv_.notify_all();
+}
+
+void Pipeline::PublishUpdate(const reconstruction::MapUpdate& update, bool final) {
+  const std::shared_ptr<const MapSnapshot> map = CurrentMap();
+  if (update.solved_window) {
+    v1::Event event;
+    event.set_wall_time_ns(WallNanoseconds());
+    v1::BlockSummary* b = event.mutable_block_solved();
+    b->set_block_id(stats_.blocks_solved);
+    b->set_first_frame_id(static_cast<std::uint64_t>(update.block.first_frame));
+    b->set_last_frame_id(static_cast<std::uint64_t>(update.block.last_frame));
+    b->set_points(static_cast<std::uint32_t>(update.block.points));
+    b->set_rms_error_px(update.block.rms_px);
+    b->set_solve_ms(update.seconds * 1e3);
+    b->set_accepted(update.block.accepted);
+    b->set_message(update.block.message);
+    publisher_->Event(event);
+  }
+  if (update.solved_window) {
+    std::lock_guard lock(stats_mutex_);
+    ++stats_.blocks_solved;
+    stats_.blocks_accepted += update.block.accepted;
+  }
+  const bool changed = !update.points_added.empty() || !update.points_updated.empty() || !update.points_removed.empty() ||
+                       !update.cameras_added.empty() || !update.cameras_updated.empty();
+  if (!changed && !final) return;
+  v1::MapDelta delta;
+  delta.set_base_version(map_version_);
+  delta.set_version(++map_version_);
+  for (std::uint64_t id : update.points_added) {
+    if (auto it = map->points.find(id); it != map->points.end()) *delta.add_points_added() = PointMessage(id, it->second);
+  }
+  for (std::uint64_t id : update.points_updated) {
+    if (auto it = map->points.find(id); it != map->points.end()) *delta.add_points_updated() = PointMessage(id, it->second);
+  }
+  for (std::uint64_t id : update.points_removed) delta.add_points_removed(id);
+  const std::set<std::uint64_t> added(update.cameras_added.begin(), update.cameras_added.end());
+  for (std::uint64_t id : update.cameras_added) {
+    if (auto it = map->cameras.find(id); it != map->cameras.end()) *delta.add_cameras_added() = CameraMessage(id, it->second, map->intrinsics);
+  }
+  if (update.intrinsics_changed) {
+    // Every camera carries the intrinsics: all of them changed.
+    for (const auto& [id, c] : map->cameras) {
+      if (added.count(id) == 0) *delta.add_cameras_updated() = CameraMessage(id, c, map->intrinsics);
+    }
+  } else {
+    for (std::uint64_t id : update.cameras_updated) {
+      if (auto it = map->cameras.find(id); it != map->cameras.end()) *delta.add_cameras_updated() = CameraMessage(id, it->second, map->intrinsics);
+    }
+  }
+  auto snapshot = std::make_shared<const v1::MapSnapshot>(ToMessage(*map, map_version_));
+  {
+    std::lock_guard lock(stats_mutex_);
+    stats_.map_version = map_version_;
+    stats_.map_points = map->points.size();
+    stats_.map_cameras = map->cameras.size();
+    stats_.focal_px = map->intrinsics.fx;
+  }
+  publisher_->Map(std::move(delta), std::move(snapshot), final);
 }
 
 }  // namespace parasight::pipeline

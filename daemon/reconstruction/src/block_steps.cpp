@@ -61,8 +61,13 @@ SolvedBlock SolveBlock(const WindowObservations& window, const Intrinsics& intri
   BundleProblem problem;
   problem.intrinsics = {intrinsics};
   for (int f = 0; f < n; ++f) problem.cameras.push_back({recon->cam_from_world[static_cast<std::size_t>(f)], 0, f == 0});
-  for (int c = 0; c < points; ++c) problem.points.push_back({recon->points.col(c), false});
+  // Tracks the factorization dropped as outliers have NaN points: they stay out of the block.
   for (int c = 0; c < points; ++c) {
+    const bool usable = recon->points.col(c).allFinite();
+    problem.points.push_back({usable ? Eigen::Vector3d(recon->points.col(c)) : Eigen::Vector3d::Zero(), !usable});
+  }
+  for (int c = 0; c < points; ++c) {
+    if (!recon->points.col(c).allFinite()) continue;
     for (int f = 0; f < n; ++f) {
       const double w = window.pixels.confidence(f, c);
       if (w <= 0) continue;
@@ -81,7 +86,10 @@ SolvedBlock SolveBlock(const WindowObservations& window, const Intrinsics& intri
   out.rms_px = refined->final_rms_px;
   out.points.resize(3, points);
   for (int f = 0; f < n; ++f) out.cam_from_world.push_back(problem.cameras[static_cast<std::size_t>(f)].cam_from_world);
-  for (int c = 0; c < points; ++c) out.points.col(c) = problem.points[static_cast<std::size_t>(c)].position;
+  for (int c = 0; c < points; ++c) {
+    out.points.col(c) = recon->points.col(c).allFinite() ? problem.points[static_cast<std::size_t>(c)].position
+                                                         : Eigen::Vector3d::Constant(std::numeric_limits<double>::quiet_NaN());
+  }
   if (!(out.rms_px <= options.max_block_rms_px)) {
     out.message = "reprojection RMS too high";
     return out;

@@ -27,7 +27,7 @@ struct SolvedBlock {
   bool usable = false;
   std::string message;  // why not
   std::vector<Pose> cam_from_world;  // per frame of the window, in the block's own world
-  Eigen::Matrix3Xd points;           // per column
+  Eigen::Matrix3Xd points;           // per column; NaN for tracks dropped as outliers
   double rms_px = 0;                 // perspective reprojection RMS after the block's own refinement
   double factorize_seconds = 0;
 };

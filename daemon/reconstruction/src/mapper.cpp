@@ -3,8 +3,11 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <cstdio>
 #include <limits>
 #include <set>
+
+#include <Eigen/Geometry>
 
 #include "block_steps.h"
 #include "parasight/reconstruction/factorizer.h"
@@ -39,15 +42,39 @@ Status Mapper::AddFrame(MapperFrame frame) {
   return Status::Ok();
 }
 
-bool Mapper::HasBlockReady() const {
-  return frames_.size() >= next_first_ + static_cast<std::size_t>(options_.windows.window);
+std::size_t Mapper::ReadyWindowLength() const {
+  const std::size_t window = static_cast<std::size_t>(options_.windows.window);
+  if (frames_.size() >= next_first_ + window) return window;
+  const std::size_t available = frames_.size() - std::min(frames_.size(), next_first_);
+  if (available < static_cast<std::size_t>(std::max(4, options_.min_window))) return 0;
+  const std::vector<TrackObservation>& start = frames_[next_first_].observations;
+  if (start.empty()) return 0;
+  std::set<std::uint64_t> newest;
+  for (const TrackObservation& o : frames_.back().observations) newest.insert(o.track);
+  const auto surviving = std::count_if(start.begin(), start.end(), [&](const TrackObservation& o) { return newest.count(o.track) != 0; });
+  return static_cast<double>(surviving) < options_.min_track_survival * static_cast<double>(start.size()) ? available : 0;
+}
+
+bool Mapper::HasBlockReady() const { return ReadyWindowLength() > 0; }
+
+std::size_t Mapper::SkipToNewest() {
+  const std::size_t window = static_cast<std::size_t>(std::max(4, options_.min_window));
+  if (frames_.size() < next_first_ + window) return 0;
+  const std::size_t newest = frames_.size() - window;
+  const std::size_t skipped = newest - next_first_;
+  next_first_ = newest;
+  return skipped;
 }
 
 Expected<MapUpdate> Mapper::SolveNextBlock() {
-  if (!HasBlockReady()) return FailedPrecondition("no window of frames is ready");
+  const std::size_t length = ReadyWindowLength();
+  if (length == 0) return FailedPrecondition("no window of frames is ready");
   const std::size_t first = next_first_;
-  const std::size_t last = first + static_cast<std::size_t>(options_.windows.window);
-  next_first_ += static_cast<std::size_t>(options_.windows.window - options_.windows.overlap);
+  const std::size_t last = first + length;
+  // The overlap in proportion to the window's length (at least 2 frames shared).
+  const std::size_t overlap = std::max<std::size_t>(
+      2, length * static_cast<std::size_t>(options_.windows.overlap) / static_cast<std::size_t>(options_.windows.window));
+  next_first_ += length - std::min(overlap, length - 1);
   return SolveWindow(first, last);
 }
 
@@ -74,6 +101,7 @@ Expected<MapUpdate> Mapper::Finish() {
 Expected<MapUpdate> Mapper::SolveWindow(std::size_t first, std::size_t last) {
   const auto start = Clock::now();
   MapUpdate update;
+  update.solved_window = true;
   BlockReport& report = update.block;
   report.first_frame = static_cast<int>(frames_[first].frame_id);
   report.last_frame = static_cast<int>(frames_[last - 1].frame_id);
@@ -144,18 +172,34 @@ Expected<MapUpdate> Mapper::SolveWindow(std::size_t first, std::size_t last) {
   const detail::SolvedBlock solved = detail::SolveBlock(window, intrinsics_, options_.windows);
   report.factorize_seconds = solved.factorize_seconds;
   report.rms_px = solved.rms_px;
-  if (!solved.usable) {
-    report.message = solved.message;
+  auto extend_instead = [&](const std::string& why) -> Expected<MapUpdate> {
+    report.message = why;
+    if (cameras_.empty()) {
+      update.seconds = Since(start);
+      return update;
+    }
+    const int posed = ExtendFromMap(first, last, &update);
+    if (posed * 2 < n) {
+      report.message = why + "; and only " + std::to_string(posed) + " frames could be posed from the map";
+      update.seconds = Since(start);
+      return update;
+    }
+    report.accepted = true;
+    report.message = why + "; extended from the map instead";
+    accepted_firsts_.push_back(first);
+    TriangulateNewPoints(first, last, &update);
+    if (Status s = RefineRange(first, false, options_.local_iterations, &update); !s.ok()) return s;
     update.seconds = Since(start);
     return update;
-  }
+  };
+  if (!solved.usable) return extend_instead(solved.message);
 
   Similarity to_map;  // identity for the first block: its world is the map's
   if (!cameras_.empty()) {
     std::vector<Eigen::Vector3d> block_points, map_points, block_centres, map_centres;
     for (std::size_t c = 0; c < tracks.size(); ++c) {
       auto it = points_.find(tracks[c]);
-      if (it == points_.end()) continue;
+      if (it == points_.end() || !solved.points.col(static_cast<Eigen::Index>(c)).allFinite()) continue;
       block_points.push_back(solved.points.col(static_cast<Eigen::Index>(c)));
       map_points.push_back(it->second.position);
     }
@@ -167,10 +211,25 @@ Expected<MapUpdate> Mapper::SolveWindow(std::size_t first, std::size_t last) {
     }
     Expected<Similarity> aligned =
         detail::PasteSimilarity(block_points, map_points, block_centres, map_centres, report.points);
-    if (!aligned.ok()) {
-      report.message = "cannot paste: " + aligned.status().message();
-      update.seconds = Since(start);
-      return update;
+    if (!aligned.ok()) return extend_instead("cannot paste: " + aligned.status().message());
+    // The block must agree with the map where they overlap: a mirrored (depth-reversed) or
+    // distorted block aligns badly and is not pasted.
+    Eigen::AlignedBox3d extent;
+    double squared = 0;
+    for (std::size_t i = 0; i < block_points.size(); ++i) {
+      squared += ((*aligned)(block_points[i]) - map_points[i]).squaredNorm();
+      extent.extend(map_points[i]);
+    }
+    for (std::size_t i = 0; i < block_centres.size(); ++i) {
+      squared += ((*aligned)(block_centres[i]) - map_centres[i]).squaredNorm();
+      extent.extend(map_centres[i]);
+    }
+    const double residual = std::sqrt(squared / static_cast<double>(block_points.size() + block_centres.size()));
+    const double size = extent.diagonal().norm();
+    if (!(residual <= options_.max_paste_residual * size)) {
+      char why[128];
+      std::snprintf(why, sizeof why, "disagrees with the map after the similarity (%.1f%% of its extent)", 100 * residual / size);
+      return extend_instead(why);
     }
     to_map = *aligned;
   }
@@ -181,7 +240,7 @@ Expected<MapUpdate> Mapper::SolveWindow(std::size_t first, std::size_t last) {
     update.cameras_added.push_back(frames_[index].frame_id);
   }
   for (std::size_t c = 0; c < tracks.size(); ++c) {
-    if (points_.count(tracks[c]) != 0) continue;
+    if (points_.count(tracks[c]) != 0 || !solved.points.col(static_cast<Eigen::Index>(c)).allFinite()) continue;
     points_[tracks[c]].position = to_map(solved.points.col(static_cast<Eigen::Index>(c)));
     update.points_added.push_back(tracks[c]);
   }
@@ -209,6 +268,37 @@ Expected<MapUpdate> Mapper::SolveWindow(std::size_t first, std::size_t last) {
   SortUnique(&update.cameras_updated);
   update.seconds = Since(start);
   return update;
+}
+
+int Mapper::ExtendFromMap(std::size_t first, std::size_t last, MapUpdate* update) {
+  int posed = 0;
+  std::optional<Pose> previous;
+  if (auto before = cameras_.lower_bound(first); before != cameras_.begin()) previous = std::prev(before)->second;
+  for (std::size_t f = first; f < last; ++f) {
+    if (auto known = cameras_.find(f); known != cameras_.end()) {
+      previous = known->second;
+      ++posed;
+      continue;
+    }
+    if (!previous) continue;
+    ResectionProblem problem;
+    for (const TrackObservation& o : frames_[f].observations) {
+      auto it = points_.find(o.track);
+      if (it == points_.end()) continue;
+      problem.points.push_back(it->second.position);
+      problem.pixels.push_back(o.pixel);
+      problem.confidences.push_back(o.confidence);
+    }
+    Expected<ResectionSummary> r = Resect(problem, intrinsics_, *previous, options_.resection);
+    if (!r.ok() || r->status != ResectionStatus::kTracking) continue;
+    cameras_[f] = r->cam_from_world;
+    previous = r->cam_from_world;
+    update->cameras_added.push_back(frames_[f].frame_id);
+    ++posed;
+    // Points seen from here and from earlier cameras can join before the next frame is resected.
+    if ((f - first) % 4 == 3) TriangulateNewPoints(first, f + 1, update);
+  }
+  return posed;
 }
 
 void Mapper::TriangulateNewPoints(std::size_t first, std::size_t last, MapUpdate* update) {
@@ -249,6 +339,12 @@ void Mapper::TriangulateNewPoints(std::size_t first, std::size_t last, MapUpdate
 }
 
 Status Mapper::RefineRange(std::size_t free_first, bool whole, int iterations, MapUpdate* update) {
+  const auto start = Clock::now();
+  struct AddTime {
+    Clock::time_point start;
+    MapUpdate* update;
+    ~AddTime() { update->refine_seconds += Since(start); }
+  } add_time{start, update};
   const std::size_t anchor_first =
       whole ? 0 : (free_first > static_cast<std::size_t>(options_.anchor_frames) ? free_first - static_cast<std::size_t>(options_.anchor_frames) : 0);
   BundleProblem problem;

@@ -261,6 +261,7 @@ const char* NormalizationStatusName(NormalizationStatus status) {
     case NormalizationStatus::kInsufficientRotation: return "insufficient rotation";
     case NormalizationStatus::kPlanarScene: return "planar scene";
     case NormalizationStatus::kFailed: return "failed";
+    case NormalizationStatus::kApproximate: return "degenerate constraints; motion from the clamped Q (approximate)";
   }
   return "unknown";
 }
@@ -312,7 +313,7 @@ Expected<EuclideanReconstruction> Normalize(const AffineFactorization& input, co
   const Eigen::Matrix3d rs = qs.matrixQR().topRows(3).triangularView<Eigen::Upper>();
   const Eigen::Vector3d sv = Eigen::JacobiSVD<Eigen::Matrix3d>(rm * rs.transpose()).singularValues();
   s.singular_values << sv, 0.0;
-  if (!(sv(1) > 0.0) || sv(2) < options.rank_deficiency_threshold * sv(1)) {
+  if (!(sv(1) > 0.0) || (sv(2) < options.rank_deficiency_threshold * sv(1) && !options.approximate_when_degenerate)) {
     const NormalizationStatus why = ClassifyRankDeficiency(f);
     finish(why, why == NormalizationStatus::kPlanarScene
                     ? "the points lie (nearly) on a plane: sigma3/sigma2 = " + std::to_string(sv(2) / sv(1))
@@ -335,10 +336,17 @@ Expected<EuclideanReconstruction> Normalize(const AffineFactorization& input, co
   } else {
     // Start from Q with its non-positive eigenvalues clamped, then solve for A itself.
     const Eigen::Vector3d clamped = eig.eigenvalues().cwiseMax(1e-6 * std::abs(eig.eigenvalues().maxCoeff()));
-    a = SolveForADirectly(c, d, eig.eigenvectors() * clamped.cwiseSqrt().asDiagonal());
+    const Eigen::Matrix3d from_clamped = eig.eigenvectors() * clamped.cwiseSqrt().asDiagonal();
+    a = SolveForADirectly(c, d, from_clamped);
     status = NormalizationStatus::kSolvedForADirectly;
     const Eigen::Vector3d asv = Eigen::JacobiSVD<Eigen::Matrix3d>(a).singularValues();
-    if (asv(2) < 1e-3 * asv(0)) {
+    if (asv(2) < 1e-3 * asv(0) && options.approximate_when_degenerate) {
+      // Keep the third axis: the clamped Q with its small eigenvalues raised to a tenth of the
+      // largest, so that the perspective refinement has all three dimensions to work with.
+      const Eigen::Vector3d raised = eig.eigenvalues().cwiseMax(0.1 * std::abs(eig.eigenvalues().maxCoeff()));
+      a = eig.eigenvectors() * raised.cwiseSqrt().asDiagonal();
+      status = NormalizationStatus::kApproximate;
+    } else if (asv(2) < 1e-3 * asv(0)) {
       // The best A is singular: the constraints cannot see the third dimension (2.3.7).
       const NormalizationStatus why = ClassifyRankDeficiency(f);
       finish(why, std::string("Q has eigenvalues <= 0 and the best A is singular: ") + NormalizationStatusName(why));

@@ -132,7 +132,7 @@ Expected<Reconstruction> ReconstructWindows(const MeasurementBlock& pixels, cons
     std::vector<Eigen::Vector3d> block_points, map_points, block_centres, map_centres;
     for (int c = 0; c < report.points; ++c) {
       const auto& known = map.points[static_cast<std::size_t>(columns[static_cast<std::size_t>(c)])];
-      if (!known) continue;
+      if (!known || !solved.points.col(c).allFinite()) continue;
       block_points.push_back(solved.points.col(c));
       map_points.push_back(*known);
     }
@@ -161,7 +161,7 @@ Expected<Reconstruction> ReconstructWindows(const MeasurementBlock& pixels, cons
     }
     for (int c = 0; c < report.points; ++c) {
       auto& slot = map.points[static_cast<std::size_t>(columns[static_cast<std::size_t>(c)])];
-      if (!slot) slot = to_map(solved.points.col(c));
+      if (!slot && solved.points.col(c).allFinite()) slot = to_map(solved.points.col(c));
     }
     s.paste_seconds += Since(paste_start);
     report.accepted = true;

@@ -1,5 +1,5 @@
 #pragma once
-// Durable whole-file writes: the content goes to a temporary file beside the target, is fsync'ed,
+// Whole-file reads, and durable whole-file writes: the content goes to a temporary file beside the target, is fsync'ed,
 // and is renamed over the target (then the directory is fsync'ed), so a reader or a crash sees
 // either the old file or the new one, never half of one.
 
@@ -11,6 +11,9 @@
 namespace parasight::io {
 
 Status WriteFileAtomically(const std::string& path, std::string_view content);
+
+// The whole file; kNotFound when it cannot be opened.
+Expected<std::string> ReadWholeFile(const std::string& path);
 
 // Creates `path` and its parents when missing; an error when it exists and is not a directory.
 Status EnsureDirectory(const std::string& path);

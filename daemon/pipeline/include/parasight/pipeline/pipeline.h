@@ -1,27 +1,34 @@
 #pragma once
-// The live pipeline: a capture thread reading a FrameSource into a bounded queue, and a tracking
-// thread running the Tracker and publishing each frame's tracks and pose to a Publisher (the server).
-// Reconstruction (factorization blocks, pasting, refinement, live pose) joins here with the long
-// sequences issue; until then every pose is published with status POSE_INITIALISING.
+// The live pipeline (DESIGN.md "Data flow and threads"):
+//   capture thread   FrameSource -> bounded frame queue (live: drop oldest, counted; replay: block)
+//   tracking thread  Tracker -> TrackBatch; the live pose by resection against the newest map
+//                    snapshot -> FramePose; lost map points predicted into the next frame for re-finding
+//   recon thread     Mapper: a block per (window - overlap) frames -> MapDelta + the new snapshot;
+//                    at the end of a finite source, or on Stop(), the tail block and a full refinement
+// Results go to a Publisher (the server), which must never block.
 
 #include <atomic>
 #include <chrono>
+#include <condition_variable>
 #include <functional>
 #include <memory>
 #include <mutex>
+#include <optional>
 #include <string>
 #include <thread>
 #include <vector>
 
 #include "parasight.pb.h"
 #include "parasight/capture/frame_source.h"
+#include "parasight/common/intrinsics.h"
 #include "parasight/common/status.h"
 #include "parasight/pipeline/bounded_queue.h"
+#include "parasight/reconstruction/mapper.h"
 #include "parasight/tracking/tracker.h"
 
 namespace parasight::pipeline {
 
-// Where results go. Implementations must not block (the server's Publish* calls do not).
+// Where results go. Implementations must not block the calling thread for long.
 class Publisher {
  public:
   virtual ~Publisher() = default;
@@ -29,12 +36,35 @@ class Publisher {
   virtual void Tracks(v1::TrackBatch tracks) = 0;
   virtual void Stats(v1::Stats stats) = 0;
   virtual void Event(v1::Event event) = 0;
+  // After each block that changed the map (on the recon thread): what changed, and the whole map
+  // after the change (snapshot->version() == delta.version()). `final`: the end-of-session map.
+  virtual void Map(v1::MapDelta delta, std::shared_ptr<const v1::MapSnapshot> snapshot, bool final) = 0;
 };
 
 struct PipelineOptions {
   tracking::TrackerOptions tracker;
   std::size_t frame_queue = 4;  // frames between capture and tracking
   std::chrono::milliseconds stats_interval{1000};
+  bool reconstruct = true;      // false: tracks only, every pose POSE_INITIALISING
+  reconstruction::MapperOptions mapper = DefaultMapperOptions();
+  // The camera's calibration. Without one: the synthetic camera's own (it is a calibrated camera),
+  // otherwise a 50-degree horizontal field of view as a first guess with the focal search on.
+  std::optional<Intrinsics> intrinsics;
+  reconstruction::ResectionOptions resection;
+  // Every n-th tracked frame goes to the mapper (a keyframe); the others get their pose from the
+  // live resection only. Windows are counted in keyframes, so a window of 40 keyframes spans
+  // 40 n frames: enough rotation for the metric constraints at handheld speeds, a third of the
+  // cameras in the bundle adjustments.
+  int keyframe_interval = 3;
+  // A live source whose unsolved keyframes exceed this many windows skips to the newest window.
+  int max_pending_windows = 3;
+  bool refind_map_points = true;  // predict lost map points into the next frame (thesis 5.1.1)
+  // Replays (not live sources): the tracker waits for the mapper after each keyframe, so the map
+  // the live pose and the re-finding see does not depend on thread timing and a replay gives the
+  // same result every time. Live sources never wait.
+  bool lockstep_replay = true;
+
+  static reconstruction::MapperOptions DefaultMapperOptions();
 };
 
 struct PipelineStats {
@@ -42,10 +72,17 @@ struct PipelineStats {
   std::uint64_t frames_tracked = 0;
   std::uint64_t frames_dropped = 0;  // by the queue (live sources) and by the source itself
   double frames_per_second = 0;      // tracked, over the last stats interval
-  double latency_p50_ms = 0;         // arrival to publication
+  double latency_p50_ms = 0;         // frame arrival to its pose, over the last stats interval
   double latency_p99_ms = 0;
   int features_alive = 0;
-  bool finished = false;             // a finite source ended
+  std::uint64_t poses_tracking = 0, poses_lost = 0, poses_initialising = 0;
+  std::uint64_t refinds_proposed = 0;
+  std::uint64_t blocks_solved = 0, blocks_accepted = 0;
+  std::uint64_t frames_skipped_by_mapper = 0;
+  std::uint64_t map_version = 0;
+  std::uint64_t map_points = 0, map_cameras = 0;
+  double focal_px = 0;               // the map's current focal length
+  bool finished = false;             // a finite source ended and its map is final
   std::string last_error;
 };
 
@@ -57,8 +94,10 @@ class Pipeline {
   Pipeline& operator=(const Pipeline&) = delete;
 
   Status Start();
+  // Stops capture and tracking; the recon thread then writes the final map (tail block and full
+  // refinement) before it returns.
   void Stop();
-  // Blocks until a finite source has been fully processed (or Stop()), up to `timeout`.
+  // Blocks until a finite source has been fully processed and its final map published (or Stop()).
   bool WaitUntilFinished(std::chrono::milliseconds timeout);
   PipelineStats Stats() const;
   const capture::SourceInfo& source_info() const { return info_; }
@@ -66,18 +105,43 @@ class Pipeline {
  private:
   void CaptureLoop();
   void TrackingLoop();
+  void ReconstructionLoop();
+  void PublishUpdate(const reconstruction::MapUpdate& update, bool final);
+  std::shared_ptr<const reconstruction::MapSnapshot> CurrentMap() const;
 
   std::unique_ptr<capture::FrameSource> source_;
   PipelineOptions options_;
   Publisher* publisher_;
   capture::SourceInfo info_;
   BoundedQueue<capture::Frame> frames_;
+  BoundedQueue<reconstruction::MapperFrame> mapper_frames_;
   std::atomic<bool> stop_{false};
-  std::thread capture_thread_, tracking_thread_;
+  std::thread capture_thread_, tracking_thread_, recon_thread_;
   mutable std::mutex stats_mutex_;
   std::condition_variable finished_cv_;
   PipelineStats stats_;
   std::vector<double> recent_latency_ms_;
+
+  // Set by the tracking thread from the first frame, read by the recon thread when it starts mapping.
+  std::mutex intrinsics_mutex_;
+  std::condition_variable intrinsics_cv_;
+  std::optional<Intrinsics> mapping_intrinsics_;
+  bool search_focal_ = false;
+
+  // Lockstep: keyframes handed to the mapper and keyframes it has fully processed.
+  std::mutex lockstep_mutex_;
+  std::condition_variable lockstep_cv_;
+  std::uint64_t keyframes_sent_ = 0, keyframes_done_ = 0;
+  bool mapper_gone_ = false;
+
+  mutable std::mutex map_mutex_;
+  std::shared_ptr<const reconstruction::MapSnapshot> map_;  // swapped whole by the recon thread
+  std::uint64_t map_version_ = 0;                           // recon thread only
 };
+
+// The protocol's form of a map.
+v1::MapSnapshot ToMessage(const reconstruction::MapSnapshot& map, std::uint64_t version);
+v1::Pose ToMessage(const Pose& pose);
+v1::Intrinsics ToMessage(const Intrinsics& intrinsics);
 
 }  // namespace parasight::pipeline

@@ -12,7 +12,12 @@
 
 namespace parasight::reconstruction {
 
-enum class DecompositionSolver { kVarPro, kAlternation };
+// kVarPro: random starts with successive-halving probes (reaches the optimum at low fill).
+// kAlternation: Poelman's method (3.4.2), the baseline.
+// kWarmVarPro: Poelman's greedy initial block and extension (a few sweeps), then one VarPro
+// trajectory from there: at the high fill of short windows of live tracks the alternation's start
+// is already in the optimum's basin and this is several times faster than the probes.
+enum class DecompositionSolver { kVarPro, kAlternation, kWarmVarPro };
 
 struct FactorizerOptions {
   DecompositionSolver solver = DecompositionSolver::kVarPro;
@@ -23,6 +28,13 @@ struct FactorizerOptions {
   VarProOptions varpro;
   AlternationOptions alternation;
   NormalizationOptions normalization;
+  // Robustness to bad tracks (a feature that slid along an edge, a mismatch): after the
+  // decomposition, rounds that drop the tracks (columns) whose RMS error exceeds robust_k times
+  // the robust scale of the others (1.4826 x their median) and solve again from the previous
+  // solution. Default 0 (the plain weighted problem of eq. 92). The caller learns which tracks
+  // were dropped from their errors; the block still has a point for each (least squares).
+  int robust_rounds = 0;
+  double robust_k = 3.0;
 
   bool IsValid(std::string* error) const;
 };
@@ -30,6 +42,8 @@ struct FactorizerOptions {
 struct FactorizationSummary {
   LowRankSummary decomposition;        // of the best start
   int starts = 0;
+  int robust_rounds = 0;           // rejection rounds that dropped tracks
+  int robust_dropped_tracks = 0;
   NormalizationSummary normalization;
   double seconds = 0.0;                // everything
   bool IsSolutionUsable() const {

@@ -62,7 +62,13 @@ struct MapSnapshot {
 };
 
 struct MapperOptions {
-  WindowedOptions windows;      // window, overlap, per-block factorization and check
+  WindowedOptions windows;      // window (the longest), overlap, per-block factorization and check
+  // A window closes early, once it has `min_window` frames, when fewer than `min_track_survival`
+  // of the tracks in its first frame are still seen in its newest one: a fast-turning camera (a
+  // room) replaces its features quickly, and a block must share enough points between its ends.
+  // The overlap then shrinks in proportion.
+  int min_window = 12;
+  double min_track_survival = 0.5;
   int local_blocks = 3;         // the newest blocks refined together after each paste
   int local_iterations = 15;
   // The frames before the local blocks whose cameras anchor the local refinement (held fixed).
@@ -73,14 +79,20 @@ struct MapperOptions {
   int final_iterations = 50;
   // Points are triangulated once seen in this many posed frames.
   int min_views_to_triangulate = 3;
+  // A pasted block whose shared cameras and points disagree with the map by more than this share
+  // of the map's extent after the similarity is refused (a mirrored or distorted block).
+  double max_paste_residual = 0.05;
+  ResectionOptions resection;  // for frames extended from the map
 };
 
 struct MapUpdate {
+  bool solved_window = false;  // false: a refinement only (Finish() without a tail window)
   BlockReport block;
   std::vector<std::uint64_t> points_added, points_updated, points_removed;
   std::vector<std::uint64_t> cameras_added, cameras_updated;
   bool intrinsics_changed = false;
-  double seconds = 0;
+  double seconds = 0;         // everything
+  double refine_seconds = 0;  // of which the local (and any whole-map) refinement
 };
 
 class Mapper {
@@ -98,6 +110,11 @@ class Mapper {
   // released. kNumerical when no block was ever accepted.
   Expected<MapUpdate> Finish();
 
+  // A live source whose blocks take longer to solve than frames take to arrive: give up the windows
+  // not yet solved and make the next one the newest `window` frames (their poses stay live-only).
+  // Returns the number of frames skipped.
+  std::size_t SkipToNewest();
+
   std::shared_ptr<const MapSnapshot> snapshot() const { return snapshot_; }
   std::size_t frames() const { return frames_.size(); }
   std::size_t pending_frames() const { return frames_.size() - std::min(frames_.size(), next_first_); }
@@ -109,6 +126,12 @@ class Mapper {
     double rms_px = 0;
   };
   Expected<MapUpdate> SolveWindow(std::size_t first, std::size_t last);
+  // The length of the window starting at next_first_ when it is ready, else 0.
+  std::size_t ReadyWindowLength() const;
+  // When a window's factorization fails its check but the map reaches into the window: pose its
+  // frames by resection against the map (each from its predecessor), triangulate its new points.
+  // Returns how many frames were posed.
+  int ExtendFromMap(std::size_t first, std::size_t last, MapUpdate* update);
   void TriangulateNewPoints(std::size_t first, std::size_t last, MapUpdate* update);
   // Bundle adjustment of cameras in frames [free_first, frames) and their points; cameras in the
   // `anchor_frames` before held fixed. `whole` = every camera and point, the focal length released.

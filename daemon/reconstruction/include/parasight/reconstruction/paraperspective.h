@@ -35,6 +35,7 @@ enum class NormalizationStatus {
   kInsufficientRotation,        // rank-deficient motion: rotation (nearly) only about the optical axis
   kPlanarScene,                 // rank-deficient shape: the points (nearly) lie on a plane
   kFailed,                      // nothing usable (too few frames, non-finite input)
+  kApproximate,                 // degenerate as above, motion from the clamped Q (approximate_when_degenerate)
 };
 const char* NormalizationStatusName(NormalizationStatus status);
 
@@ -57,6 +58,12 @@ struct NormalizationOptions {
   // Resolve the paraperspective depth-reversal ambiguity by perspective reprojection (2.3.8);
   // needs the measurement block. Default true.
   bool resolve_depth_reversal = true;
+  // When Q is not positive definite and the A that best satisfies the metric constraints is
+  // singular (strong perspective in a deep scene breaks the affine model's constraints as much as a
+  // truly planar scene does), return the motion from Q with its eigenvalues clamped instead of an
+  // error, status kApproximate, for a caller that refines the block under perspective and checks
+  // it (the mapper). Default false: the factorization issue's contract, no made-up shape.
+  bool approximate_when_degenerate = false;
 
   bool IsValid(std::string* error) const;
 };
@@ -72,7 +79,8 @@ struct NormalizationSummary {
   double reprojection_rms = 0.0;      // perspective reprojection RMS of the chosen solution (normalized units)
   double mirrored_reprojection_rms = 0.0;
   bool IsSolutionUsable() const {
-    return status == NormalizationStatus::kOk || status == NormalizationStatus::kSolvedForADirectly;
+    return status == NormalizationStatus::kOk || status == NormalizationStatus::kSolvedForADirectly ||
+           status == NormalizationStatus::kApproximate;
   }
 };
 

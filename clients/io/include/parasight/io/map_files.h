@@ -1,0 +1,35 @@
+#pragma once
+// A map as the protocol carries it (v1::MapSnapshot) turned into the files users open elsewhere:
+// points.ply, poses.tum (camera-to-world, time in seconds of device time) and COLMAP's text model
+// (cameras.txt, images.txt, points3D.txt; images named frame_NNNNNN, without 2D points, since the
+// snapshot carries positions, not observations). Used by parasightd's session directory and export
+// request, and by `parasight export`.
+
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "parasight.pb.h"
+#include "parasight/common/intrinsics.h"
+#include "parasight/common/status.h"
+
+namespace parasight::io {
+
+struct NamedFile {
+  std::string name;  // relative path, e.g. "colmap/images.txt"
+  std::string content;
+};
+
+// kUnavailable for an empty map; kInvalidArgument for EXPORT_UNSPECIFIED.
+Expected<std::vector<NamedFile>> MapFiles(const v1::MapSnapshot& map, v1::ExportFormat format);
+
+// Every format, plus map.pb (the snapshot itself) and session.json (counts and intrinsics): what
+// a session directory holds. Files under `dir`, each written atomically.
+Status WriteSessionDirectory(const std::string& dir, const v1::MapSnapshot& map, const std::string& session_json);
+
+// Reads DIR/map.pb back.
+Expected<v1::MapSnapshot> ReadSessionMap(const std::string& dir);
+
+Intrinsics FromMessage(const v1::Intrinsics& m);
+
+}  // namespace parasight::io

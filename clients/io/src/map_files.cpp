@@ -1,0 +1,120 @@
+#include "parasight/io/map_files.h"
+
+#include <cstdio>
+
+#include "parasight/io/atomic_file.h"
+#include "parasight/io/formats.h"
+
+namespace parasight::io {
+namespace {
+
+Pose PoseFrom(const v1::Pose& m) {
+  const Eigen::Quaterniond q(m.rotation().w(), m.rotation().x(), m.rotation().y(), m.rotation().z());
+  return Pose(q.norm() > 0 ? q.normalized() : Eigen::Quaterniond::Identity(),
+              Eigen::Vector3d(m.translation().x(), m.translation().y(), m.translation().z()));
+}
+
+Eigen::Vector3d PointFrom(const v1::Vector3& m) { return {m.x(), m.y(), m.z()}; }
+
+}  // namespace
+
+Intrinsics FromMessage(const v1::Intrinsics& m) {
+  Intrinsics k;
+  k.width = static_cast<int>(m.width());
+  k.height = static_cast<int>(m.height());
+  k.fx = m.fx();
+  k.fy = m.fy();
+  k.cx = m.cx();
+  k.cy = m.cy();
+  k.model = m.distortion() == v1::DISTORTION_BROWN       ? DistortionModel::kBrown
+            : m.distortion() == v1::DISTORTION_POELMAN_3D ? DistortionModel::kPoelman3D
+                                                          : DistortionModel::kNone;
+  k.k1 = m.k1();
+  k.k2 = m.k2();
+  k.kappa = m.kappa();
+  return k;
+}
+
+Expected<std::vector<NamedFile>> MapFiles(const v1::MapSnapshot& map, v1::ExportFormat format) {
+  if (map.cameras_size() == 0) return Status(StatusCode::kUnavailable, "the map is empty: no block has been solved yet");
+  std::vector<NamedFile> files;
+  switch (format) {
+    case v1::EXPORT_PLY: {
+      std::vector<ColouredPoint> cloud;
+      cloud.reserve(static_cast<std::size_t>(map.points_size()));
+      for (const v1::MapPoint& p : map.points()) {
+        const std::uint32_t rgb = p.colour_rgb();
+        ColouredPoint c{PointFrom(p.position()), 200, 200, 200};
+        if (rgb != 0) {
+          c.r = static_cast<std::uint8_t>(rgb >> 16);
+          c.g = static_cast<std::uint8_t>(rgb >> 8);
+          c.b = static_cast<std::uint8_t>(rgb);
+        }
+        cloud.push_back(c);
+      }
+      files.push_back({"points.ply", FormatPly(cloud)});
+      break;
+    }
+    case v1::EXPORT_TUM: {
+      std::vector<StampedPose> poses;
+      for (const v1::MapCamera& c : map.cameras()) poses.push_back({static_cast<double>(c.device_time_ns()) * 1e-9, PoseFrom(c.cam_from_world())});
+      files.push_back({"poses.tum", FormatTum(poses)});
+      break;
+    }
+    case v1::EXPORT_COLMAP_TEXT: {
+      std::vector<ColmapImage> images;
+      for (const v1::MapCamera& c : map.cameras()) {
+        char name[40];
+        std::snprintf(name, sizeof(name), "frame_%06llu", static_cast<unsigned long long>(c.frame_id()));
+        images.push_back({name, PoseFrom(c.cam_from_world()), {}, {}});
+      }
+      std::vector<ColmapPoint> points;
+      for (const v1::MapPoint& p : map.points()) {
+        ColmapPoint point;
+        point.id = static_cast<std::int64_t>(p.point_id()) + 1;  // COLMAP ids start at 1
+        point.position = PointFrom(p.position());
+        point.error = p.rms_error_px();
+        points.push_back(point);
+      }
+      const ColmapModel model = FormatColmapText(FromMessage(map.cameras(map.cameras_size() - 1).intrinsics()), images, points);
+      files.push_back({"colmap/cameras.txt", model.cameras});
+      files.push_back({"colmap/images.txt", model.images});
+      files.push_back({"colmap/points3D.txt", model.points});
+      break;
+    }
+    default:
+      return InvalidArgument("unknown export format " + std::to_string(static_cast<int>(format)));
+  }
+  return files;
+}
+
+Status WriteSessionDirectory(const std::string& dir, const v1::MapSnapshot& map, const std::string& session_json) {
+  if (Status s = EnsureDirectory(dir + "/colmap"); !s.ok()) return s;
+  std::vector<NamedFile> all;
+  if (map.cameras_size() > 0) {
+    for (v1::ExportFormat format : {v1::EXPORT_PLY, v1::EXPORT_TUM, v1::EXPORT_COLMAP_TEXT}) {
+      Expected<std::vector<NamedFile>> files = MapFiles(map, format);
+      if (!files.ok()) return files.status();
+      for (NamedFile& f : *files) all.push_back(std::move(f));
+    }
+  }
+  for (const NamedFile& f : all) {
+    if (Status s = WriteFileAtomically(dir + "/" + f.name, f.content); !s.ok()) return s;
+  }
+  // map.pb last, so a map.pb on disk always has its text files of the same version (or newer) beside it.
+  std::string bytes;
+  if (!map.SerializeToString(&bytes)) return Internal("cannot serialize the map");
+  if (Status s = WriteFileAtomically(dir + "/session.json", session_json); !s.ok()) return s;
+  return WriteFileAtomically(dir + "/map.pb", bytes);
+}
+
+Expected<v1::MapSnapshot> ReadSessionMap(const std::string& dir) {
+  const std::string path = dir + "/map.pb";
+  Expected<std::string> bytes = ReadWholeFile(path);
+  if (!bytes.ok()) return NotFound(path + ": no map (not a session directory, or no block solved yet)");
+  v1::MapSnapshot map;
+  if (!map.ParseFromString(*bytes)) return Corrupt(path + ": not a parasight.v1.MapSnapshot");
+  return map;
+}
+
+}  // namespace parasight::io

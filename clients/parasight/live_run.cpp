@@ -1,0 +1,98 @@
+#include "live_run.h"
+
+#include <chrono>
+#include <cstdio>
+#include <mutex>
+
+#include "parasight/capture/open_source.h"
+#include "progress.h"
+
+namespace parasight::cli {
+namespace {
+
+// Keeps everything the pipeline publishes; prints block lines as they come.
+class CollectingPublisher final : public pipeline::Publisher {
+ public:
+  CollectingPublisher(bool print_blocks, bool collect_tracks) : print_blocks_(print_blocks), collect_tracks_(collect_tracks) {}
+  void Pose(v1::FramePose pose) override {
+    std::lock_guard lock(mutex_);
+    poses_.push_back(std::move(pose));
+  }
+  void Tracks(v1::TrackBatch tracks) override {
+    if (!collect_tracks_) return;
+    std::lock_guard lock(mutex_);
+    tracks_.push_back(std::move(tracks));
+  }
+  void Stats(v1::Stats) override {}
+  void Event(v1::Event event) override {
+    std::lock_guard lock(mutex_);
+    if (event.has_block_solved()) {
+      const v1::BlockSummary& b = event.block_solved();
+      if (print_blocks_) {
+        std::fprintf(stderr, "\n  block frames %llu-%llu: %u points, %s (%.2f px, %.0f ms)%s%s\n",
+                     static_cast<unsigned long long>(b.first_frame_id()), static_cast<unsigned long long>(b.last_frame_id()),
+                     b.points(), b.accepted() ? "pasted" : "not used", b.rms_error_px(), b.solve_ms(),
+                     b.message().empty() ? "" : ": ", b.message().c_str());
+      }
+      blocks_.push_back(b);
+    } else if (event.has_warning()) {
+      warnings_.push_back(event.warning());
+    }
+  }
+  void Map(v1::MapDelta, std::shared_ptr<const v1::MapSnapshot> snapshot, bool) override {
+    std::lock_guard lock(mutex_);
+    map_ = std::move(snapshot);
+  }
+  std::size_t poses() const {
+    std::lock_guard lock(mutex_);
+    return poses_.size();
+  }
+  void MoveInto(LiveRunResult* r) {
+    std::lock_guard lock(mutex_);
+    r->poses = std::move(poses_);
+    r->tracks = std::move(tracks_);
+    r->blocks = std::move(blocks_);
+    r->warnings = std::move(warnings_);
+    r->map = map_ ? map_ : std::make_shared<const v1::MapSnapshot>();
+  }
+
+ private:
+  const bool print_blocks_, collect_tracks_;
+  mutable std::mutex mutex_;
+  std::vector<v1::FramePose> poses_;
+  std::vector<v1::TrackBatch> tracks_;
+  std::vector<v1::BlockSummary> blocks_;
+  std::vector<std::string> warnings_;
+  std::shared_ptr<const v1::MapSnapshot> map_;
+};
+
+}  // namespace
+
+Expected<LiveRunResult> RunLive(const std::string& uri, const LiveRunOptions& options) {
+  Expected<std::unique_ptr<capture::FrameSource>> source = capture::OpenSource(uri);
+  if (!source.ok()) return source.status();
+  LiveRunResult result;
+  result.source = (*source)->Info();
+  CollectingPublisher publisher(options.print_blocks, options.collect_tracks);
+  pipeline::Pipeline pipeline(std::move(*source), options.pipeline, &publisher);
+  const auto start = std::chrono::steady_clock::now();
+  if (Status s = pipeline.Start(); !s.ok()) return s;
+  Progress progress(options.label, result.source.frame_count);
+  while (!pipeline.WaitUntilFinished(std::chrono::milliseconds(250))) {
+    const pipeline::PipelineStats s = pipeline.Stats();
+    char extra[160];
+    std::snprintf(extra, sizeof extra, "map %llu cameras, %llu points; poses %llu tracking, %llu lost",
+                  static_cast<unsigned long long>(s.map_cameras), static_cast<unsigned long long>(s.map_points),
+                  static_cast<unsigned long long>(s.poses_tracking), static_cast<unsigned long long>(s.poses_lost));
+    progress.Update(static_cast<std::int64_t>(s.frames_tracked), extra);
+  }
+  pipeline.Stop();
+  result.stats = pipeline.Stats();
+  result.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  progress.Finish(static_cast<std::int64_t>(result.stats.frames_tracked), "done");
+  publisher.MoveInto(&result);
+  if (!result.stats.last_error.empty()) result.warnings.push_back(result.stats.last_error);
+  return result;
+}
+
+}  // namespace parasight::cli

@@ -1,0 +1,38 @@
+#pragma once
+// The daemon's pipeline (capture -> tracking + live pose -> mapper) run in-process, its results
+// collected: what `parasight reconstruct SOURCE` and `parasight demo` are built on, so that the
+// command line and parasightd compute exactly the same thing.
+
+#include <cstdint>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "parasight.pb.h"
+#include "parasight/common/status.h"
+#include "parasight/pipeline/pipeline.h"
+
+namespace parasight::cli {
+
+struct LiveRunResult {
+  std::vector<v1::FramePose> poses;           // the live pose of every tracked frame
+  std::vector<v1::TrackBatch> tracks;         // every frame's tracks (when collect_tracks)
+  std::vector<v1::BlockSummary> blocks;
+  std::shared_ptr<const v1::MapSnapshot> map;  // the final map (empty when none was made)
+  std::vector<std::string> warnings;
+  pipeline::PipelineStats stats;
+  capture::SourceInfo source;
+  double seconds = 0;
+};
+
+struct LiveRunOptions {
+  pipeline::PipelineOptions pipeline;
+  std::string label = "reconstruct";  // progress line
+  bool print_blocks = true;           // a line per solved block on stderr
+  bool collect_tracks = false;
+};
+
+// kInvalidArgument for a bad URI, other errors when the source cannot start.
+Expected<LiveRunResult> RunLive(const std::string& uri, const LiveRunOptions& options);
+
+}  // namespace parasight::cli
