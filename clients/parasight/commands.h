@@ -25,5 +25,6 @@ Runner RegisterSources(CLI::App& app);
 Runner RegisterTrack(CLI::App& app);
 Runner RegisterSubscribe(CLI::App& app);
 Runner RegisterReconstruct(CLI::App& app);
+Runner RegisterExport(CLI::App& app);
 
 }  // namespace parasight::cli

@@ -10,23 +10,6 @@
 #include "commands.h"
 #include "parasight_version.h"
 
-namespace {
-
-// A subcommand whose implementation lands with a later stage: its --help already says what it
-// will do, and running it says plainly that this build cannot.
-parasight::cli::Runner RegisterPlanned(CLI::App& app, const std::string& name, const std::string& help,
-                                       const std::string& stage) {
-  CLI::App* sub = app.add_subcommand(name, help + "\n(not in this build yet: " + stage + ")");
-  sub->allow_extras();
-  return [name, stage] {
-    std::fprintf(stderr, "parasight %s: not available in this build yet (%s)\n", name.c_str(),
-                 stage.c_str());
-    return parasight::cli::kExitUnavailable;
-  };
-}
-
-}  // namespace
-
 int main(int argc, char** argv) {
   CLI::App app{
       "parasight: live 3D reconstruction from a camera, by windowed confidence-weighted\n"
@@ -46,8 +29,7 @@ int main(int argc, char** argv) {
   runners["factorize"] = parasight::cli::RegisterFactorize(app);
   runners["reconstruct"] = parasight::cli::RegisterReconstruct(app);
   runners["subscribe"] = parasight::cli::RegisterSubscribe(app);
-  runners["export"] = RegisterPlanned(app, "export", "Ask a running parasightd for its map (PLY, COLMAP, TUM).",
-                                      "daemon and protocol");
+  runners["export"] = parasight::cli::RegisterExport(app);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

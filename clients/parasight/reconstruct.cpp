@@ -123,6 +123,8 @@ std::string EvaluateSynthetic(const std::string& uri, const v1::MapSnapshot& map
 struct SourceArgs {
   std::string source, calib, out;
   int window = 0, overlap = 0;
+  int keyframe_interval = pipeline::PipelineOptions().keyframe_interval;
+  double min_track_survival = reconstruction::MapperOptions().min_track_survival;
 };
 
 int ReconstructSource(const SourceArgs& args) {
@@ -137,6 +139,8 @@ int ReconstructSource(const SourceArgs& args) {
     }
     options.pipeline.intrinsics = *parsed;
   }
+  options.pipeline.keyframe_interval = args.keyframe_interval;
+  options.pipeline.mapper.min_track_survival = args.min_track_survival;
   if (args.window > 0) options.pipeline.mapper.windows.window = args.window;
   if (args.overlap > 0) options.pipeline.mapper.windows.overlap = args.overlap;
   if (options.pipeline.mapper.windows.overlap >= options.pipeline.mapper.windows.window) {
@@ -271,6 +275,13 @@ Runner RegisterReconstruct(CLI::App& app) {
       "synthetic camera, the errors against its ground truth.");
   auto source_args = std::make_shared<SourceArgs>();
   sub->add_option("source", source_args->source, "source URI, e.g. synthetic:object?frames=300&noise=0.5 or replay:DIR");
+  sub->add_option("--keyframe-interval", source_args->keyframe_interval, "SOURCE: every n-th frame is a keyframe for the mapper")
+      ->check(CLI::Range(1, 100))
+      ->capture_default_str();
+  sub->add_option("--min-track-survival", source_args->min_track_survival,
+                  "SOURCE: close a window early when fewer than this share of its first keyframe's tracks remain (0: never)")
+      ->check(CLI::Range(0.0, 1.0))
+      ->capture_default_str();
   sub->add_option("--tracks", args->tracks, "tracks in the layout of ../shared/data/dinosaur/tracks.txt (parasight track writes it)")
       ->check(CLI::ExistingFile);
   sub->add_option("--calib", args->calib, "OpenCV camera-calibration YAML (parasight synth writes one)")->check(CLI::ExistingFile);

@@ -1,8 +1,5 @@
 // parasight subscribe: what a running parasightd streams, as JSON lines.
 
-#include <netdb.h>
-#include <sys/socket.h>
-#include <sys/un.h>
 #include <unistd.h>
 
 #include <cstdio>
@@ -13,51 +10,12 @@
 
 #include <google/protobuf/util/json_util.h>
 
+#include "client_connection.h"
 #include "commands.h"
 #include "parasight/proto/framing.h"
 #include "parasight_version.h"
 
 namespace parasight::cli {
-namespace {
-
-Expected<int> Connect(const std::string& socket_path, const std::string& tcp) {
-  if (!socket_path.empty()) {
-    const int fd = ::socket(AF_UNIX, SOCK_STREAM | SOCK_CLOEXEC, 0);
-    sockaddr_un address{};
-    address.sun_family = AF_UNIX;
-    if (socket_path.size() >= sizeof(address.sun_path)) return InvalidArgument("socket path too long");
-    std::strncpy(address.sun_path, socket_path.c_str(), sizeof(address.sun_path) - 1);
-    if (::connect(fd, reinterpret_cast<sockaddr*>(&address), sizeof(address)) != 0) {
-      const int error = errno;
-      ::close(fd);
-      return Status(StatusCode::kUnavailable, "cannot connect to " + socket_path + ": " + ErrnoMessage(error) +
-                                                  (error == EACCES ? " (is the user in the socket's group?)" : "") +
-                                                  (error == ENOENT || error == ECONNREFUSED ? " (is parasightd running?)" : ""));
-    }
-    return fd;
-  }
-  const auto colon = tcp.rfind(':');
-  if (colon == std::string::npos) return InvalidArgument("--tcp needs HOST:PORT");
-  addrinfo hints{};
-  hints.ai_socktype = SOCK_STREAM;
-  addrinfo* found = nullptr;
-  if (const int e = ::getaddrinfo(tcp.substr(0, colon).c_str(), tcp.substr(colon + 1).c_str(), &hints, &found); e != 0) {
-    return InvalidArgument(tcp + ": " + gai_strerror(e));
-  }
-  int fd = -1;
-  for (addrinfo* a = found; a != nullptr && fd < 0; a = a->ai_next) {
-    fd = ::socket(a->ai_family, a->ai_socktype | SOCK_CLOEXEC, a->ai_protocol);
-    if (fd >= 0 && ::connect(fd, a->ai_addr, a->ai_addrlen) != 0) {
-      ::close(fd);
-      fd = -1;
-    }
-  }
-  ::freeaddrinfo(found);
-  if (fd < 0) return Status(StatusCode::kUnavailable, "cannot connect to " + tcp + " (is parasightd listening there?)");
-  return fd;
-}
-
-}  // namespace
 
 Runner RegisterSubscribe(CLI::App& app) {
   struct Args {
@@ -109,20 +67,10 @@ Runner RegisterSubscribe(CLI::App& app) {
       std::fprintf(stderr, "parasight subscribe: %s\n", fd.status().message().c_str());
       return fd.status().code() == StatusCode::kInvalidArgument ? kExitUsage : kExitFailure;
     }
-    v1::Envelope hello;
-    hello.mutable_hello()->mutable_version()->set_major(proto::kProtocolMajor);
-    hello.mutable_hello()->mutable_version()->set_minor(proto::kProtocolMinor);
-    hello.mutable_hello()->set_client_name(std::string("parasight subscribe ") + PARASIGHT_VERSION);
-    hello.mutable_hello()->set_token(args->token);
     proto::MessageDecoder decoder;
     v1::Envelope message;
-    if (Status s = proto::WriteEnvelope(*fd, hello); !s.ok()) {
-      std::fprintf(stderr, "parasight subscribe: %s\n", s.ToString().c_str());
-      return kExitFailure;
-    }
-    if (Status s = proto::ReadEnvelope(*fd, &decoder, &message, 5000); !s.ok() || !message.has_welcome()) {
-      std::fprintf(stderr, "parasight subscribe: the daemon refused: %s\n",
-                   message.has_error() ? message.error().message().c_str() : s.ToString().c_str());
+    if (Status s = Greet(*fd, &decoder, "parasight subscribe", args->token); !s.ok()) {
+      std::fprintf(stderr, "parasight subscribe: %s\n", s.message().c_str());
       ::close(*fd);
       return kExitFailure;
     }
