@@ -1,56 +1,57 @@
-// parasight demo: the README's main job. Runs a source (the synthetic camera by default) live and
-// shows progress; later stages add tracking, reconstruction and the daemon to it.
+// parasight demo: the README's main job. Runs parasightd's pipeline in-process on a source (the
+// synthetic camera, paced at 30 fps, by default): tracking, the live pose, the streaming mapper.
+// Shows progress and each solved block, ends with a summary; --out writes the final map.
 
-#include <chrono>
 #include <cstdio>
 #include <string>
 
 #include "commands.h"
-#include "parasight/capture/open_source.h"
-#include "progress.h"
+#include "live_run.h"
+#include "parasight/io/atomic_file.h"
+#include "parasight/io/map_files.h"
 
 namespace parasight::cli {
 namespace {
 
 struct DemoArgs {
   std::string source = "synthetic:object?frames=300&noise=0.5&rate=realtime";
-  long long frames = 0;
+  std::string out;
 };
 
 int RunDemo(const DemoArgs& args) {
-  Expected<std::unique_ptr<capture::FrameSource>> source = capture::OpenSource(args.source);
-  if (!source.ok()) {
-    std::fprintf(stderr, "parasight demo: %s\n", source.status().ToString().c_str());
-    return kExitUsage;
+  LiveRunOptions options;
+  options.label = "demo";
+  Expected<LiveRunResult> run = RunLive(args.source, options);
+  if (!run.ok()) {
+    std::fprintf(stderr, "parasight demo: %s\n", run.status().ToString().c_str());
+    return run.status().code() == StatusCode::kInvalidArgument ? kExitUsage : kExitFailure;
   }
-  const capture::SourceInfo info = (*source)->Info();
-  std::fprintf(stderr, "parasight demo: %s, %dx%d at %.1f fps%s\n", info.name.c_str(), info.width,
-               info.height, info.frame_rate, info.live ? " (live)" : "");
-  if (Status s = (*source)->Start(); !s.ok()) {
-    std::fprintf(stderr, "parasight demo: %s\n", s.ToString().c_str());
-    return kExitFailure;
-  }
-  std::optional<std::int64_t> total = info.frame_count;
-  if (args.frames > 0 && (!total || *total > args.frames)) total = args.frames;
-  Progress progress("demo", total);
-  std::int64_t frames = 0;
-  while (!total || frames < *total) {
-    Expected<capture::Frame> frame = (*source)->Next(std::chrono::milliseconds(500));
-    if (!frame.ok()) {
-      if (frame.status().code() == StatusCode::kTimeout) continue;
-      if (frame.status().code() == StatusCode::kEndOfStream) break;
-      std::fprintf(stderr, "\nparasight demo: %s\n", frame.status().ToString().c_str());
-      return kExitFailure;
+  const capture::SourceInfo& info = run->source;
+  std::uint64_t tracking = 0;
+  for (const v1::FramePose& p : run->poses) tracking += p.status() == v1::POSE_TRACKING;
+  std::fprintf(stderr,
+               "parasight demo: %s, %dx%d: %llu frames in %.1f s; map of %d cameras and %d points from %zu blocks; "
+               "live pose tracking in %llu frames\n",
+               info.name.c_str(), info.width, info.height, static_cast<unsigned long long>(run->stats.frames_tracked),
+               run->seconds, run->map->cameras_size(), run->map->points_size(), run->blocks.size(),
+               static_cast<unsigned long long>(tracking));
+  for (const std::string& w : run->warnings) std::fprintf(stderr, "parasight demo: %s\n", w.c_str());
+  if (!args.out.empty() && run->map->cameras_size() > 0) {
+    for (v1::ExportFormat format : {v1::EXPORT_PLY, v1::EXPORT_TUM, v1::EXPORT_COLMAP_TEXT}) {
+      Expected<std::vector<io::NamedFile>> files = io::MapFiles(*run->map, format);
+      if (!files.ok()) continue;
+      for (const io::NamedFile& f : *files) {
+        const std::string path = args.out + "/" + f.name;
+        Status s = io::EnsureDirectory(path.substr(0, path.rfind('/')));
+        if (s.ok()) s = io::WriteFileAtomically(path, f.content);
+        if (!s.ok()) {
+          std::fprintf(stderr, "parasight demo: %s\n", s.ToString().c_str());
+          return kExitFailure;
+        }
+      }
     }
-    ++frames;
-    char extra[96];
-    std::snprintf(extra, sizeof extra, "frame time %.2f s", frame->device_time.seconds());
-    progress.Update(frames, extra);
+    std::fprintf(stderr, "parasight demo: map written to %s\n", args.out.c_str());
   }
-  (void)(*source)->Stop();
-  char extra[96];
-  std::snprintf(extra, sizeof extra, "source ended after %.1f s of video", frames / info.frame_rate);
-  progress.Finish(frames, extra);
   return kExitOk;
 }
 
@@ -58,12 +59,13 @@ int RunDemo(const DemoArgs& args) {
 
 Runner RegisterDemo(CLI::App& app) {
   auto args = std::make_shared<DemoArgs>();
-  CLI::App* sub = app.add_subcommand("demo",
-                                     "Run a source live and show progress (frames, frames per second).\n"
-                                     "Default: the synthetic camera circling a building, paced at 30 fps.");
+  CLI::App* sub = app.add_subcommand(
+      "demo",
+      "Run parasightd's pipeline live on a source and show it working: frames per second, each\n"
+      "solved block, the map's growth and the live pose. Default: the synthetic camera circling a\n"
+      "building, paced at 30 fps (give a URI's frames=N to change the length).");
   sub->add_option("--source", args->source, "source URI")->capture_default_str();
-  sub->add_option("--frames", args->frames, "stop after this many frames (0 = when the source ends)")
-      ->capture_default_str()->check(CLI::NonNegativeNumber);
+  sub->add_option("--out,-o", args->out, "write the final map here (points.ply, poses.tum, colmap/)");
   return [args] { return RunDemo(*args); };
 }
 

@@ -164,13 +164,18 @@ def test_info_describes_the_synthetic_source(parasight):
     assert re.search(r"frames:\s+90", result.stdout)
 
 
-def test_demo_runs_the_synthetic_camera_and_reports_frames_per_second(parasight):
-    result = run(parasight, "demo", "--source", "synthetic:room?frames=20&width=320&height=240")
+def test_demo_runs_the_live_pipeline_and_reports_frames_per_second_and_the_map(parasight, tmp_path):
+    result = run(parasight, "demo", "--source", "synthetic:room?frames=60&width=320&height=240", "--out", str(tmp_path))
     assert result.returncode == 0, result.stderr
-    final = result.stderr.strip().splitlines()[-1]
-    match = re.search(r"demo: 20/20 frames, ([0-9.]+) fps", final)
-    assert match, final
+    match = re.search(r"demo: 60/60 frames, ([0-9.]+) fps", result.stderr)
+    assert match, result.stderr
     assert float(match.group(1)) > 0
+    summary = re.search(r"60 frames in [0-9.]+ s; map of (\d+) cameras and (\d+) points from (\d+) blocks; "
+                        r"live pose tracking in (\d+) frames", result.stderr)
+    assert summary, result.stderr
+    cameras, points, blocks, tracking = map(int, summary.groups())
+    assert cameras >= 20 and points >= 100 and blocks >= 1 and tracking >= 10
+    assert "element vertex" in (tmp_path / "points.ply").read_text()
 
 
 def test_the_readme_demo_step_runs_the_built_demo(build_dir):

@@ -44,7 +44,8 @@ def test_the_package_installs_and_its_client_streams_poses(build_dir, tmp_path):
         frames = [int(line.split()[0]) for line in example.stdout.splitlines()]
         assert frames and frames[-1] == 89
         assert frames == list(range(frames[0], 90)), "a pose for every frame while connected"
-        assert all(line.split()[2] == "POSE_INITIALISING" for line in example.stdout.splitlines())
+        statuses = [line.split()[2] for line in example.stdout.splitlines()]
+        assert statuses[0] == "POSE_INITIALISING" and set(statuses) <= {"POSE_INITIALISING", "POSE_TRACKING", "POSE_LOST"}
     finally:
         daemon.wait(timeout=30)
     assert daemon.returncode == 0

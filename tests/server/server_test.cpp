@@ -106,15 +106,15 @@ TEST(Server, GreetsAClientAndStreamsWhatItSubscribedTo) {
       if (e.frame_pose().frame_id() != static_cast<std::uint64_t>(received.load())) in_order = false;
       last = e.frame_pose().frame_id();
       ++received;
-      if (last == 199) break;
+      if (last == 99) break;
     }
   });
-  // Published in one burst, faster than the server thread wakes: a client that keeps up still
-  // gets every pose, in order.
-  for (std::uint64_t i = 0; i <= 199; ++i) (*server)->PublishPose(Pose(i));
+  // Published in one burst, faster than the server thread wakes (but within the 120 messages the
+  // inbox holds): a client that keeps up still gets every pose, in order.
+  for (std::uint64_t i = 0; i <= 99; ++i) (*server)->PublishPose(Pose(i));
   reader.join();
-  EXPECT_EQ(last.load(), 199u);
-  EXPECT_EQ(received.load(), 200);
+  EXPECT_EQ(last.load(), 99u);
+  EXPECT_EQ(received.load(), 100);
   EXPECT_TRUE(in_order.load());
   EXPECT_EQ((*server)->Stats().superseded, 0u);
   // Tracks were not subscribed: none arrive.

@@ -53,9 +53,9 @@ struct PipelineOptions {
   reconstruction::ResectionOptions resection;
   // Every n-th tracked frame goes to the mapper (a keyframe); the others get their pose from the
   // live resection only. Windows are counted in keyframes, so a window of 40 keyframes spans
-  // 40 n frames: enough rotation for the metric constraints at handheld speeds, a third of the
+  // 40 n frames: enough rotation for the metric constraints at handheld speeds, 1/n of the
   // cameras in the bundle adjustments.
-  int keyframe_interval = 3;
+  int keyframe_interval = 2;
   // A live source whose unsolved keyframes exceed this many windows skips to the newest window.
   int max_pending_windows = 3;
   bool refind_map_points = true;  // predict lost map points into the next frame (thesis 5.1.1)

@@ -1,0 +1,149 @@
+"""parasightd's map: streamed as it grows, persisted per block in the session directory (readable
+after kill -9), finished on SIGTERM, exported on request."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from conftest import ROOT
+
+sys.path.insert(0, str(ROOT / "clients" / "python"))
+from parasight_client import parasight_pb2  # noqa: E402  (the committed generated module)
+
+ROOM = "synthetic:room?width=320&height=240"
+
+
+@pytest.fixture
+def parasightd(build_dir):
+    return build_dir / "daemon" / "parasightd"
+
+
+def start(parasightd, *args):
+    return subprocess.Popen([str(parasightd), *map(str, args)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def wait_until(predicate, timeout, what):
+    end = time.time() + timeout
+    while time.time() < end:
+        if predicate():
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"{what} within {timeout} s")
+
+
+def session_of(root):
+    sessions = [p for p in root.iterdir() if p.is_dir()] if root.exists() else []
+    return sessions[0] if len(sessions) == 1 else None
+
+
+def session_version(root):
+    session = session_of(root)
+    if session is None or not (session / "session.json").exists():
+        return 0
+    return json.loads((session / "session.json").read_text())["map_version"]
+
+
+def read_map(session):
+    snapshot = parasight_pb2.MapSnapshot()
+    snapshot.ParseFromString((session / "map.pb").read_bytes())
+    return snapshot
+
+
+def test_subscribers_get_every_pose_and_the_map_as_it_grows(parasightd, parasight, tmp_path):
+    sock = tmp_path / "d.sock"
+    daemon = start(parasightd, "--source", f"{ROOM}&frames=150&rate=realtime", "--listen", f"unix:{sock}", "--exit-when-done")
+    try:
+        wait_until(sock.exists, 20, "the socket appears")
+        sub = subprocess.run([str(parasight), "subscribe", "--socket", str(sock), "--streams", "poses,map", "--idle", "8"],
+                             capture_output=True, text=True, timeout=120)
+        assert sub.returncode == 0, sub.stderr
+    finally:
+        daemon.wait(timeout=60)
+    assert daemon.returncode == 0
+    messages = [json.loads(line) for line in sub.stdout.splitlines()]
+    poses = [m["frame_pose"] for m in messages if "frame_pose" in m]
+    frames = [int(p["frame_id"]) for p in poses]
+    assert frames and frames == list(range(frames[0], 150)), "a pose for every frame while subscribed"
+    deltas = [m["map_delta"] for m in messages if "map_delta" in m]
+    assert len(deltas) >= 3, "the map arrives block by block"
+    version = 0
+    points = set()
+    for d in deltas:
+        assert int(d.get("base_version", 0)) == version, "each delta applies to the version before it"
+        version = int(d["version"])
+        points |= {int(p.get("point_id", 0)) for p in d.get("points_added", [])}
+        points -= {int(i) for i in d.get("points_removed", [])}
+    assert len(points) > 200
+    statuses = [p["status"] for p in poses]
+    assert statuses[0] == "POSE_INITIALISING"
+    first_map = next(i for i, m in enumerate(messages) if "map_delta" in m)
+    after = [m["frame_pose"]["status"] for m in messages[first_map:] if "frame_pose" in m]
+    assert after.count("POSE_TRACKING") >= 0.8 * len(after), "once a map exists the live pose tracks"
+
+
+def test_kill_9_leaves_a_complete_map_of_the_last_finished_block(parasightd, parasight, tmp_path):
+    sessions = tmp_path / "sessions"
+    sock = tmp_path / "d.sock"
+    daemon = start(parasightd, "--source", f"{ROOM}&frames=0&rate=realtime", "--listen", f"unix:{sock}",
+                   "--session-dir", sessions)
+    try:
+        wait_until(lambda: session_version(sessions) >= 3, 90, "three map versions are written")
+    finally:
+        daemon.send_signal(signal.SIGKILL)
+        daemon.wait(timeout=30)
+    session = session_of(sessions)
+    state = json.loads((session / "session.json").read_text())
+    snapshot = read_map(session)
+    assert snapshot.version >= state["map_version"] >= 3, "map.pb is written last: never older than session.json"
+    assert len(snapshot.cameras) > 10 and len(snapshot.points) > 100
+    out = tmp_path / "export"
+    exported = subprocess.run([str(parasight), "export", "--session", str(session), "--out", str(out)],
+                              capture_output=True, text=True, timeout=60)
+    assert exported.returncode == 0, exported.stderr
+    ply = (out / "points.ply").read_text()
+    assert f"element vertex {len(snapshot.points)}" in ply
+    assert len((out / "poses.tum").read_text().splitlines()) >= len(snapshot.cameras)
+    assert not list(session.glob("*.tmp*")) and not list(session.glob(".*")), "no half-written files left behind"
+
+
+def test_sigterm_writes_the_final_map_and_exits_0(parasightd, tmp_path):
+    sessions = tmp_path / "sessions"
+    sock = tmp_path / "d.sock"
+    daemon = start(parasightd, "--source", f"{ROOM}&frames=0&rate=realtime", "--listen", f"unix:{sock}",
+                   "--session-dir", sessions)
+    wait_until(lambda: session_version(sessions) >= 1, 90, "a first map is written")
+    daemon.send_signal(signal.SIGTERM)
+    _, err = daemon.communicate(timeout=120)
+    assert daemon.returncode == 0, err
+    state = json.loads((session_of(sessions) / "session.json").read_text())
+    assert state["final"] is True
+    assert read_map(session_of(sessions)).version == state["map_version"]
+    assert "solving the final map" in err
+
+
+def test_export_over_the_socket_answers_with_the_current_map(parasightd, parasight, tmp_path):
+    sock = tmp_path / "d.sock"
+    daemon = start(parasightd, "--source", f"{ROOM}&frames=0&rate=realtime", "--listen", f"unix:{sock}")
+    try:
+        wait_until(sock.exists, 20, "the socket appears")
+        early = subprocess.run([str(parasight), "export", "--socket", str(sock), "--out", str(tmp_path / "early")],
+                               capture_output=True, text=True, timeout=60)
+        assert early.returncode == 1 and "empty" in early.stderr, "before the first block there is nothing to export"
+        out = tmp_path / "out"
+
+        def exported():
+            r = subprocess.run([str(parasight), "export", "--socket", str(sock), "--format", "all", "--out", str(out)],
+                               capture_output=True, text=True, timeout=60)
+            return r.returncode == 0
+
+        wait_until(exported, 90, "an export succeeds")
+        for name in ["points.ply", "poses.tum", "colmap/cameras.txt", "colmap/images.txt", "colmap/points3D.txt"]:
+            assert (out / name).stat().st_size > 0, name
+    finally:
+        daemon.send_signal(signal.SIGTERM)
+        daemon.wait(timeout=120)
+    assert daemon.returncode == 0
