@@ -252,14 +252,7 @@ int main(int argc, char** argv) {
     intrinsics = *parsed;
   }
   const std::string session_id = NewSessionId();
-  std::string session_path;
-  if (!config.session_dir.empty()) {
-    session_path = config.session_dir + "/" + session_id;
-    if (Status s = io::EnsureDirectory(session_path); !s.ok()) {
-      std::fprintf(stderr, "parasightd: session directory: %s\n", s.ToString().c_str());
-      return 1;
-    }
-  }
+  const std::string session_path = config.session_dir.empty() ? "" : config.session_dir + "/" + session_id;
   if (config.listen.empty() && sd_listen_fds(0) <= 0) {
     std::fprintf(stderr, "parasightd: nothing to listen on: give --listen unix:PATH (or run under systemd socket activation)\n");
     return 2;
@@ -306,6 +299,13 @@ int main(int argc, char** argv) {
   if (pipeline_options.mapper.windows.overlap >= pipeline_options.mapper.windows.window) {
     std::fprintf(stderr, "parasightd: map.overlap must be smaller than map.window\n");
     return 2;
+  }
+  // Created once the source is open, so a daemon that cannot start leaves no empty session behind.
+  if (!session_path.empty()) {
+    if (Status s = io::EnsureDirectory(session_path); !s.ok()) {
+      std::fprintf(stderr, "parasightd: session directory: %s\n", s.ToString().c_str());
+      return 1;
+    }
   }
   pipeline::Pipeline pipeline(std::move(*opened), pipeline_options, &publisher);
   if (Status s = pipeline.Start(); !s.ok()) {

@@ -8,3 +8,11 @@ tracker:
   levels: 5
   min_features: 250
   max_features: 300
+# Sessions (map.pb, points.ply, poses.tum, colmap/, session.json per block) go under this folder;
+# the unit's StateDirectory is /var/lib/parasight/<instance>.
+session_dir: /var/lib/parasight/webcam
+# calibration: /etc/parasight/webcam-calibration.yaml   # OpenCV YAML; without it the focal length is estimated
+map:
+  enabled: true
+  window: 40     # keyframes per factorization block (every 2nd frame is a keyframe)
+  overlap: 10

@@ -7,7 +7,6 @@
 
 #include "commands.h"
 #include "live_run.h"
-#include "parasight/io/atomic_file.h"
 #include "parasight/io/map_files.h"
 
 namespace parasight::cli {
@@ -37,18 +36,14 @@ int RunDemo(const DemoArgs& args) {
                static_cast<unsigned long long>(tracking));
   for (const std::string& w : run->warnings) std::fprintf(stderr, "parasight demo: %s\n", w.c_str());
   if (!args.out.empty() && run->map->cameras_size() > 0) {
+    std::vector<io::NamedFile> files;
     for (v1::ExportFormat format : {v1::EXPORT_PLY, v1::EXPORT_TUM, v1::EXPORT_COLMAP_TEXT}) {
-      Expected<std::vector<io::NamedFile>> files = io::MapFiles(*run->map, format);
-      if (!files.ok()) continue;
-      for (const io::NamedFile& f : *files) {
-        const std::string path = args.out + "/" + f.name;
-        Status s = io::EnsureDirectory(path.substr(0, path.rfind('/')));
-        if (s.ok()) s = io::WriteFileAtomically(path, f.content);
-        if (!s.ok()) {
-          std::fprintf(stderr, "parasight demo: %s\n", s.ToString().c_str());
-          return kExitFailure;
-        }
-      }
+      Expected<std::vector<io::NamedFile>> made = io::MapFiles(*run->map, format);
+      if (made.ok()) files.insert(files.end(), made->begin(), made->end());
+    }
+    if (Status s = io::WriteNamedFiles(args.out, files); !s.ok()) {
+      std::fprintf(stderr, "parasight demo: %s\n", s.ToString().c_str());
+      return kExitFailure;
     }
     std::fprintf(stderr, "parasight demo: map written to %s\n", args.out.c_str());
   }

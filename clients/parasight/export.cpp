@@ -10,7 +10,6 @@
 
 #include "client_connection.h"
 #include "commands.h"
-#include "parasight/io/atomic_file.h"
 #include "parasight/io/map_files.h"
 
 namespace parasight::cli {
@@ -90,24 +89,11 @@ int RunExport(const ExportArgs& args) {
     }
     ::close(*fd);
   }
-  for (const io::NamedFile& f : files) {
-    // The daemon names the files; never let a name leave the output folder.
-    if (f.name.empty() || f.name.front() == '/' || f.name.find("..") != std::string::npos) {
-      std::fprintf(stderr, "parasight export: refusing file name '%s'\n", f.name.c_str());
-      return kExitFailure;
-    }
-    const std::string path = args.out + "/" + f.name;
-    const auto slash = path.rfind('/');
-    if (Status s = io::EnsureDirectory(path.substr(0, slash)); !s.ok()) {
-      std::fprintf(stderr, "parasight export: %s\n", s.ToString().c_str());
-      return kExitFailure;
-    }
-    if (Status s = io::WriteFileAtomically(path, f.content); !s.ok()) {
-      std::fprintf(stderr, "parasight export: %s\n", s.ToString().c_str());
-      return kExitFailure;
-    }
-    std::printf("%s (%zu bytes)\n", path.c_str(), f.content.size());
+  if (Status s = io::WriteNamedFiles(args.out, files); !s.ok()) {
+    std::fprintf(stderr, "parasight export: %s\n", s.ToString().c_str());
+    return kExitFailure;
   }
+  for (const io::NamedFile& f : files) std::printf("%s/%s (%zu bytes)\n", args.out.c_str(), f.name.c_str(), f.content.size());
   return kExitOk;
 }
 

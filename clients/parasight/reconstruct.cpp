@@ -198,10 +198,6 @@ int ReconstructSource(const SourceArgs& args) {
     map.clear_cameras();
     for (v1::MapCamera& c : all) *map.add_cameras() = std::move(c);
   }
-  if (Status s = io::EnsureDirectory(args.out + "/colmap"); !s.ok()) {
-    std::fprintf(stderr, "parasight reconstruct: %s\n", s.ToString().c_str());
-    return kExitFailure;
-  }
   std::vector<io::NamedFile> files;
   for (v1::ExportFormat format : {v1::EXPORT_TUM, v1::EXPORT_PLY, v1::EXPORT_COLMAP_TEXT}) {
     Expected<std::vector<io::NamedFile>> made = io::MapFiles(map, format);
@@ -240,11 +236,9 @@ int ReconstructSource(const SourceArgs& args) {
          << Json(frames / run->seconds) << ",\n  \"seconds\": {\"blocks\": " << Json(solve_ms / 1e3) << ", \"total\": "
          << Json(run->seconds) << "},\n  \"ground_truth\": " << EvaluateSynthetic(args.source, map) << "\n}\n";
   files.push_back({"report.json", report.str()});
-  for (const io::NamedFile& f : files) {
-    if (Status s = io::WriteFileAtomically(args.out + "/" + f.name, f.content); !s.ok()) {
-      std::fprintf(stderr, "parasight reconstruct: %s\n", s.ToString().c_str());
-      return kExitFailure;
-    }
+  if (Status s = io::WriteNamedFiles(args.out, files); !s.ok()) {
+    std::fprintf(stderr, "parasight reconstruct: %s\n", s.ToString().c_str());
+    return kExitFailure;
   }
   std::printf("posed %d/%.0f frames (%d keyframes), %d points, focal %.1f px, %.1f fps, live pose tracking %llu/%.0f -> %s\n",
               map.cameras_size(), frames, keyframes, map.points_size(), k.fx(), frames / run->seconds,

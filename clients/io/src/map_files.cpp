@@ -88,8 +88,19 @@ Expected<std::vector<NamedFile>> MapFiles(const v1::MapSnapshot& map, v1::Export
   return files;
 }
 
+Status WriteNamedFiles(const std::string& dir, const std::vector<NamedFile>& files) {
+  for (const NamedFile& f : files) {
+    if (f.name.empty() || f.name.front() == '/' || f.name.find("..") != std::string::npos) {
+      return InvalidArgument("refusing file name '" + f.name + "'");
+    }
+    const std::string path = dir + "/" + f.name;
+    if (Status s = EnsureDirectory(path.substr(0, path.rfind('/'))); !s.ok()) return s;
+    if (Status s = WriteFileAtomically(path, f.content); !s.ok()) return s;
+  }
+  return Status::Ok();
+}
+
 Status WriteSessionDirectory(const std::string& dir, const v1::MapSnapshot& map, const std::string& session_json) {
-  if (Status s = EnsureDirectory(dir + "/colmap"); !s.ok()) return s;
   std::vector<NamedFile> all;
   if (map.cameras_size() > 0) {
     for (v1::ExportFormat format : {v1::EXPORT_PLY, v1::EXPORT_TUM, v1::EXPORT_COLMAP_TEXT}) {
@@ -98,9 +109,7 @@ Status WriteSessionDirectory(const std::string& dir, const v1::MapSnapshot& map,
       for (NamedFile& f : *files) all.push_back(std::move(f));
     }
   }
-  for (const NamedFile& f : all) {
-    if (Status s = WriteFileAtomically(dir + "/" + f.name, f.content); !s.ok()) return s;
-  }
+  if (Status s = WriteNamedFiles(dir, all); !s.ok()) return s;
   // map.pb last, so a map.pb on disk always has its text files of the same version (or newer) beside it.
   std::string bytes;
   if (!map.SerializeToString(&bytes)) return Internal("cannot serialize the map");

@@ -20,6 +20,10 @@ struct NamedFile {
   std::string content;
 };
 
+// Writes each file under `dir` (creating sub-folders), atomically. A name that is absolute or
+// contains ".." is refused: names may come from a daemon.
+Status WriteNamedFiles(const std::string& dir, const std::vector<NamedFile>& files);
+
 // kUnavailable for an empty map; kInvalidArgument for EXPORT_UNSPECIFIED.
 Expected<std::vector<NamedFile>> MapFiles(const v1::MapSnapshot& map, v1::ExportFormat format);
 
