@@ -1,5 +1,6 @@
-"""`parasight reconstruct --tracks` on the published dinosaur tracks: every camera posed, the COLMAP
-text model read back by pycolmap (a reader we did not write), the TUM poses close to centres.txt."""
+"""`parasight reconstruct --tracks` on the published dinosaur tracks (every camera posed, the COLMAP
+text model read back by pycolmap, a reader we did not write, the TUM poses close to centres.txt) and
+`parasight reconstruct SOURCE` on the synthetic camera, scored against its ground truth."""
 import json
 import re
 
@@ -50,3 +51,29 @@ def test_reconstruct_refuses_malformed_tracks(parasight, tmp_path):
     bad.write_text("1 2 3\n")
     result = run(parasight, "reconstruct", "--tracks", bad, "--out", tmp_path / "o")
     assert result.returncode == 2 and "odd number" in result.stderr
+
+
+def test_a_synthetic_source_through_the_pipeline_is_scored_against_its_ground_truth(parasight, tmp_path):
+    pycolmap = pytest.importorskip("pycolmap")
+    out = tmp_path / "room"
+    result = run(parasight, "reconstruct", "synthetic:room?frames=120&noise=0.5", "--out", out,
+                 timeout=600)
+    assert result.returncode == 0, result.stderr
+    report = json.loads((out / "report.json").read_text())
+    assert report["frames_posed"] == 120 and report["keyframes"] >= 40
+    truth = report["ground_truth"]
+    assert truth["trajectory_rms_percent"] < 0.5, truth
+    assert truth["rotation_mean_deg"] < 1.0, truth
+    assert report["live_pose"]["tracking"] >= 40
+    assert report["live_pose"]["latency_p50_ms"] > 0
+    model = pycolmap.Reconstruction(str(out / "colmap"))
+    assert model.num_cameras() == 1
+    assert model.num_reg_images() == report["frames_posed"]
+    assert model.num_points3D() == report["points"]
+
+
+def test_reconstruct_wants_a_source_or_tracks_not_both(parasight, tmp_path):
+    neither = run(parasight, "reconstruct", "--out", tmp_path / "o")
+    assert neither.returncode == 2 and "either a SOURCE or --tracks" in neither.stderr
+    bad = run(parasight, "reconstruct", "nosuchscheme:x", "--out", tmp_path / "o")
+    assert bad.returncode == 2, bad.stderr
