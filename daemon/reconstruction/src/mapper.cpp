@@ -113,9 +113,11 @@ Expected<MapUpdate> Mapper::SolveWindow(std::size_t first, std::size_t last) {
   for (std::size_t f = first; f < last; ++f) {
     for (const TrackObservation& o : frames_[f].observations) ++views[o.track];
   }
+  // A short window (closed early, or the tail) asks for proportionally fewer views, at least 3.
+  const int min_views = std::min(options_.windows.min_views_in_window, std::max(3, n / 4));
   std::vector<std::uint64_t> tracks;
   for (const auto& [track, count] : views) {
-    if (count >= options_.windows.min_views_in_window) tracks.push_back(track);
+    if (count >= min_views) tracks.push_back(track);
   }
   std::sort(tracks.begin(), tracks.end());
   report.points = static_cast<int>(tracks.size());
