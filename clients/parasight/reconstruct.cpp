@@ -125,6 +125,7 @@ struct SourceArgs {
   int window = 0, overlap = 0;
   int keyframe_interval = pipeline::PipelineOptions().keyframe_interval;
   double min_track_survival = reconstruction::MapperOptions().min_track_survival;
+  bool free_running = false;
 };
 
 int ReconstructSource(const SourceArgs& args) {
@@ -140,6 +141,7 @@ int ReconstructSource(const SourceArgs& args) {
     options.pipeline.intrinsics = *parsed;
   }
   options.pipeline.keyframe_interval = args.keyframe_interval;
+  options.pipeline.lockstep_replay = !args.free_running;
   options.pipeline.mapper.min_track_survival = args.min_track_survival;
   if (args.window > 0) options.pipeline.mapper.windows.window = args.window;
   if (args.overlap > 0) options.pipeline.mapper.windows.overlap = args.overlap;
@@ -276,6 +278,9 @@ Runner RegisterReconstruct(CLI::App& app) {
                   "SOURCE: close a window early when fewer than this share of its first keyframe's tracks remain (0: never)")
       ->check(CLI::Range(0.0, 1.0))
       ->capture_default_str();
+  sub->add_flag("--free-running", source_args->free_running,
+               "SOURCE: do not make the tracker wait for the mapper on replays (as with a live camera: "
+               "lower pose latency, results that depend on thread timing)");
   sub->add_option("--tracks", args->tracks, "tracks in the layout of ../shared/data/dinosaur/tracks.txt (parasight track writes it)")
       ->check(CLI::ExistingFile);
   sub->add_option("--calib", args->calib, "OpenCV camera-calibration YAML (parasight synth writes one)")->check(CLI::ExistingFile);

@@ -435,18 +435,79 @@ void Mapper::Publish(double rms_px) {
   snapshot_ = std::move(next);
 }
 
+namespace {
+
+// The camera from 3D-2D correspondences by the direct linear transform on normalized rays (the
+// 3x4 projection up to scale by SVD, its left 3x3 made the nearest rotation): a start for the
+// through-the-lens solver that does not depend on a previous pose.
+std::optional<Pose> LinearPose(const std::vector<Eigen::Vector3d>& points, const std::vector<Eigen::Vector2d>& rays) {
+  if (points.size() < 6) return std::nullopt;
+  Eigen::Vector3d mean = Eigen::Vector3d::Zero();
+  for (const Eigen::Vector3d& p : points) mean += p;
+  mean /= static_cast<double>(points.size());
+  double spread = 0;
+  for (const Eigen::Vector3d& p : points) spread += (p - mean).norm();
+  spread = std::max(spread / static_cast<double>(points.size()), 1e-12);
+  Eigen::MatrixXd a(2 * points.size(), 12);
+  for (std::size_t i = 0; i < points.size(); ++i) {
+    const Eigen::Vector4d x((points[i] - mean).x() / spread, (points[i] - mean).y() / spread, (points[i] - mean).z() / spread, 1.0);
+    const auto r = static_cast<Eigen::Index>(2 * i);
+    a.row(r) << x.transpose(), Eigen::RowVector4d::Zero(), -rays[i].x() * x.transpose();
+    a.row(r + 1) << Eigen::RowVector4d::Zero(), x.transpose(), -rays[i].y() * x.transpose();
+  }
+  const Eigen::JacobiSVD<Eigen::MatrixXd> svd(a, Eigen::ComputeFullV);
+  const Eigen::VectorXd v = svd.matrixV().col(11);
+  Eigen::Matrix<double, 3, 4> projection;
+  projection << v.segment<4>(0).transpose(), v.segment<4>(4).transpose(), v.segment<4>(8).transpose();
+  // A dynamic-size SVD: GCC 12 at -O3 reports the fixed 3x3 one's singular values as maybe
+  // uninitialized (a false positive that -Werror would turn into a build failure).
+  const Eigen::MatrixXd left = projection.leftCols<3>();
+  const Eigen::JacobiSVD<Eigen::MatrixXd> rs(left, Eigen::ComputeFullU | Eigen::ComputeFullV);
+  double scale = rs.singularValues().mean();
+  Eigen::Matrix3d rotation = (rs.matrixU() * rs.matrixV().transpose()).eval();
+  if (rotation.determinant() < 0) {
+    rotation = -rotation;
+    scale = -scale;
+  }
+  if (!(std::abs(scale) > 0)) return std::nullopt;
+  // In the normalized world x' = (x - mean) / spread; back to the map's world.
+  Eigen::Vector3d translation = projection.col(3) / scale;
+  // Points must be in front: the sign of the scale picks the side.
+  const Eigen::Vector3d first = rotation * ((points.front() - mean) / spread) + translation;
+  if (first.z() < 0) {
+    rotation = -rotation;  // not a rotation: flip both sign conventions together
+    translation = -translation;
+    if (rotation.determinant() < 0) return std::nullopt;
+  }
+  translation = spread * translation - rotation * mean;
+  return Pose(Eigen::Quaterniond(rotation), translation);
+}
+
+}  // namespace
+
 Expected<ResectionSummary> LocalizeFrame(const MapSnapshot& map, const std::vector<TrackObservation>& observations,
                                          const Pose& start, const ResectionOptions& options) {
   if (map.empty()) return FailedPrecondition("the map is empty");
   ResectionProblem problem;
+  std::vector<Eigen::Vector2d> rays;
   for (const TrackObservation& o : observations) {
     auto it = map.points.find(o.track);
     if (it == map.points.end()) continue;
+    const std::optional<Eigen::Vector3d> ray = map.intrinsics.Unproject(o.pixel);
+    if (!ray) continue;
     problem.points.push_back(it->second.position);
     problem.pixels.push_back(o.pixel);
     problem.confidences.push_back(o.confidence);
+    rays.emplace_back(ray->x(), ray->y());
   }
-  return Resect(problem, map.intrinsics, start, options);
+  Expected<ResectionSummary> from_start = Resect(problem, map.intrinsics, start, options);
+  if (from_start.ok() && from_start->status == ResectionStatus::kTracking) return from_start;
+  // The previous pose may be far away (the map lags a live camera, or tracking was lost): start
+  // again from the linear pose.
+  const std::optional<Pose> linear = LinearPose(problem.points, rays);
+  if (!linear) return from_start;
+  Expected<ResectionSummary> from_linear = Resect(problem, map.intrinsics, *linear, options);
+  return from_linear.ok() && from_linear->status == ResectionStatus::kTracking ? from_linear : from_start;
 }
 
 }  // namespace parasight::reconstruction
