@@ -98,6 +98,33 @@ TEST(Mapper, LiveResectionOfAFrameAgreesWithTheMapsCamera) {
   EXPECT_LT(live->rms_px, 1.0);
 }
 
+TEST(Mapper, LiveResectionFromAFarAwayStartRecoversThroughTheLinearPose) {
+  const Sequence s = MakeSequence(30, 2000, 0.3, 7);
+  Mapper mapper(s.intrinsics, {});
+  for (int f = 0; f < 30; ++f) {
+    ASSERT_TRUE(mapper.AddFrame(FrameOf(s, f)).ok());
+    while (mapper.HasBlockReady()) ASSERT_TRUE(mapper.SolveNextBlock().ok());
+  }
+  const auto map = mapper.snapshot();
+  const std::uint64_t id = 100 + 24;
+  ASSERT_TRUE(map->cameras.count(id));
+  // Started from the first camera, about 170 degrees of orbit away: Newton alone cannot get there.
+  ResectionProblem problem;
+  for (const TrackObservation& o : FrameOf(s, 24).observations) {
+    if (auto it = map->points.find(o.track); it != map->points.end()) {
+      problem.points.push_back(it->second.position);
+      problem.pixels.push_back(o.pixel);
+    }
+  }
+  Expected<ResectionSummary> newton_only = Resect(problem, map->intrinsics, map->cameras.at(100).cam_from_world);
+  ASSERT_TRUE(newton_only.ok());
+  EXPECT_EQ(newton_only->status, ResectionStatus::kLost) << "the start is not far enough to need the linear pose";
+  Expected<ResectionSummary> live = LocalizeFrame(*map, FrameOf(s, 24).observations, map->cameras.at(100).cam_from_world);
+  ASSERT_TRUE(live.ok()) << live.status().ToString();
+  EXPECT_EQ(live->status, ResectionStatus::kTracking);
+  EXPECT_LT(live->cam_from_world.rotation().angularDistance(map->cameras.at(id).cam_from_world.rotation()), 0.5 * 3.14159 / 180);
+}
+
 TEST(Mapper, AnEmptyMapCannotLocalizeAndOutOfOrderFramesAreRefused) {
   const Sequence s = MakeSequence(10, 500, 0.3, 5);
   Mapper mapper(s.intrinsics, {});
