@@ -327,11 +327,23 @@ int main(int argc, char** argv) {
     if (watchdog) sd_notify(0, "WATCHDOG=1");
     if (g_reload != 0) {
       g_reload = 0;
-      // Nothing in this build changes at run time without a restart; say so rather than pretend.
+      // What can change while running: the TCP token. The rest needs a restart; say so.
       Config fresh;
       const Status s = config_path.empty() ? Status::Ok() : LoadConfig(config_path, &fresh);
-      std::fprintf(stderr, "parasightd: SIGHUP: configuration %s; source, listeners and tracker options take effect on restart\n",
-                   s.ok() ? "is valid" : s.ToString().c_str());
+      if (!s.ok()) {
+        std::fprintf(stderr, "parasightd: SIGHUP: configuration refused, nothing changed: %s\n", s.ToString().c_str());
+      } else if (config_path.empty()) {
+        std::fprintf(stderr, "parasightd: SIGHUP: no --config file to reload\n");
+      } else {
+        std::string applied = "nothing to change";
+        if (token.empty() && fresh.token != config.token) {  // a --token flag overrides the file
+          const Status t = (*server)->SetToken(fresh.token);
+          applied = t.ok() ? "token replaced" : "token not replaced: " + t.message();
+          if (t.ok()) config.token = fresh.token;
+        }
+        std::fprintf(stderr, "parasightd: SIGHUP: configuration valid; %s; source, listeners, tracker, map and session "
+                     "settings take effect on restart\n", applied.c_str());
+      }
     }
     const pipeline::PipelineStats stats = pipeline.Stats();
     if (std::chrono::steady_clock::now() - last_status > std::chrono::seconds(2)) {

@@ -123,3 +123,36 @@ def test_tcp_needs_the_token(parasightd, parasight, tmp_path):
         daemon.wait(timeout=30)
     no_token = subprocess.run([str(parasightd), "--listen", "tcp:127.0.0.1:0"], capture_output=True, text=True, timeout=30)
     assert no_token.returncode == 1 and "token" in no_token.stderr
+
+
+def test_sighup_replaces_the_tcp_token_and_refuses_a_bad_file(parasightd, parasight, tmp_path):
+    port = 48000 + os.getpid() % 1000
+    config = tmp_path / "d.yaml"
+    body = "source: synthetic:object?frames=0&rate=realtime&width=160&height=120\nlisten: tcp:127.0.0.1:{port}\ntoken: {token}\n"
+    config.write_text(body.format(port=port, token="first"))
+    daemon = start(parasightd, "--config", config)
+
+    def connects(token):
+        r = subprocess.run([str(parasight), "subscribe", "--tcp", f"127.0.0.1:{port}", "--token", token, "--streams", "poses",
+                            "--count", "1"], capture_output=True, text=True, timeout=30)
+        return r.returncode == 0
+
+    try:
+        end = time.time() + 20
+        while not connects("first") and time.time() < end:
+            time.sleep(0.2)
+        assert connects("first")
+        config.write_text(body.format(port=port, token="second"))
+        daemon.send_signal(signal.SIGHUP)
+        time.sleep(0.5)
+        assert not connects("first"), "the old token no longer works"
+        assert connects("second")
+        config.write_text("source: [not, a, string\n")
+        daemon.send_signal(signal.SIGHUP)
+        time.sleep(0.5)
+        assert connects("second"), "a bad file changes nothing"
+    finally:
+        daemon.send_signal(signal.SIGTERM)
+        _, err = daemon.communicate(timeout=60)
+    assert daemon.returncode == 0
+    assert "token replaced" in err and "configuration refused" in err

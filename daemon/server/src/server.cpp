@@ -90,6 +90,7 @@ struct Server::Impl {
 
   // The inbox: what the pipeline published since the loop last looked.
   std::mutex inbox_mutex;
+  std::mutex token_mutex;  // options.token changes on SIGHUP (SetToken) while the loop reads it
   // Poses and track batches in publishing order. The pipeline and this thread are decoupled by
   // this short queue so a late wake-up of the server thread loses nothing; only a client that does
   // not keep up gets latest-wins (see Offer).
@@ -321,7 +322,12 @@ struct Server::Impl {
                    std::to_string(hello.version().major()));
         return;
       }
-      if (client.tcp && !SameToken(hello.token(), options.token)) {
+      std::string token;
+      {
+        std::lock_guard lock(token_mutex);
+        token = options.token;
+      }
+      if (client.tcp && !SameToken(hello.token(), token)) {
         Refuse(client, v1::ERROR_UNAUTHENTICATED, "wrong or missing token");
         return;
       }
@@ -654,6 +660,14 @@ Expected<std::unique_ptr<Server>> Server::Start(ServerOptions options, ControlHa
   Impl* raw = impl.get();
   impl->thread = std::thread([raw] { raw->Loop(); });
   return std::unique_ptr<Server>(new Server(std::move(impl)));
+}
+
+Status Server::SetToken(std::string token) {
+  const bool tcp = std::any_of(impl_->listeners.begin(), impl_->listeners.end(), [](const Listener& l) { return l.tcp; });
+  if (tcp && token.empty()) return InvalidArgument("TCP listeners need a token; keeping the current one");
+  std::lock_guard lock(impl_->token_mutex);
+  impl_->options.token = std::move(token);
+  return Status::Ok();
 }
 
 void Server::PublishPose(v1::FramePose pose) {

@@ -80,6 +80,10 @@ class Server {
   void PublishStats(v1::Stats stats);
   void PublishEvent(v1::Event event);
 
+  // Replaces the token TCP clients must present from their next Hello on (SIGHUP); connected
+  // clients stay. kInvalidArgument for an empty token while TCP listeners exist.
+  Status SetToken(std::string token);
+
   // Serve an already-connected socket (tests use socketpair(); treated like a Unix-socket peer).
   Status AdoptClient(int fd);
   // What the listeners are bound to, e.g. "tcp:127.0.0.1:40211" for a port-0 request.
