@@ -31,20 +31,27 @@ def test_the_package_installs_and_its_client_streams_poses(build_dir, tmp_path):
     assert install.returncode == 0, install.stderr
     sock = tmp_path / "d.sock"
     daemon = subprocess.Popen([str(build_dir / "daemon" / "parasightd"), "--source",
-                               "synthetic:object?frames=90&rate=realtime&width=320&height=240", "--listen", f"unix:{sock}",
+                               "synthetic:room?frames=120&rate=realtime&width=320&height=240", "--listen", f"unix:{sock}",
                                "--exit-when-done"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         end = time.time() + 20
         while not sock.exists() and time.time() < end:
             time.sleep(0.02)
         env = dict(os.environ, PYTHONPATH=str(target))
-        example = subprocess.run([sys.executable, "-m", "parasight_client.example", "--socket", str(sock)], env=env,
+        example = subprocess.run([sys.executable, "-m", "parasight_client.example", "--socket", str(sock), "--map"], env=env,
                                  capture_output=True, text=True, timeout=60)
         assert example.returncode == 0, example.stderr
-        frames = [int(line.split()[0]) for line in example.stdout.splitlines()]
-        assert frames and frames[-1] == 89
-        assert frames == list(range(frames[0], 90)), "a pose for every frame while connected"
-        statuses = [line.split()[2] for line in example.stdout.splitlines()]
+        lines = example.stdout.splitlines()
+        maps = [line.split() for line in lines if line.startswith("map ")]
+        lines = [line for line in lines if not line.startswith("map ")]
+        deltas = [m for m in maps if m[2] != "snapshot"]
+        assert len(deltas) >= 2, "the map as it grows"
+        versions = [int(m[1]) for m in deltas]
+        assert versions == list(range(versions[0], versions[0] + len(deltas))), "versions follow each other"
+        frames = [int(line.split()[0]) for line in lines]
+        assert frames and frames[-1] == 119
+        assert frames == list(range(frames[0], 120)), "a pose for every frame while connected"
+        statuses = [line.split()[2] for line in lines]
         assert statuses[0] == "POSE_INITIALISING" and set(statuses) <= {"POSE_INITIALISING", "POSE_TRACKING", "POSE_LOST"}
     finally:
         daemon.wait(timeout=30)
