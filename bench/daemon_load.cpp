@@ -50,7 +50,7 @@ int Connect(const std::string& path) {
   v1::Envelope welcome;
   (void)proto::ReadEnvelope(fd, &decoder, &welcome, 5000);
   v1::Envelope subscribe;
-  for (v1::Stream s : {v1::STREAM_POSES, v1::STREAM_TRACKS, v1::STREAM_STATS, v1::STREAM_EVENTS}) {
+  for (v1::Stream s : {v1::STREAM_POSES, v1::STREAM_TRACKS, v1::STREAM_MAP, v1::STREAM_STATS, v1::STREAM_EVENTS}) {
     subscribe.mutable_subscribe()->add_streams(s);
   }
   (void)proto::WriteEnvelope(fd, subscribe);
@@ -71,7 +71,8 @@ Result Run(const std::string& recording, int subscribers) {
   options.listen = {"unix:" + path};
   options.socket_activation = false;
   options.log = [](const std::string&) {};
-  Expected<std::unique_ptr<server::Server>> server = server::Server::Start(options);
+  pipeline::MapBoard board;
+  Expected<std::unique_ptr<server::Server>> server = server::Server::Start(options, nullptr, [&board] { return *board.Get(); });
   if (!server.ok()) {
     std::fprintf(stderr, "%s\n", server.status().ToString().c_str());
     std::exit(1);
@@ -103,7 +104,6 @@ Result Run(const std::string& recording, int subscribers) {
     }
   });
   Expected<std::unique_ptr<capture::FrameSource>> source = capture::OpenSource("replay:" + recording);
-  pipeline::MapBoard board;
   pipeline::ServerPublisher publisher(server->get(), &board);
   pipeline::Pipeline pipeline(std::move(*source), {}, &publisher);
   Result result;
@@ -149,7 +149,7 @@ int main(int argc, char** argv) {
     }
     (void)(*writer)->Close();
   }
-  std::printf("pipeline on %d recorded 640x480 frames; subscribers take poses, tracks, stats and events\n", frames);
+  std::printf("pipeline on %d recorded 640x480 frames; subscribers take poses, tracks, the map, stats and events (the mapper in lockstep)\n", frames);
   std::vector<double> ratios;
   for (int r = 0; r < rounds; ++r) {
     const Result one = Run(recording, 1);
