@@ -201,7 +201,8 @@ int main(int argc, char** argv) {
   CLI::App app{
       "parasightd: reads a camera, tracks features and streams tracks, poses and the map to clients\n"
       "over the parasight.v1 protocol (proto/parasight.proto) on Unix and TCP sockets.\n"
-      "Stops cleanly on SIGTERM or SIGINT; tells systemd READY, STATUS and WATCHDOG."};
+      "Stops cleanly on SIGTERM or SIGINT after solving and writing the final map; SIGHUP re-reads\n"
+      "the configuration and applies a new TCP token; tells systemd READY, STATUS and WATCHDOG."};
   app.set_version_flag("--version", std::string("parasightd ") + PARASIGHT_VERSION);
   std::string config_path, source, token;
   std::vector<std::string> listen;
