@@ -26,6 +26,19 @@ MapperFrame FrameOf(const Sequence& s, int f) {
   return frame;
 }
 
+// Every frame of `s` through a mapper, blocks solved as they become ready (no Finish): the map a
+// live pose would see. Null when a step fails.
+std::shared_ptr<const MapSnapshot> StreamAll(const Sequence& s) {
+  Mapper mapper(s.intrinsics, {});
+  for (int f = 0; f < s.pixels.frames(); ++f) {
+    if (!mapper.AddFrame(FrameOf(s, f)).ok()) return nullptr;
+    while (mapper.HasBlockReady()) {
+      if (!mapper.SolveNextBlock().ok()) return nullptr;
+    }
+  }
+  return mapper.snapshot();
+}
+
 double CentreRmsOverRadius(const MapSnapshot& map, const std::vector<Pose>& truth) {
   std::vector<Eigen::Vector3d> ours, theirs;
   for (const auto& [id, camera] : map.cameras) {
@@ -78,12 +91,8 @@ TEST(Mapper, BuildsTheMapBlockByBlockAsFramesArriveAndMatchesTheTruth) {
 
 TEST(Mapper, LiveResectionOfAFrameAgreesWithTheMapsCamera) {
   const Sequence s = MakeSequence(30, 2000, 0.3, 4);
-  Mapper mapper(s.intrinsics, {});
-  for (int f = 0; f < 30; ++f) {
-    ASSERT_TRUE(mapper.AddFrame(FrameOf(s, f)).ok());
-    while (mapper.HasBlockReady()) ASSERT_TRUE(mapper.SolveNextBlock().ok());
-  }
-  const auto map = mapper.snapshot();
+  const std::shared_ptr<const MapSnapshot> map = StreamAll(s);
+  ASSERT_TRUE(map);
   ASSERT_FALSE(map->empty());
   // A frame inside the map, resected from its own tracks and started from its neighbour's pose.
   const std::uint64_t id = 100 + 20;
@@ -100,12 +109,8 @@ TEST(Mapper, LiveResectionOfAFrameAgreesWithTheMapsCamera) {
 
 TEST(Mapper, LiveResectionFromAFarAwayStartRecoversThroughTheLinearPose) {
   const Sequence s = MakeSequence(30, 2000, 0.3, 7);
-  Mapper mapper(s.intrinsics, {});
-  for (int f = 0; f < 30; ++f) {
-    ASSERT_TRUE(mapper.AddFrame(FrameOf(s, f)).ok());
-    while (mapper.HasBlockReady()) ASSERT_TRUE(mapper.SolveNextBlock().ok());
-  }
-  const auto map = mapper.snapshot();
+  const std::shared_ptr<const MapSnapshot> map = StreamAll(s);
+  ASSERT_TRUE(map);
   const std::uint64_t id = 100 + 24;
   ASSERT_TRUE(map->cameras.count(id));
   // Started from the first camera, about 170 degrees of orbit away: Newton alone cannot get there.
