@@ -88,7 +88,10 @@ Expected<MapUpdate> Mapper::Finish() {
     if (!tail.ok()) return tail.status();
     update = std::move(*tail);
   }
-  if (cameras_.empty()) return Status(StatusCode::kNumerical, "no block of the sequence could be factorized and checked");
+  if (cameras_.empty()) {
+    return Status(StatusCode::kNumerical, "no block of the sequence could be factorized and checked" +
+                                              (update.block.message.empty() ? std::string() : " (last: " + update.block.message + ")"));
+  }
   const Intrinsics before = intrinsics_;
   if (Status s = RefineRange(0, true, options_.final_iterations, &update); !s.ok()) return s;
   update.intrinsics_changed = update.intrinsics_changed || before.fx != intrinsics_.fx;
@@ -113,8 +116,9 @@ Expected<MapUpdate> Mapper::SolveWindow(std::size_t first, std::size_t last) {
   for (std::size_t f = first; f < last; ++f) {
     for (const TrackObservation& o : frames_[f].observations) ++views[o.track];
   }
-  // A short window (closed early, or the tail) asks for proportionally fewer views, at least 3.
-  const int min_views = std::min(options_.windows.min_views_in_window, std::max(3, n / 4));
+  // A short window (closed early, or the tail) asks for proportionally fewer views: a third of it,
+  // at least 3 (a quarter let in enough short, bad tracks to fail the hotel's only block).
+  const int min_views = std::min(options_.windows.min_views_in_window, std::max(3, n / 3));
   std::vector<std::uint64_t> tracks;
   for (const auto& [track, count] : views) {
     if (count >= min_views) tracks.push_back(track);
