@@ -43,11 +43,6 @@ double PercentileOf(std::vector<double> v, double q) {
   return v[static_cast<std::size_t>(q * static_cast<double>(v.size() - 1))];
 }
 
-Pose PoseOf(const v1::Pose& m) {
-  const Eigen::Quaterniond q(m.rotation().w(), m.rotation().x(), m.rotation().y(), m.rotation().z());
-  return Pose(q.normalized(), Eigen::Vector3d(m.translation().x(), m.translation().y(), m.translation().z()));
-}
-
 // Scores a map of the synthetic camera against its ground truth: camera centres after the
 // similarity that best aligns them with the true ones, rotations after that alignment, and points
 // against the true surface along the ray of a camera that sees them. Lengths relative to the
@@ -61,7 +56,7 @@ std::string EvaluateSynthetic(const std::string& uri, const v1::MapSnapshot& map
   std::vector<Eigen::Vector3d> ours, truth;
   std::vector<Pose> ours_pose, true_pose;
   for (const v1::MapCamera& c : map.cameras()) {
-    ours_pose.push_back(PoseOf(c.cam_from_world()));
+    ours_pose.push_back(io::FromMessage(c.cam_from_world()));
     true_pose.push_back(camera.CamFromWorld(static_cast<std::int64_t>(c.frame_id())));
     ours.push_back(ours_pose.back().Center());
     truth.push_back(true_pose.back().Center());
@@ -166,7 +161,7 @@ int ReconstructSource(const SourceArgs& args) {
   v1::MapSnapshot map = *run->map;
   {
     std::map<std::uint64_t, Pose> keyframe_pose;
-    for (const v1::MapCamera& c : run->map->cameras()) keyframe_pose[c.frame_id()] = PoseOf(c.cam_from_world());
+    for (const v1::MapCamera& c : run->map->cameras()) keyframe_pose[c.frame_id()] = io::FromMessage(c.cam_from_world());
     std::unordered_map<std::uint64_t, Eigen::Vector3d> points;
     for (const v1::MapPoint& p : run->map->points()) points[p.point_id()] = {p.position().x(), p.position().y(), p.position().z()};
     const v1::Intrinsics intrinsics_message = run->map->cameras(keyframes - 1).intrinsics();

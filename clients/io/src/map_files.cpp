@@ -8,15 +8,15 @@
 namespace parasight::io {
 namespace {
 
-Pose PoseFrom(const v1::Pose& m) {
+Eigen::Vector3d PointFrom(const v1::Vector3& m) { return {m.x(), m.y(), m.z()}; }
+
+}  // namespace
+
+Pose FromMessage(const v1::Pose& m) {
   const Eigen::Quaterniond q(m.rotation().w(), m.rotation().x(), m.rotation().y(), m.rotation().z());
   return Pose(q.norm() > 0 ? q.normalized() : Eigen::Quaterniond::Identity(),
               Eigen::Vector3d(m.translation().x(), m.translation().y(), m.translation().z()));
 }
-
-Eigen::Vector3d PointFrom(const v1::Vector3& m) { return {m.x(), m.y(), m.z()}; }
-
-}  // namespace
 
 Intrinsics FromMessage(const v1::Intrinsics& m) {
   Intrinsics k;
@@ -57,7 +57,7 @@ Expected<std::vector<NamedFile>> MapFiles(const v1::MapSnapshot& map, v1::Export
     }
     case v1::EXPORT_TUM: {
       std::vector<StampedPose> poses;
-      for (const v1::MapCamera& c : map.cameras()) poses.push_back({static_cast<double>(c.device_time_ns()) * 1e-9, PoseFrom(c.cam_from_world())});
+      for (const v1::MapCamera& c : map.cameras()) poses.push_back({static_cast<double>(c.device_time_ns()) * 1e-9, FromMessage(c.cam_from_world())});
       files.push_back({"poses.tum", FormatTum(poses)});
       break;
     }
@@ -66,7 +66,7 @@ Expected<std::vector<NamedFile>> MapFiles(const v1::MapSnapshot& map, v1::Export
       for (const v1::MapCamera& c : map.cameras()) {
         char name[40];
         std::snprintf(name, sizeof(name), "frame_%06llu", static_cast<unsigned long long>(c.frame_id()));
-        images.push_back({name, PoseFrom(c.cam_from_world()), {}, {}});
+        images.push_back({name, FromMessage(c.cam_from_world()), {}, {}});
       }
       std::vector<ColmapPoint> points;
       for (const v1::MapPoint& p : map.points()) {

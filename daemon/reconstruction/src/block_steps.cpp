@@ -46,6 +46,27 @@ double BlockRms(const EuclideanReconstruction& recon, const MeasurementBlock& bl
   return std::sqrt(sum / std::max(count, 1));
 }
 
+Intrinsics SearchFocal(const MeasurementBlock& window_pixels, const Intrinsics& guess, const FactorizerOptions& options) {
+  Intrinsics best = guess;
+  double best_rms = std::numeric_limits<double>::infinity();
+  for (double factor : {0.5, 1.0, 2.0, 4.0, 8.0}) {
+    Intrinsics candidate = guess;
+    candidate.fx = guess.fx * factor;
+    candidate.fy = guess.fy * factor;
+    Expected<MeasurementBlock> trial = window_pixels.Normalized(candidate);
+    if (!trial.ok()) continue;
+    FactorizationSummary fs;
+    Expected<EuclideanReconstruction> recon = FactorizeBlock(*trial, options, &fs);
+    if (!recon.ok() || !fs.IsSolutionUsable()) continue;
+    const double rms = BlockRms(*recon, *trial, candidate.fx);
+    if (rms < best_rms) {
+      best_rms = rms;
+      best = candidate;
+    }
+  }
+  return best;
+}
+
 SolvedBlock SolveBlock(const WindowObservations& window, const Intrinsics& intrinsics, const WindowedOptions& options) {
   SolvedBlock out;
   const int n = window.normalized.frames();

@@ -11,6 +11,7 @@
 
 #include "parasight/common/intrinsics.h"
 #include "parasight/common/pose.h"
+#include "parasight/reconstruction/factorizer.h"
 #include "parasight/reconstruction/measurement_block.h"
 #include "parasight/reconstruction/similarity.h"
 #include "parasight/reconstruction/windowed.h"
@@ -36,6 +37,10 @@ struct SolvedBlock {
 // an approximation whose perspective error can be pixels, and both the check and the paste want the
 // perspective block), then the RMS check against options.max_block_rms_px.
 SolvedBlock SolveBlock(const WindowObservations& window, const Intrinsics& intrinsics, const WindowedOptions& options);
+
+// Unknown focal length: factorizes one window (in pixels) at the guess times 1/2, 1, 2, 4 and 8
+// and returns the intrinsics whose block reprojects best (the guess when none factorizes).
+Intrinsics SearchFocal(const MeasurementBlock& window_pixels, const Intrinsics& guess, const FactorizerOptions& options);
 
 // Perspective reprojection RMS of a factorization in pixels at focal length `focal` (no refinement).
 double BlockRms(const EuclideanReconstruction& recon, const MeasurementBlock& normalized, double focal);

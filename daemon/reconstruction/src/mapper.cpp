@@ -27,7 +27,7 @@ void SortUnique(std::vector<std::uint64_t>* ids) {
 }  // namespace
 
 Mapper::Mapper(const Intrinsics& initial, MapperOptions options)
-    : intrinsics_(initial), options_(std::move(options)), snapshot_(std::make_shared<MapSnapshot>()) {
+    : intrinsics_(initial), options_(std::move(options)) {
   auto empty = std::make_shared<MapSnapshot>();
   empty->intrinsics = intrinsics_;
   snapshot_ = std::move(empty);
@@ -148,25 +148,9 @@ Expected<MapUpdate> Mapper::SolveWindow(std::size_t first, std::size_t last) {
   }
 
   if (cameras_.empty() && options_.windows.search_focal) {
-    // Unknown focal length: the first block decides between the guess times 1/2 .. 8.
-    double best_rms = std::numeric_limits<double>::infinity();
-    const Intrinsics guess = intrinsics_;
-    for (double factor : {0.5, 1.0, 2.0, 4.0, 8.0}) {
-      Intrinsics candidate = guess;
-      candidate.fx = guess.fx * factor;
-      candidate.fy = guess.fy * factor;
-      Expected<MeasurementBlock> trial = window.pixels.Normalized(candidate);
-      if (!trial.ok()) continue;
-      FactorizationSummary fs;
-      Expected<EuclideanReconstruction> recon = FactorizeBlock(*trial, options_.windows.factorizer, &fs);
-      if (!recon.ok() || !fs.IsSolutionUsable()) continue;
-      const double rms = detail::BlockRms(*recon, *trial, candidate.fx);
-      if (rms < best_rms) {
-        best_rms = rms;
-        intrinsics_ = candidate;
-      }
-    }
-    update.intrinsics_changed = intrinsics_.fx != guess.fx;
+    const double guess = intrinsics_.fx;
+    intrinsics_ = detail::SearchFocal(window.pixels, intrinsics_, options_.windows.factorizer);
+    update.intrinsics_changed = intrinsics_.fx != guess;
   }
   Expected<MeasurementBlock> normalized = window.pixels.Normalized(intrinsics_);
   if (!normalized.ok()) {
@@ -493,22 +477,26 @@ Expected<ResectionSummary> LocalizeFrame(const MapSnapshot& map, const std::vect
                                          const Pose& start, const ResectionOptions& options) {
   if (map.empty()) return FailedPrecondition("the map is empty");
   ResectionProblem problem;
-  std::vector<Eigen::Vector2d> rays;
   for (const TrackObservation& o : observations) {
     auto it = map.points.find(o.track);
     if (it == map.points.end()) continue;
-    const std::optional<Eigen::Vector3d> ray = map.intrinsics.Unproject(o.pixel);
-    if (!ray) continue;
     problem.points.push_back(it->second.position);
     problem.pixels.push_back(o.pixel);
     problem.confidences.push_back(o.confidence);
-    rays.emplace_back(ray->x(), ray->y());
   }
   Expected<ResectionSummary> from_start = Resect(problem, map.intrinsics, start, options);
   if (from_start.ok() && from_start->status == ResectionStatus::kTracking) return from_start;
   // The previous pose may be far away (the map lags a live camera, or tracking was lost): start
-  // again from the linear pose.
-  const std::optional<Pose> linear = LinearPose(problem.points, rays);
+  // again from the linear pose. The rays are needed only here, off the per-frame fast path.
+  std::vector<Eigen::Vector3d> points;
+  std::vector<Eigen::Vector2d> rays;
+  for (std::size_t i = 0; i < problem.pixels.size(); ++i) {
+    const std::optional<Eigen::Vector3d> ray = map.intrinsics.Unproject(problem.pixels[i]);
+    if (!ray) continue;
+    points.push_back(problem.points[i]);
+    rays.emplace_back(ray->x(), ray->y());
+  }
+  const std::optional<Pose> linear = LinearPose(points, rays);
   if (!linear) return from_start;
   Expected<ResectionSummary> from_linear = Resect(problem, map.intrinsics, *linear, options);
   return from_linear.ok() && from_linear->status == ResectionStatus::kTracking ? from_linear : from_start;

@@ -64,25 +64,11 @@ Expected<Reconstruction> ReconstructWindows(const MeasurementBlock& pixels, cons
   WindowedSummary& s = summary ? *summary : local;
   Intrinsics start_intrinsics = initial;
   if (options.search_focal) {
-    // The first window with enough points decides.
-    double best_rms = std::numeric_limits<double>::infinity();
-    const double guess = initial.fx;
-    for (double factor : {0.5, 1.0, 2.0, 4.0, 8.0}) {
-      Intrinsics candidate = initial;
-      candidate.fx = guess * factor;
-      candidate.fy = initial.fy * factor;
-      Expected<MeasurementBlock> trial = pixels.Normalized(candidate);
-      if (!trial.ok()) continue;
-      const WindowBlock w = CutWindow(pixels, *trial, 0, std::min(frames, options.window), options.min_views_in_window);
-      if (static_cast<int>(w.columns.size()) < options.min_points_in_window) break;
-      FactorizationSummary fs;
-      Expected<EuclideanReconstruction> recon = FactorizeBlock(w.observations.normalized, options.factorizer, &fs);
-      if (!recon.ok() || !fs.IsSolutionUsable()) continue;
-      const double rms = detail::BlockRms(*recon, w.observations.normalized, candidate.fx);
-      if (rms < best_rms) {
-        best_rms = rms;
-        start_intrinsics = candidate;
-      }
+    // The first window decides, if it has enough points (its columns do not depend on the focal
+    // length, only on which tracks are seen).
+    const WindowBlock w = CutWindow(pixels, pixels, 0, std::min(frames, options.window), options.min_views_in_window);
+    if (static_cast<int>(w.columns.size()) >= options.min_points_in_window) {
+      start_intrinsics = detail::SearchFocal(w.observations.pixels, initial, options.factorizer);
     }
   }
   s.start_focal = start_intrinsics.fx;

@@ -11,6 +11,7 @@
 
 #include "parasight.pb.h"
 #include "parasight/common/intrinsics.h"
+#include "parasight/common/pose.h"
 #include "parasight/common/status.h"
 
 namespace parasight::io {
@@ -35,5 +36,6 @@ Status WriteSessionDirectory(const std::string& dir, const v1::MapSnapshot& map,
 Expected<v1::MapSnapshot> ReadSessionMap(const std::string& dir);
 
 Intrinsics FromMessage(const v1::Intrinsics& m);
+Pose FromMessage(const v1::Pose& m);  // the rotation normalized (identity if zero)
 
 }  // namespace parasight::io
