@@ -373,5 +373,12 @@ int main(int argc, char** argv) {
                static_cast<unsigned long long>(stats.map_cameras), static_cast<unsigned long long>(stats.map_points),
                static_cast<unsigned long long>(stats.blocks_accepted), static_cast<unsigned long long>(stats.blocks_solved),
                stats.focal_px, stats.last_error.empty() ? "" : "; ", stats.last_error.c_str());
+  const server::ServerStats served = (*server)->Stats();
+  std::fprintf(stderr,
+               "parasightd: served %llu clients (%llu refused), %.1f MB sent, %llu poses/track batches superseded "
+               "for slow clients, %llu map snapshots\n",
+               static_cast<unsigned long long>(served.accepted), static_cast<unsigned long long>(served.refused),
+               static_cast<double>(served.bytes_sent) / 1e6, static_cast<unsigned long long>(served.superseded),
+               static_cast<unsigned long long>(served.snapshots_sent));
   return 0;
 }

@@ -231,6 +231,40 @@ TEST(Server, ASubscriberThatFellBehindOnTheMapGetsASnapshotThenDeltasAgain) {
   EXPECT_GE(snapshots, 1);
 }
 
+TEST(Server, ALargeMapDeltaWaitingInTheBufferCostsASubscriberNoPoses) {
+  Expected<std::unique_ptr<Server>> server = Server::Start(Quiet(), nullptr, [] { return v1::MapSnapshot(); });
+  ASSERT_TRUE(server.ok());
+  Peer peer(**server);
+  ASSERT_TRUE(peer.Hello().has_welcome());
+  peer.Subscribe({v1::STREAM_POSES, v1::STREAM_MAP});
+  ASSERT_TRUE(Eventually([&] { return (*server)->Stats().snapshots_sent == 1; }));
+  // A delta four times the lossless budget, which the client has not read yet when the poses come.
+  v1::MapDelta delta;
+  delta.set_base_version(0);
+  delta.set_version(1);
+  for (int p = 0; p < 80000; ++p) {
+    v1::MapPoint* point = delta.add_points_added();
+    point->set_point_id(static_cast<std::uint64_t>(p));
+    point->mutable_position()->set_x(p);
+  }
+  ASSERT_GT(delta.ByteSizeLong(), 4 * ServerOptions().lossless_buffer_bytes);
+  (*server)->PublishMapDelta(delta);
+  ASSERT_TRUE(Eventually([&] { return (*server)->Stats().bytes_sent > 64 * 1024; }));  // the delta is in its buffer
+  for (std::uint64_t i = 0; i < 50; ++i) (*server)->PublishPose(Pose(i));
+  std::this_thread::sleep_for(100ms);
+  std::vector<std::uint64_t> poses;
+  bool got_delta = false;
+  v1::Envelope e;
+  while (poses.size() < 50 && peer.Receive(&e, 2000).ok()) {
+    if (e.has_map_delta()) got_delta = true;
+    if (e.has_frame_pose()) poses.push_back(e.frame_pose().frame_id());
+  }
+  EXPECT_TRUE(got_delta);
+  ASSERT_EQ(poses.size(), 50u);
+  for (std::uint64_t i = 0; i < 50; ++i) EXPECT_EQ(poses[i], i);
+  EXPECT_EQ((*server)->Stats().superseded, 0u);
+}
+
 TEST(Server, ControlRequestsAreAnsweredWithTheirRequestId) {
   Expected<std::unique_ptr<Server>> server = Server::Start(
       Quiet(),

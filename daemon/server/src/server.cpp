@@ -63,9 +63,26 @@ struct Client {
   std::optional<std::string> pending_pose, pending_tracks;
   std::uint64_t map_version = 0;  // the map version this client holds
   bool need_snapshot = false;
+  // Where each unsent pose or track batch ends in `out`, and their total size: whether a client
+  // keeps up is judged by its backlog of frame messages, not by a large map delta or snapshot that
+  // happens to sit in its buffer (a delta can be 100 KB; poses are 200 bytes at 30 per second).
+  std::deque<std::pair<std::size_t, std::size_t>> frame_message_ends;
+  std::size_t frame_bytes_unsent = 0;
 
   explicit Client(std::size_t max_message_bytes) : decoder(max_message_bytes) {}
   std::size_t buffered() const { return out.size() - out_offset; }
+  void AppendFrameMessage(const std::string& bytes) {
+    out += bytes;
+    frame_message_ends.emplace_back(out.size(), bytes.size());
+    frame_bytes_unsent += bytes.size();
+  }
+  // After out_offset moved on, or out was cleared (offset 0, nothing pending).
+  void ForgetSentFrameMessages() {
+    while (!frame_message_ends.empty() && (out.empty() || frame_message_ends.front().first <= out_offset)) {
+      frame_bytes_unsent -= frame_message_ends.front().second;
+      frame_message_ends.pop_front();
+    }
+  }
   bool Subscribed(v1::Stream s) const { return streams.count(s) != 0; }
 };
 
@@ -425,6 +442,7 @@ struct Server::Impl {
       if (client.buffered() == 0) {
         client.out.clear();
         client.out_offset = 0;
+        client.ForgetSentFrameMessages();
         if (client.closing) return false;
         if (client.need_snapshot && snapshot) {
           v1::Envelope e;
@@ -436,11 +454,11 @@ struct Server::Impl {
           ++stats.snapshots_sent;
         }
         if (client.pending_pose) {
-          client.out += *client.pending_pose;
+          client.AppendFrameMessage(*client.pending_pose);
           client.pending_pose.reset();
         }
         if (client.pending_tracks) {
-          client.out += *client.pending_tracks;
+          client.AppendFrameMessage(*client.pending_tracks);
           client.pending_tracks.reset();
         }
         if (client.out.empty()) break;
@@ -452,6 +470,7 @@ struct Server::Impl {
         return false;
       }
       client.out_offset += static_cast<std::size_t>(n);
+      client.ForgetSentFrameMessages();
       std::lock_guard lock(stats_mutex);
       stats.bytes_sent += static_cast<std::uint64_t>(n);
     }
@@ -466,12 +485,13 @@ struct Server::Impl {
     return true;
   }
 
-  // A client whose unsent output is short gets every pose and track batch in order; one that has
-  // fallen behind holds only the newest (latest-wins), sent once its buffer drains. Returns whether
-  // an older held message was replaced.
+  // A client whose backlog of poses and track batches is short gets every one in order; one that has
+  // fallen behind (or whose whole buffer is full) holds only the newest (latest-wins), sent once its
+  // buffer drains. Returns whether an older held message was replaced.
   bool Offer(Client& client, std::optional<std::string>& pending, const std::string& bytes) const {
-    if (!pending && client.buffered() <= std::min(options.lossless_buffer_bytes, options.max_buffered_bytes_per_client)) {
-      client.out += bytes;
+    if (!pending && client.frame_bytes_unsent <= options.lossless_buffer_bytes &&
+        client.buffered() <= options.max_buffered_bytes_per_client) {
+      client.AppendFrameMessage(bytes);
       return false;
     }
     const bool replaced = pending.has_value();

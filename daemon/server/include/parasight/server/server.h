@@ -37,8 +37,10 @@ struct ServerOptions {
   std::string token;         // required in Hello on TCP connections; TCP listeners need one
   std::size_t max_message_bytes = 16u << 20;          // from clients
   std::size_t max_buffered_bytes_per_client = 4u << 20;  // output buffer before messages are held back
-  // Below this much unsent output a client gets every pose and track batch; above it only the newest
-  // of each (latest-wins), so a slow client sees fresh poses rather than a growing backlog.
+  // While a client's unsent poses and track batches come to less than this (and its whole buffer is
+  // under max_buffered_bytes_per_client) it gets every one; beyond, only the newest of each
+  // (latest-wins), so a slow client sees fresh poses rather than a growing backlog. Map deltas and
+  // snapshots in the buffer do not count here: one large delta does not make a client "slow".
   std::size_t lossless_buffer_bytes = 256u << 10;
   std::string server_name = "parasightd";
   std::string session_id;
