@@ -10,6 +10,7 @@ parasight_add_layer_library(capture parasight_capture
     src/decode.cpp
     src/source_uri.cpp
     src/open_source.cpp
+    src/list_sources.cpp
     src/hotplug.cpp
     src/recording.cpp
     src/replay_source.cpp

@@ -6,6 +6,7 @@
 
 #include <unistd.h>
 
+#include <algorithm>
 #include <atomic>
 #include <csignal>
 #include <ctime>
@@ -21,11 +22,11 @@
 #include <yaml-cpp/yaml.h>
 
 #include "parasight/capture/open_source.h"
+#include "sessions.h"
 #include "parasight/io/atomic_file.h"
 #include "parasight/io/formats.h"
 #include "parasight/io/map_files.h"
 #include "parasight/pipeline/pipeline.h"
-#include "parasight/pipeline/server_publisher.h"
 #include "parasight/server/server.h"
 #include "parasight_version.h"
 
@@ -49,7 +50,39 @@ struct Config {
   std::string calibration;   // OpenCV calibration YAML (empty: synthetic truth or a guess)
   bool map = true;           // reconstruction on
   int window = 0, overlap = 0;  // 0: the pipeline's defaults
+  int keyframe_interval = 0;
+  double min_track_survival = -1;
+  // refinement: 0 (or -1 for release_focal_after_blocks) keeps the pipeline's default.
+  int block_iterations = 0, local_blocks = 0, local_iterations = 0, final_iterations = 0;
+  int release_focal_after_blocks = -1;
+  bool start_session = true;  // false: wait for a start_session control request
 };
+
+// Reads `key` of `node` into `out` when present, checking it lies in [lo, hi].
+template <typename T>
+Status ReadInRange(const YAML::Node& node, const std::string& section, const char* key, T lo, T hi, T* out) {
+  if (!node[key]) return Status::Ok();
+  const T value = node[key].as<T>();
+  if (value < lo || value > hi) {
+    return InvalidArgument(section + "." + key + " must be " + std::to_string(lo) + "-" + std::to_string(hi) + ", not " +
+                           std::to_string(value));
+  }
+  *out = value;
+  return Status::Ok();
+}
+
+// Refuses keys of `node` not in `known`, naming the ones it knows.
+Status CheckKeys(const YAML::Node& node, const std::string& where, const std::vector<std::string>& known) {
+  if (!node.IsMap()) return InvalidArgument(where + " must be a mapping of keys to values");
+  for (const auto& item : node) {
+    const std::string key = item.first.as<std::string>();
+    if (std::find(known.begin(), known.end(), key) != known.end()) continue;
+    std::string list;
+    for (const std::string& k : known) list += (list.empty() ? "" : ", ") + k;
+    return InvalidArgument("unknown " + where + " key '" + key + "' (known: " + list + ")");
+  }
+  return Status::Ok();
+}
 
 // Reads the YAML configuration; every key is checked, so a typo is an error rather than a default.
 Status LoadConfig(const std::string& path, Config* config) {
@@ -60,15 +93,11 @@ Status LoadConfig(const std::string& path, Config* config) {
     return InvalidArgument(path + ": " + e.what());
   }
   if (!root.IsMap()) return InvalidArgument(path + ": the configuration must be a mapping of keys to values");
-  static const std::set<std::string> kKeys = {"source", "listen", "token", "token_file", "unix_mode", "group",
-                                              "tracker", "session_dir", "calibration", "map"};
   try {
-    for (const auto& item : root) {
-      const std::string key = item.first.as<std::string>();
-      if (kKeys.count(key) == 0) {
-        return InvalidArgument(path + ": unknown key '" + key +
-                               "' (known: source, listen, token, token_file, unix_mode, group, tracker, session_dir, calibration, map)");
-      }
+    if (Status s = CheckKeys(root, "top-level", {"source", "listen", "token", "token_file", "unix_mode", "group", "tracker",
+                                                 "session_dir", "calibration", "start_session", "map", "refinement"});
+        !s.ok()) {
+      return InvalidArgument(path + ": " + s.message());
     }
     if (root["source"]) config->source = root["source"].as<std::string>();
     if (root["listen"]) {
@@ -96,12 +125,8 @@ Status LoadConfig(const std::string& path, Config* config) {
     }
     if (root["group"]) config->group = root["group"].as<std::string>();
     if (const YAML::Node t = root["tracker"]) {
-      static const std::set<std::string> kTrackerKeys = {"window", "levels", "min_features", "max_features"};
-      for (const auto& item : t) {
-        if (kTrackerKeys.count(item.first.as<std::string>()) == 0) {
-          return InvalidArgument(path + ": unknown tracker key '" + item.first.as<std::string>() +
-                                 "' (known: window, levels, min_features, max_features)");
-        }
+      if (Status s = CheckKeys(t, "tracker", {"window", "levels", "min_features", "max_features"}); !s.ok()) {
+        return InvalidArgument(path + ": " + s.message());
       }
       if (t["window"]) config->tracker.window = t["window"].as<int>();
       if (t["levels"]) config->tracker.pyramid_levels = t["levels"].as<int>();
@@ -110,16 +135,32 @@ Status LoadConfig(const std::string& path, Config* config) {
     }
     if (root["session_dir"]) config->session_dir = root["session_dir"].as<std::string>();
     if (root["calibration"]) config->calibration = root["calibration"].as<std::string>();
+    if (root["start_session"]) config->start_session = root["start_session"].as<bool>();
     if (const YAML::Node m = root["map"]) {
-      static const std::set<std::string> kMapKeys = {"enabled", "window", "overlap"};
-      for (const auto& item : m) {
-        if (kMapKeys.count(item.first.as<std::string>()) == 0) {
-          return InvalidArgument(path + ": unknown map key '" + item.first.as<std::string>() + "' (known: enabled, window, overlap)");
-        }
+      if (Status s = CheckKeys(m, "map", {"enabled", "window", "overlap", "keyframe_interval", "min_track_survival"}); !s.ok()) {
+        return InvalidArgument(path + ": " + s.message());
       }
       if (m["enabled"]) config->map = m["enabled"].as<bool>();
       if (m["window"]) config->window = m["window"].as<int>();
       if (m["overlap"]) config->overlap = m["overlap"].as<int>();
+      for (Status s : {ReadInRange(m, "map", "keyframe_interval", 1, 30, &config->keyframe_interval),
+                       ReadInRange(m, "map", "min_track_survival", 0.0, 1.0, &config->min_track_survival)}) {
+        if (!s.ok()) return InvalidArgument(path + ": " + s.message());
+      }
+    }
+    if (const YAML::Node r = root["refinement"]) {
+      if (Status s = CheckKeys(r, "refinement", {"block_iterations", "local_blocks", "local_iterations", "final_iterations",
+                                                 "release_focal_after_blocks"});
+          !s.ok()) {
+        return InvalidArgument(path + ": " + s.message());
+      }
+      for (Status s : {ReadInRange(r, "refinement", "block_iterations", 1, 1000, &config->block_iterations),
+                       ReadInRange(r, "refinement", "local_blocks", 1, 100, &config->local_blocks),
+                       ReadInRange(r, "refinement", "local_iterations", 1, 1000, &config->local_iterations),
+                       ReadInRange(r, "refinement", "final_iterations", 1, 1000, &config->final_iterations),
+                       ReadInRange(r, "refinement", "release_focal_after_blocks", 0, 1000, &config->release_focal_after_blocks)}) {
+        if (!s.ok()) return InvalidArgument(path + ": " + s.message());
+      }
     }
   } catch (const YAML::Exception& e) {
     return InvalidArgument(path + ": " + e.what());
@@ -137,70 +178,14 @@ Status LoadConfig(const std::string& path, Config* config) {
   return Status::Ok();
 }
 
-// A session id that sorts by start time and is unique per process: 20261213-161852-4711.
-std::string NewSessionId() {
-  const std::time_t now = std::time(nullptr);
-  std::tm tm{};
-  gmtime_r(&now, &tm);
-  char b[64];
-  std::strftime(b, sizeof(b), "%Y%m%d-%H%M%S", &tm);
-  return std::string(b) + "-" + std::to_string(::getpid());
-}
-
-std::string SessionJson(const std::string& id, const std::string& source, const v1::MapSnapshot& map, bool final) {
-  char b[512];
-  const double fx = map.cameras_size() > 0 ? map.cameras(map.cameras_size() - 1).intrinsics().fx() : 0.0;
-  std::snprintf(b, sizeof(b),
-                "{\n  \"session_id\": \"%s\",\n  \"map_version\": %llu,\n  \"cameras\": %d,\n  \"points\": %d,\n"
-                "  \"focal_px\": %.6g,\n  \"final\": %s,\n  \"source\": ",
-                id.c_str(), static_cast<unsigned long long>(map.version()), map.cameras_size(), map.points_size(), fx,
-                final ? "true" : "false");
-  std::string json = b;
-  json += "\"";
-  for (char c : source) {
-    if (c == '"' || c == '\\') json += '\\';
-    json += c;
-  }
-  return json + "\"\n}\n";
-}
-
-// Answers ControlRequests from the newest map; everything else is refused with a reason.
-v1::ControlReply AnswerControl(const v1::ControlRequest& request, v1::Error* error, const pipeline::MapBoard& board) {
-  v1::ControlReply reply;
-  switch (request.request_case()) {
-    case v1::ControlRequest::kExport: {
-      const v1::ExportFormat format = request.export_().format();
-      Expected<std::vector<io::NamedFile>> files = io::MapFiles(*board.Get(), format);
-      if (!files.ok()) {
-        error->set_code(files.status().code() == StatusCode::kUnavailable ? v1::ERROR_UNAVAILABLE : v1::ERROR_INVALID_ARGUMENT);
-        error->set_message(files.status().message());
-        return reply;
-      }
-      reply.mutable_exported()->set_format(format);
-      for (io::NamedFile& f : *files) {
-        v1::ExportedFile* out = reply.mutable_exported()->add_files();
-        out->set_name(f.name);
-        out->set_content(std::move(f.content));
-      }
-      return reply;
-    }
-    case v1::ControlRequest::kGetMapSnapshot:
-      *reply.mutable_snapshot() = *board.Get();
-      return reply;
-    default:
-      error->set_code(v1::ERROR_UNAVAILABLE);
-      error->set_message("this parasightd serves one session on its configured source; it answers export and "
-                         "get_map_snapshot (list sources with `parasight sources`, restart to change the source)");
-      return reply;
-  }
-}
-
 }  // namespace
 
 int main(int argc, char** argv) {
   CLI::App app{
       "parasightd: reads a camera, tracks features and streams tracks, poses and the map to clients\n"
       "over the parasight.v1 protocol (proto/parasight.proto) on Unix and TCP sockets.\n"
+      "Runs one session at a time (started at start-up unless --no-start; clients may stop, reset and\n"
+      "start sessions on other sources with control requests, see `parasight session`).\n"
       "Stops cleanly on SIGTERM or SIGINT after solving and writing the final map; SIGHUP re-reads\n"
       "the configuration and applies a new TCP token; tells systemd READY, STATUS and WATCHDOG."};
   app.set_version_flag("--version", std::string("parasightd ") + PARASIGHT_VERSION);
@@ -209,7 +194,7 @@ int main(int argc, char** argv) {
   bool exit_when_done = false;
   app.add_option("--config,-c", config_path,
                  "YAML configuration (keys: source, listen, token, token_file, unix_mode, group, tracker, session_dir, "
-                 "calibration, map; see systemd/example.yaml)")
+                 "calibration, start_session, map, refinement; see systemd/example.yaml)")
       ->check(CLI::ExistingFile);
   app.add_option("--source,-s", source, "source URI; overrides the configuration (default synthetic:object)");
   app.add_option("--listen,-l", listen, "unix:PATH or tcp:HOST:PORT, repeatable; overrides the configuration");
@@ -223,6 +208,8 @@ int main(int argc, char** argv) {
   app.add_option("--calib", calib, "OpenCV camera-calibration YAML for the source (default: the synthetic camera's own, "
                                    "otherwise a 50-degree guess refined by the reconstruction)")
       ->check(CLI::ExistingFile);
+  bool no_start = false;
+  app.add_flag("--no-start", no_start, "serve without a session until a client sends start_session (`parasight session start`)");
   app.add_flag("--no-map", no_map, "track and stream tracks only: no reconstruction, every pose POSE_INITIALISING");
   try {
     app.parse(argc, argv);
@@ -242,6 +229,7 @@ int main(int argc, char** argv) {
   if (!session_dir.empty()) config.session_dir = session_dir;
   if (!calib.empty()) config.calibration = calib;
   if (no_map) config.map = false;
+  if (no_start) config.start_session = false;
   std::optional<Intrinsics> intrinsics;
   if (!config.calibration.empty()) {
     Expected<std::string> yaml = io::ReadWholeFile(config.calibration);
@@ -252,17 +240,30 @@ int main(int argc, char** argv) {
     }
     intrinsics = *parsed;
   }
-  const std::string session_id = NewSessionId();
-  const std::string session_path = config.session_dir.empty() ? "" : config.session_dir + "/" + session_id;
   if (config.listen.empty() && sd_listen_fds(0) <= 0) {
     std::fprintf(stderr, "parasightd: nothing to listen on: give --listen unix:PATH (or run under systemd socket activation)\n");
     return 2;
   }
 
-  Expected<std::unique_ptr<capture::FrameSource>> opened = capture::OpenSource(config.source);
-  if (!opened.ok()) {
-    std::fprintf(stderr, "parasightd: %s\n", opened.status().ToString().c_str());
-    return opened.status().code() == StatusCode::kInvalidArgument ? 2 : 1;
+  daemon::SessionsOptions sessions_options;
+  sessions_options.configured_source = config.source;
+  sessions_options.session_root = config.session_dir;
+  pipeline::PipelineOptions& p = sessions_options.pipeline;
+  p.tracker = config.tracker;
+  p.reconstruct = config.map;
+  p.intrinsics = intrinsics;
+  if (config.window != 0) p.mapper.windows.window = config.window;
+  if (config.overlap != 0) p.mapper.windows.overlap = config.overlap;
+  if (config.keyframe_interval != 0) p.keyframe_interval = config.keyframe_interval;
+  if (config.min_track_survival >= 0) p.mapper.min_track_survival = config.min_track_survival;
+  if (config.block_iterations != 0) p.mapper.windows.block_refinement_iterations = config.block_iterations;
+  if (config.local_blocks != 0) p.mapper.local_blocks = config.local_blocks;
+  if (config.local_iterations != 0) p.mapper.local_iterations = config.local_iterations;
+  if (config.final_iterations != 0) p.mapper.final_iterations = config.final_iterations;
+  if (config.release_focal_after_blocks >= 0) p.mapper.release_focal_after_blocks = config.release_focal_after_blocks;
+  if (p.mapper.windows.overlap >= p.mapper.windows.window) {
+    std::fprintf(stderr, "parasightd: map.overlap must be smaller than map.window\n");
+    return 2;
   }
   server::ServerOptions server_options;
   server_options.listen = config.listen;
@@ -271,58 +272,29 @@ int main(int argc, char** argv) {
   server_options.unix_group = config.group;
   server_options.server_name = std::string("parasightd ") + PARASIGHT_VERSION;
   server_options.source_uri = config.source;
-  server_options.session_id = session_id;
-  pipeline::MapBoard board;
-  Expected<std::unique_ptr<server::Server>> server = server::Server::Start(
-      server_options,
-      [&board](const v1::ControlRequest& request, v1::Error* error) { return AnswerControl(request, error, board); },
-      [&board] { return *board.Get(); });
-  if (!server.ok()) {
-    std::fprintf(stderr, "parasightd: %s\n", server.status().ToString().c_str());
+  Expected<std::unique_ptr<daemon::Sessions>> sessions = daemon::Sessions::Create(server_options, sessions_options);
+  if (!sessions.ok()) {
+    std::fprintf(stderr, "parasightd: %s\n", sessions.status().ToString().c_str());
     return 1;
   }
-  // The session directory is rewritten after every block (on the recon thread): a crash leaves the
-  // map of the last finished block, a clean stop the final one.
-  std::atomic<bool> session_write_failed{false};
-  pipeline::ServerPublisher publisher(server->get(), &board, [&](const v1::MapSnapshot& map, bool final) {
-    if (session_path.empty()) return;
-    const Status s = io::WriteSessionDirectory(session_path, map, SessionJson(session_id, config.source, map, final));
-    if (!s.ok() && !session_write_failed.exchange(true)) {
-      std::fprintf(stderr, "parasightd: cannot write the session directory: %s\n", s.ToString().c_str());
+  if (config.start_session) {
+    Expected<daemon::SessionInfo> started = (*sessions)->StartSession("");
+    if (!started.ok()) {
+      std::fprintf(stderr, "parasightd: %s\n", started.status().ToString().c_str());
+      return started.status().code() == StatusCode::kInvalidArgument ? 2 : 1;
     }
-  });
-  pipeline::PipelineOptions pipeline_options;
-  pipeline_options.tracker = config.tracker;
-  pipeline_options.reconstruct = config.map;
-  pipeline_options.intrinsics = intrinsics;
-  if (config.window != 0) pipeline_options.mapper.windows.window = config.window;
-  if (config.overlap != 0) pipeline_options.mapper.windows.overlap = config.overlap;
-  if (pipeline_options.mapper.windows.overlap >= pipeline_options.mapper.windows.window) {
-    std::fprintf(stderr, "parasightd: map.overlap must be smaller than map.window\n");
-    return 2;
-  }
-  // Created once the source is open, so a daemon that cannot start leaves no empty session behind.
-  if (!session_path.empty()) {
-    if (Status s = io::EnsureDirectory(session_path); !s.ok()) {
-      std::fprintf(stderr, "parasightd: session directory: %s\n", s.ToString().c_str());
-      return 1;
-    }
-  }
-  pipeline::Pipeline pipeline(std::move(*opened), pipeline_options, &publisher);
-  if (Status s = pipeline.Start(); !s.ok()) {
-    std::fprintf(stderr, "parasightd: cannot start %s: %s\n", config.source.c_str(), s.ToString().c_str());
-    return 1;
+  } else {
+    std::fprintf(stderr, "parasightd: no session yet: waiting for a start_session request (`parasight session start`)\n");
   }
   std::signal(SIGTERM, OnStop);
   std::signal(SIGINT, OnStop);
   std::signal(SIGHUP, OnReload);
   std::signal(SIGPIPE, SIG_IGN);
   sd_notify(0, "READY=1");
-  std::fprintf(stderr, "parasightd: serving %s as session %s%s%s\n", config.source.c_str(), session_id.c_str(),
-               session_path.empty() ? "" : " in ", session_path.c_str());
   std::uint64_t watchdog_usec = 0;
   const bool watchdog = sd_watchdog_enabled(0, &watchdog_usec) > 0;
   auto last_status = std::chrono::steady_clock::now();
+  server::Server& server = (*sessions)->server();
   while (g_stop == 0) {
     std::this_thread::sleep_for(std::chrono::milliseconds(100));
     if (watchdog) sd_notify(0, "WATCHDOG=1");
@@ -338,7 +310,7 @@ int main(int argc, char** argv) {
       } else {
         std::string applied = "nothing to change";
         if (token.empty() && fresh.token != config.token) {  // a --token flag overrides the file
-          const Status t = (*server)->SetToken(fresh.token);
+          const Status t = server.SetToken(fresh.token);
           applied = t.ok() ? "token replaced" : "token not replaced: " + t.message();
           if (t.ok()) config.token = fresh.token;
         }
@@ -346,34 +318,25 @@ int main(int argc, char** argv) {
                      "settings take effect on restart\n", applied.c_str());
       }
     }
-    const pipeline::PipelineStats stats = pipeline.Stats();
+    const pipeline::PipelineStats stats = (*sessions)->Stats();
     if (std::chrono::steady_clock::now() - last_status > std::chrono::seconds(2)) {
       last_status = std::chrono::steady_clock::now();
-      const std::string status = "STATUS=" + std::to_string(stats.frames_tracked) + " frames, " +
+      const daemon::SessionInfo current = (*sessions)->Current();
+      const std::string status = "STATUS=" + (current.running ? "session " + current.id : std::string("no session")) + ", " +
+                                 std::to_string(stats.frames_tracked) + " frames, " +
                                  std::to_string(static_cast<int>(stats.frames_per_second)) + " fps, " +
                                  std::to_string(stats.features_alive) + " features, " +
-                                 std::to_string((*server)->Stats().clients) + " clients";
+                                 std::to_string(server.Stats().clients) + " clients";
       sd_notify(0, status.c_str());
     }
-    if (stats.finished && exit_when_done) {
+    if (exit_when_done && (*sessions)->CurrentSourceFinished()) {
       std::this_thread::sleep_for(std::chrono::milliseconds(500));  // let subscribers drain
       break;
     }
   }
   sd_notify(0, "STOPPING=1");
-  if (!pipeline.Stats().finished) std::fprintf(stderr, "parasightd: stopping: solving the final map\n");
-  pipeline.Stop();  // the recon thread writes the final map before it returns
-  const pipeline::PipelineStats stats = pipeline.Stats();
-  std::fprintf(stderr,
-               "parasightd: stopped after %llu frames (%llu dropped); poses %llu tracking, %llu lost, %llu initialising; "
-               "map v%llu: %llu cameras, %llu points, %llu/%llu blocks accepted, focal %.1f px%s%s\n",
-               static_cast<unsigned long long>(stats.frames_tracked), static_cast<unsigned long long>(stats.frames_dropped),
-               static_cast<unsigned long long>(stats.poses_tracking), static_cast<unsigned long long>(stats.poses_lost),
-               static_cast<unsigned long long>(stats.poses_initialising), static_cast<unsigned long long>(stats.map_version),
-               static_cast<unsigned long long>(stats.map_cameras), static_cast<unsigned long long>(stats.map_points),
-               static_cast<unsigned long long>(stats.blocks_accepted), static_cast<unsigned long long>(stats.blocks_solved),
-               stats.focal_px, stats.last_error.empty() ? "" : "; ", stats.last_error.c_str());
-  const server::ServerStats served = (*server)->Stats();
+  (*sessions)->Shutdown();  // the running session's final map is solved and written first
+  const server::ServerStats served = server.Stats();
   std::fprintf(stderr,
                "parasightd: served %llu clients (%llu refused), %.1f MB sent, %llu poses/track batches superseded "
                "for slow clients, %llu map snapshots\n",

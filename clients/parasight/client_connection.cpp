@@ -64,4 +64,22 @@ Status Greet(int fd, proto::MessageDecoder* decoder, const std::string& client_n
   return Status::Ok();
 }
 
+Expected<v1::ControlReply> Ask(int fd, proto::MessageDecoder* decoder, v1::ControlRequest request, std::uint64_t request_id,
+                               int timeout_ms, const std::function<void(const v1::Envelope&)>& on_other) {
+  v1::Envelope envelope;
+  *envelope.mutable_control_request() = std::move(request);
+  envelope.mutable_control_request()->set_request_id(request_id);
+  if (Status s = proto::WriteEnvelope(fd, envelope); !s.ok()) return s;
+  while (true) {
+    v1::Envelope reply;
+    if (Status s = proto::ReadEnvelope(fd, decoder, &reply, timeout_ms); !s.ok()) return s;
+    if (reply.has_error() && reply.error().request_id() == request_id) {
+      return Status(reply.error().code() == v1::ERROR_INVALID_ARGUMENT ? StatusCode::kInvalidArgument : StatusCode::kUnavailable,
+                    reply.error().message());
+    }
+    if (reply.has_control_reply() && reply.control_reply().request_id() == request_id) return reply.control_reply();
+    if (on_other) on_other(reply);
+  }
+}
+
 }  // namespace parasight::cli

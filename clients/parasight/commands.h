@@ -26,5 +26,6 @@ Runner RegisterTrack(CLI::App& app);
 Runner RegisterSubscribe(CLI::App& app);
 Runner RegisterReconstruct(CLI::App& app);
 Runner RegisterExport(CLI::App& app);
+Runner RegisterSession(CLI::App& app);
 
 }  // namespace parasight::cli

@@ -30,22 +30,13 @@ const std::map<std::string, std::vector<v1::ExportFormat>>& Formats() {
 
 // Asks the daemon for one format; the files it sends.
 Expected<std::vector<io::NamedFile>> Request(int fd, proto::MessageDecoder* decoder, v1::ExportFormat format, std::uint64_t id) {
-  v1::Envelope request;
-  request.mutable_control_request()->set_request_id(id);
-  request.mutable_control_request()->mutable_export_()->set_format(format);
-  if (Status s = proto::WriteEnvelope(fd, request); !s.ok()) return s;
-  while (true) {
-    v1::Envelope reply;
-    if (Status s = proto::ReadEnvelope(fd, decoder, &reply, 30000); !s.ok()) return s;
-    if (reply.has_error() && reply.error().request_id() == id) {
-      return Status(reply.error().code() == v1::ERROR_UNAVAILABLE ? StatusCode::kUnavailable : StatusCode::kInvalidArgument,
-                    reply.error().message());
-    }
-    if (!reply.has_control_reply() || reply.control_reply().request_id() != id) continue;  // not ours
-    std::vector<io::NamedFile> files;
-    for (const v1::ExportedFile& f : reply.control_reply().exported().files()) files.push_back({f.name(), f.content()});
-    return files;
-  }
+  v1::ControlRequest request;
+  request.mutable_export_()->set_format(format);
+  Expected<v1::ControlReply> reply = Ask(fd, decoder, std::move(request), id, 30000);
+  if (!reply.ok()) return reply.status();
+  std::vector<io::NamedFile> files;
+  for (const v1::ExportedFile& f : reply->exported().files()) files.push_back({f.name(), f.content()});
+  return files;
 }
 
 int RunExport(const ExportArgs& args) {

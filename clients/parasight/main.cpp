@@ -30,6 +30,7 @@ int main(int argc, char** argv) {
   runners["reconstruct"] = parasight::cli::RegisterReconstruct(app);
   runners["subscribe"] = parasight::cli::RegisterSubscribe(app);
   runners["export"] = parasight::cli::RegisterExport(app);
+  runners["session"] = parasight::cli::RegisterSession(app);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

@@ -5,6 +5,7 @@
 #include <chrono>
 #include <memory>
 
+#include "parasight/capture/list_sources.h"
 #include "parasight/capture/source_uri.h"
 #include "parasight/capture/v4l2/v4l2_source.h"
 #include "support/fake_v4l2.h"
@@ -295,6 +296,27 @@ TEST(V4l2Source, MissingDeviceMetadataNodeAndUndecodableCameraGiveClearErrors) {
   s = h264.source.Open();
   EXPECT_EQ(s.code(), StatusCode::kUnsupported);
   EXPECT_NE(s.message().find("H264"), std::string::npos) << s.message();
+}
+
+TEST(ListSources, NamesEachCaptureNodeWithTheUriThatOpensItAndLeavesMetadataNodesOut) {
+  FakeV4l2 webcam(FakeCameraConfig::TypicalWebcam(), "/dev/video0");
+  std::vector<SourceListing> sources = ListSources(webcam, {.libcamera = false, .synthetic = true});
+  ASSERT_GE(sources.size(), 4u);
+  EXPECT_EQ(sources[0].uri, "v4l2:/dev/video0");
+  EXPECT_EQ(sources[0].backend, "v4l2");
+  EXPECT_EQ(sources[0].name, "Fake UVC Camera");
+  EXPECT_NE(sources[0].formats.find("YUYV 640x480@30"), std::string::npos) << sources[0].formats;
+  EXPECT_NE(sources[0].formats.find("MJPG 1280x720"), std::string::npos) << sources[0].formats;
+  int synthetic = 0;
+  for (const SourceListing& s : sources) synthetic += s.backend == "synthetic";
+  EXPECT_EQ(synthetic, 3);  // object, room, terrain
+
+  FakeCameraConfig metadata = FakeCameraConfig::TypicalWebcam();
+  metadata.device_caps = V4L2_CAP_META_CAPTURE | V4L2_CAP_STREAMING;
+  FakeV4l2 meta(metadata, "/dev/video1");
+  EXPECT_TRUE(ListSources(meta, {.libcamera = false, .synthetic = false}).empty());
+  webcam.Unplug();
+  EXPECT_TRUE(ListSources(webcam, {.libcamera = false, .synthetic = false}).empty());
 }
 
 TEST(V4l2Source, UnknownOrOutOfRangeControlsAreRejectedByName) {

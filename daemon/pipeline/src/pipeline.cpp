@@ -128,7 +128,8 @@ Status Pipeline::Start() {
   return Status::Ok();
 }
 
-void Pipeline::Stop() {
+void Pipeline::Stop(bool solve_final_map) {
+  if (!solve_final_map) discard_map_ = true;
   stop_ = true;
   {
     std::lock_guard lock(lockstep_mutex_);
@@ -402,18 +403,21 @@ void Pipeline::ReconstructionLoop() {
       }
       done_with_frame();
     }
-    Expected<reconstruction::MapUpdate> final_update = mapper.Finish();
-    if (final_update.ok()) {
-      {
-        std::lock_guard lock(map_mutex_);
-        map_ = mapper.snapshot();
+    // A reset drops the map: nothing more to solve or publish.
+    if (!discard_map_) {
+      Expected<reconstruction::MapUpdate> final_update = mapper.Finish();
+      if (final_update.ok()) {
+        {
+          std::lock_guard lock(map_mutex_);
+          map_ = mapper.snapshot();
+        }
+        PublishUpdate(*final_update, true);
+      } else {
+        v1::Event event;
+        event.set_wall_time_ns(WallNanoseconds());
+        event.set_warning("no final map: " + final_update.status().message());
+        publisher_->Event(event);
       }
-      PublishUpdate(*final_update, true);
-    } else {
-      v1::Event event;
-      event.set_wall_time_ns(WallNanoseconds());
-      event.set_warning("no final map: " + final_update.status().message());
-      publisher_->Event(event);
     }
   }
   {

@@ -107,7 +107,8 @@ struct Server::Impl {
 
   // The inbox: what the pipeline published since the loop last looked.
   std::mutex inbox_mutex;
-  std::mutex token_mutex;  // options.token changes on SIGHUP (SetToken) while the loop reads it
+  // options.token (SIGHUP), session_id and source_uri (a new session) change while the loop reads them.
+  std::mutex token_mutex;
   // Poses and track batches in publishing order. The pipeline and this thread are decoupled by
   // this short queue so a late wake-up of the server thread loses nothing; only a client that does
   // not keep up gets latest-wins (see Offer).
@@ -116,6 +117,7 @@ struct Server::Impl {
   std::optional<v1::Stats> inbox_stats;
   std::deque<v1::Event> inbox_events;
   std::uint64_t inbox_superseded = 0;
+  bool inbox_map_replaced = false;  // ResetMap(): every map subscriber starts again from a snapshot
   std::vector<int> adopt;  // connected sockets handed in by AdoptClient()
 
   mutable std::mutex stats_mutex;
@@ -355,8 +357,11 @@ struct Server::Impl {
       w->mutable_version()->set_major(proto::kProtocolMajor);
       w->mutable_version()->set_minor(proto::kProtocolMinor);
       w->set_server_name(options.server_name);
-      w->set_session_id(options.session_id);
-      w->set_source_uri(options.source_uri);
+      {
+        std::lock_guard lock(token_mutex);
+        w->set_session_id(options.session_id);
+        w->set_source_uri(options.source_uri);
+      }
       w->set_max_message_bytes(options.max_message_bytes);
       Send(client, welcome);
       return;
@@ -515,6 +520,7 @@ struct Server::Impl {
     std::optional<v1::Stats> latest_stats;
     std::deque<v1::Event> events;
     std::uint64_t superseded = 0;
+    bool map_replaced = false;
     std::vector<int> adopted;
     {
       std::lock_guard lock(inbox_mutex);
@@ -524,6 +530,14 @@ struct Server::Impl {
       latest_stats.swap(inbox_stats);
       events.swap(inbox_events);
       std::swap(superseded, inbox_superseded);
+      std::swap(map_replaced, inbox_map_replaced);
+    }
+    if (map_replaced) {
+      for (auto& [fd, client] : clients) {
+        if (!client.Subscribed(v1::STREAM_MAP)) continue;
+        client.map_version = 0;
+        client.need_snapshot = snapshot != nullptr;
+      }
     }
     for (int fd : adopted) AddClient(fd, false, "adopted fd " + std::to_string(fd));
     std::vector<std::string> frame_bytes;
@@ -688,6 +702,21 @@ Status Server::SetToken(std::string token) {
   std::lock_guard lock(impl_->token_mutex);
   impl_->options.token = std::move(token);
   return Status::Ok();
+}
+
+void Server::SetSession(std::string session_id, std::string source_uri) {
+  std::lock_guard lock(impl_->token_mutex);
+  impl_->options.session_id = std::move(session_id);
+  impl_->options.source_uri = std::move(source_uri);
+}
+
+void Server::ResetMap() {
+  {
+    std::lock_guard lock(impl_->inbox_mutex);
+    impl_->inbox_deltas.clear();  // the old map's: they apply to nothing now
+    impl_->inbox_map_replaced = true;
+  }
+  impl_->Wake();
 }
 
 void Server::PublishPose(v1::FramePose pose) {

@@ -95,8 +95,9 @@ class Pipeline {
 
   Status Start();
   // Stops capture and tracking; the recon thread then writes the final map (tail block and full
-  // refinement) before it returns.
-  void Stop();
+  // refinement) before it returns, unless `solve_final_map` is false (a reset drops the map: the
+  // block in progress finishes, nothing more is solved or published).
+  void Stop(bool solve_final_map = true);
   // Blocks until a finite source has been fully processed and its final map published (or Stop()).
   bool WaitUntilFinished(std::chrono::milliseconds timeout);
   PipelineStats Stats() const;
@@ -116,6 +117,7 @@ class Pipeline {
   BoundedQueue<capture::Frame> frames_;
   BoundedQueue<reconstruction::MapperFrame> mapper_frames_;
   std::atomic<bool> stop_{false};
+  std::atomic<bool> discard_map_{false};
   std::thread capture_thread_, tracking_thread_, recon_thread_;
   mutable std::mutex stats_mutex_;
   std::condition_variable finished_cv_;

@@ -2,6 +2,7 @@
 // The pipeline's results handed to the server (whose Publish* calls never block), and the newest
 // map kept for the server's snapshot and export requests.
 
+#include <atomic>
 #include <functional>
 #include <memory>
 #include <mutex>
@@ -37,20 +38,33 @@ class ServerPublisher : public Publisher {
   using MapListener = std::function<void(const v1::MapSnapshot& map, bool final)>;
   ServerPublisher(server::Server* server, MapBoard* board, MapListener on_map = nullptr)
       : server_(server), board_(board), on_map_(std::move(on_map)) {}
-  void Pose(v1::FramePose pose) override { server_->PublishPose(std::move(pose)); }
-  void Tracks(v1::TrackBatch tracks) override { server_->PublishTracks(std::move(tracks)); }
-  void Stats(v1::Stats stats) override { server_->PublishStats(std::move(stats)); }
-  void Event(v1::Event event) override { server_->PublishEvent(std::move(event)); }
+  void Pose(v1::FramePose pose) override {
+    if (!muted_) server_->PublishPose(std::move(pose));
+  }
+  void Tracks(v1::TrackBatch tracks) override {
+    if (!muted_) server_->PublishTracks(std::move(tracks));
+  }
+  void Stats(v1::Stats stats) override {
+    if (!muted_) server_->PublishStats(std::move(stats));
+  }
+  void Event(v1::Event event) override {
+    if (!muted_) server_->PublishEvent(std::move(event));
+  }
   void Map(v1::MapDelta delta, std::shared_ptr<const v1::MapSnapshot> snapshot, bool final) override {
+    if (muted_) return;
     board_->Set(snapshot);  // before the delta: a subscriber asking for a snapshot gets this version
     server_->PublishMapDelta(std::move(delta));
     if (on_map_) on_map_(*snapshot, final);
   }
+  // From now on nothing reaches the server, the board or the listener: a session being dropped
+  // (reset) while its pipeline winds down must not overwrite the next session's map.
+  void Mute() { muted_ = true; }
 
  private:
   server::Server* server_;
   MapBoard* board_;
   MapListener on_map_;
+  std::atomic<bool> muted_{false};
 };
 
 }  // namespace parasight::pipeline

@@ -86,6 +86,13 @@ class Server {
   // clients stay. kInvalidArgument for an empty token while TCP listeners exist.
   Status SetToken(std::string token);
 
+  // What Welcome reports from the next Hello on (a new session started).
+  void SetSession(std::string session_id, std::string source_uri);
+  // The map was replaced (a new session): deltas not yet delivered are dropped, and every map
+  // subscriber is sent a snapshot from the provider before the new map's deltas. Call it after the
+  // provider returns the new map and before publishing the new map's first delta.
+  void ResetMap();
+
   // Serve an already-connected socket (tests use socketpair(); treated like a Unix-socket peer).
   Status AdoptClient(int fd);
   // What the listeners are bound to, e.g. "tcp:127.0.0.1:40211" for a port-0 request.
