@@ -12,7 +12,16 @@ tracker:
 # the unit's StateDirectory is /var/lib/parasight/<instance>.
 session_dir: /var/lib/parasight/webcam
 # calibration: /etc/parasight/webcam-calibration.yaml   # OpenCV YAML; without it the focal length is estimated
+# start_session: false   # wait for `parasight session start` instead of starting on `source`
 map:
   enabled: true
-  window: 40     # keyframes per factorization block (every 2nd frame is a keyframe)
+  window: 40     # keyframes per factorization block
   overlap: 10
+  keyframe_interval: 2      # every 2nd frame is a keyframe
+  min_track_survival: 0.5   # a window closes early once half its first keyframe's tracks are gone
+refinement:
+  block_iterations: 30      # Ceres iterations per block
+  local_blocks: 1           # newest blocks refined together after each paste
+  local_iterations: 15
+  final_iterations: 20      # whole-map refinement when the session stops
+  release_focal_after_blocks: 4   # 0: the focal length is refined only at the end

@@ -11,6 +11,8 @@ import time
 
 import pytest
 
+from conftest import ROOT
+
 
 @pytest.fixture
 def parasightd(build_dir):
@@ -45,7 +47,7 @@ def test_subscribe_receives_every_pose_and_the_tracks(parasightd, parasight, tmp
                               "--idle", "5"], capture_output=True, text=True, timeout=60)
         assert sub.returncode == 0, sub.stderr
         messages = [json.loads(line) for line in sub.stdout.splitlines()]
-        poses = [int(m["frame_pose"]["frame_id"]) for m in messages if "frame_pose" in m]
+        poses = [int(m["frame_pose"].get("frame_id", 0)) for m in messages if "frame_pose" in m]
         tracks = [m["track_batch"] for m in messages if "track_batch" in m]
         assert poses and poses[-1] == 119
         assert poses == list(range(poses[0], 120)), "a pose for every frame while subscribed"
@@ -88,6 +90,19 @@ def test_configuration_is_validated_and_sets_the_socket_mode(parasightd, parasig
     bad.write_text("source: synthetic:object\nlisten: unix:/tmp/x.sock\nframerate: 30\n")
     result = subprocess.run([str(parasightd), "--config", str(bad)], capture_output=True, text=True, timeout=30)
     assert result.returncode == 2 and "framerate" in result.stderr
+    for body, named in [("refinement: {final_iterations: 0}\n", "refinement.final_iterations must be 1-1000"),
+                        ("refinement: {local_block: 2}\n", "unknown refinement key 'local_block'"),
+                        ("map: {min_track_survival: 1.5}\n", "map.min_track_survival"),
+                        ("tracker: 5\n", "tracker must be a mapping")]:
+        bad.write_text(body)
+        result = subprocess.run([str(parasightd), "--config", str(bad)], capture_output=True, text=True, timeout=30)
+        assert result.returncode == 2 and named in result.stderr, (body, result.stderr)
+    # The shipped example parses (its camera and paths overridden: there is no webcam here).
+    example = ROOT / "systemd" / "example.yaml"
+    result = subprocess.run([str(parasightd), "--config", str(example), "--source", "synthetic:object?frames=30&width=160&height=120",
+                             "--listen", f"unix:{tmp_path / 'e.sock'}", "--session-dir", str(tmp_path / "s"), "--exit-when-done"],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
     sock = tmp_path / "m.sock"
     good = tmp_path / "good.yaml"
     good.write_text(f"source: synthetic:object?frames=0&rate=realtime&width=320&height=240\n"

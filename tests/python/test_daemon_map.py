@@ -66,7 +66,7 @@ def test_subscribers_get_every_pose_and_the_map_as_it_grows(parasightd, parasigh
     assert daemon.returncode == 0
     messages = [json.loads(line) for line in sub.stdout.splitlines()]
     poses = [m["frame_pose"] for m in messages if "frame_pose" in m]
-    frames = [int(p["frame_id"]) for p in poses]
+    frames = [int(p.get("frame_id", 0)) for p in poses]
     missing = sorted(set(range(frames[0], 150)) - set(frames)) if frames else "all"
     assert frames and frames == list(range(frames[0], 150)), f"a pose for every frame while subscribed; missing {missing}\n{daemon_log}"
     deltas = [m["map_delta"] for m in messages if "map_delta" in m]
