@@ -178,6 +178,56 @@ Status LoadConfig(const std::string& path, Config* config) {
   return Status::Ok();
 }
 
+// What the command line overrides in the file.
+struct Overrides {
+  std::string source, token, session_dir, calibration;
+  std::vector<std::string> listen;
+  bool no_map = false, no_start = false;
+};
+
+// The file (if any) with the flags applied.
+Status ResolveConfig(const std::string& path, const Overrides& flags, Config* config) {
+  if (!path.empty()) {
+    if (Status s = LoadConfig(path, config); !s.ok()) return s;
+  }
+  if (!flags.source.empty()) config->source = flags.source;
+  if (!flags.listen.empty()) config->listen = flags.listen;
+  if (!flags.token.empty()) config->token = flags.token;
+  if (!flags.session_dir.empty()) config->session_dir = flags.session_dir;
+  if (!flags.calibration.empty()) config->calibration = flags.calibration;
+  if (flags.no_map) config->map = false;
+  if (flags.no_start) config->start_session = false;
+  return Status::Ok();
+}
+
+// What a session is started with: the configured source, where sessions go, the pipeline's options
+// (reading the calibration file).
+Status SessionSettings(const Config& config, daemon::SessionsOptions* out) {
+  out->configured_source = config.source;
+  out->session_root = config.session_dir;
+  pipeline::PipelineOptions& p = out->pipeline;
+  p = pipeline::PipelineOptions();
+  if (!config.calibration.empty()) {
+    Expected<std::string> yaml = io::ReadWholeFile(config.calibration);
+    Expected<Intrinsics> parsed = yaml.ok() ? io::ParseOpenCvCalibration(*yaml) : Expected<Intrinsics>(yaml.status());
+    if (!parsed.ok()) return InvalidArgument(config.calibration + ": " + parsed.status().message());
+    p.intrinsics = *parsed;
+  }
+  p.tracker = config.tracker;
+  p.reconstruct = config.map;
+  if (config.window != 0) p.mapper.windows.window = config.window;
+  if (config.overlap != 0) p.mapper.windows.overlap = config.overlap;
+  if (config.keyframe_interval != 0) p.keyframe_interval = config.keyframe_interval;
+  if (config.min_track_survival >= 0) p.mapper.min_track_survival = config.min_track_survival;
+  if (config.block_iterations != 0) p.mapper.windows.block_refinement_iterations = config.block_iterations;
+  if (config.local_blocks != 0) p.mapper.local_blocks = config.local_blocks;
+  if (config.local_iterations != 0) p.mapper.local_iterations = config.local_iterations;
+  if (config.final_iterations != 0) p.mapper.final_iterations = config.final_iterations;
+  if (config.release_focal_after_blocks >= 0) p.mapper.release_focal_after_blocks = config.release_focal_after_blocks;
+  if (p.mapper.windows.overlap >= p.mapper.windows.window) return InvalidArgument("map.overlap must be smaller than map.window");
+  return Status::Ok();
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -187,7 +237,8 @@ int main(int argc, char** argv) {
       "Runs one session at a time (started at start-up unless --no-start; clients may stop, reset and\n"
       "start sessions on other sources with control requests, see `parasight session`).\n"
       "Stops cleanly on SIGTERM or SIGINT after solving and writing the final map; SIGHUP re-reads\n"
-      "the configuration and applies a new TCP token; tells systemd READY, STATUS and WATCHDOG."};
+      "the configuration: a new TCP token at once, the other settings from the next session. Tells\n"
+      "systemd READY, STATUS and WATCHDOG."};
   app.set_version_flag("--version", std::string("parasightd ") + PARASIGHT_VERSION);
   std::string config_path, source, token;
   std::vector<std::string> listen;
@@ -216,53 +267,15 @@ int main(int argc, char** argv) {
   } catch (const CLI::ParseError& e) {
     return app.exit(e);
   }
+  const Overrides flags{source, token, session_dir, calib, listen, no_map, no_start};
   Config config;
-  if (!config_path.empty()) {
-    if (Status s = LoadConfig(config_path, &config); !s.ok()) {
-      std::fprintf(stderr, "parasightd: %s\n", s.ToString().c_str());
-      return 2;
-    }
-  }
-  if (!source.empty()) config.source = source;
-  if (!listen.empty()) config.listen = listen;
-  if (!token.empty()) config.token = token;
-  if (!session_dir.empty()) config.session_dir = session_dir;
-  if (!calib.empty()) config.calibration = calib;
-  if (no_map) config.map = false;
-  if (no_start) config.start_session = false;
-  std::optional<Intrinsics> intrinsics;
-  if (!config.calibration.empty()) {
-    Expected<std::string> yaml = io::ReadWholeFile(config.calibration);
-    Expected<Intrinsics> parsed = yaml.ok() ? io::ParseOpenCvCalibration(*yaml) : Expected<Intrinsics>(yaml.status());
-    if (!parsed.ok()) {
-      std::fprintf(stderr, "parasightd: %s: %s\n", config.calibration.c_str(), parsed.status().message().c_str());
-      return 2;
-    }
-    intrinsics = *parsed;
+  daemon::SessionsOptions sessions_options;
+  if (Status s = ResolveConfig(config_path, flags, &config); !s.ok() || !(s = SessionSettings(config, &sessions_options)).ok()) {
+    std::fprintf(stderr, "parasightd: %s\n", s.message().c_str());
+    return 2;
   }
   if (config.listen.empty() && sd_listen_fds(0) <= 0) {
     std::fprintf(stderr, "parasightd: nothing to listen on: give --listen unix:PATH (or run under systemd socket activation)\n");
-    return 2;
-  }
-
-  daemon::SessionsOptions sessions_options;
-  sessions_options.configured_source = config.source;
-  sessions_options.session_root = config.session_dir;
-  pipeline::PipelineOptions& p = sessions_options.pipeline;
-  p.tracker = config.tracker;
-  p.reconstruct = config.map;
-  p.intrinsics = intrinsics;
-  if (config.window != 0) p.mapper.windows.window = config.window;
-  if (config.overlap != 0) p.mapper.windows.overlap = config.overlap;
-  if (config.keyframe_interval != 0) p.keyframe_interval = config.keyframe_interval;
-  if (config.min_track_survival >= 0) p.mapper.min_track_survival = config.min_track_survival;
-  if (config.block_iterations != 0) p.mapper.windows.block_refinement_iterations = config.block_iterations;
-  if (config.local_blocks != 0) p.mapper.local_blocks = config.local_blocks;
-  if (config.local_iterations != 0) p.mapper.local_iterations = config.local_iterations;
-  if (config.final_iterations != 0) p.mapper.final_iterations = config.final_iterations;
-  if (config.release_focal_after_blocks >= 0) p.mapper.release_focal_after_blocks = config.release_focal_after_blocks;
-  if (p.mapper.windows.overlap >= p.mapper.windows.window) {
-    std::fprintf(stderr, "parasightd: map.overlap must be smaller than map.window\n");
     return 2;
   }
   server::ServerOptions server_options;
@@ -300,22 +313,27 @@ int main(int argc, char** argv) {
     if (watchdog) sd_notify(0, "WATCHDOG=1");
     if (g_reload != 0) {
       g_reload = 0;
-      // What can change while running: the TCP token. The rest needs a restart; say so.
+      // The TCP token changes at once; the source, calibration, tracker, map and session settings
+      // apply from the next session (start_session or reset); listeners need a restart.
       Config fresh;
-      const Status s = config_path.empty() ? Status::Ok() : LoadConfig(config_path, &fresh);
-      if (!s.ok()) {
-        std::fprintf(stderr, "parasightd: SIGHUP: configuration refused, nothing changed: %s\n", s.ToString().c_str());
-      } else if (config_path.empty()) {
+      daemon::SessionsOptions fresh_sessions;
+      Status s = config_path.empty() ? Status::Ok() : ResolveConfig(config_path, flags, &fresh);
+      if (s.ok() && !config_path.empty()) s = SessionSettings(fresh, &fresh_sessions);
+      if (config_path.empty()) {
         std::fprintf(stderr, "parasightd: SIGHUP: no --config file to reload\n");
+      } else if (!s.ok()) {
+        std::fprintf(stderr, "parasightd: SIGHUP: configuration refused, nothing changed: %s\n", s.message().c_str());
       } else {
-        std::string applied = "nothing to change";
-        if (token.empty() && fresh.token != config.token) {  // a --token flag overrides the file
+        std::string applied = "token unchanged";
+        if (fresh.token != config.token) {
           const Status t = server.SetToken(fresh.token);
           applied = t.ok() ? "token replaced" : "token not replaced: " + t.message();
           if (t.ok()) config.token = fresh.token;
         }
-        std::fprintf(stderr, "parasightd: SIGHUP: configuration valid; %s; source, listeners, tracker, map and session "
-                     "settings take effect on restart\n", applied.c_str());
+        (*sessions)->Reconfigure(fresh_sessions);
+        std::fprintf(stderr, "parasightd: SIGHUP: configuration valid; %s; source, calibration, tracker, map and session "
+                     "settings apply from the next session (start_session or reset); listeners need a restart\n",
+                     applied.c_str());
       }
     }
     const pipeline::PipelineStats stats = (*sessions)->Stats();

@@ -291,6 +291,13 @@ void Sessions::Shutdown() {
   stops_cv_.wait(lock, [&] { return stops_pending_ == 0 && !running_; });
 }
 
+void Sessions::Reconfigure(const SessionsOptions& options) {
+  std::lock_guard lock(mutex_);
+  options_.configured_source = options.configured_source;
+  options_.session_root = options.session_root;
+  options_.pipeline = options.pipeline;
+}
+
 SessionInfo Sessions::Current() const {
   std::lock_guard lock(mutex_);
   return running_ ? running_->info : last_;

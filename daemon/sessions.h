@@ -64,6 +64,9 @@ class Sessions {
   // (the last session's source when none runs), both on the worker thread. Returns the new
   // session's id; a source that cannot be reopened is reported as a warning event.
   Expected<SessionInfo> Reset();
+  // New settings (configured source, session root, pipeline options; not log or list_sources) for
+  // the sessions started from now on (SIGHUP); the running session keeps its own.
+  void Reconfigure(const SessionsOptions& options);
   // Stops the running session with its final map and waits for every pending stop (SIGTERM).
   void Shutdown();
 

@@ -140,7 +140,7 @@ def test_tcp_needs_the_token(parasightd, parasight, tmp_path):
     assert no_token.returncode == 1 and "token" in no_token.stderr
 
 
-def test_sighup_replaces_the_tcp_token_and_refuses_a_bad_file(parasightd, parasight, tmp_path):
+def test_sighup_replaces_the_tcp_token_refuses_a_bad_file_and_sets_the_next_session(parasightd, parasight, tmp_path):
     port = 48000 + os.getpid() % 1000
     config = tmp_path / "d.yaml"
     body = "source: synthetic:object?frames=0&rate=realtime&width=160&height=120\nlisten: tcp:127.0.0.1:{port}\ntoken: {token}\n"
@@ -166,6 +166,22 @@ def test_sighup_replaces_the_tcp_token_and_refuses_a_bad_file(parasightd, parasi
         daemon.send_signal(signal.SIGHUP)
         time.sleep(0.5)
         assert connects("second"), "a bad file changes nothing"
+
+        def track_counts():
+            r = subprocess.run([str(parasight), "subscribe", "--tcp", f"127.0.0.1:{port}", "--token", "second", "--streams",
+                                "tracks", "--count", "3"], capture_output=True, text=True, timeout=30)
+            assert r.returncode == 0, r.stderr
+            return [len(json.loads(line)["track_batch"].get("points", [])) for line in r.stdout.splitlines()]
+
+        assert max(track_counts()) > 60
+        # Tracker settings apply from the next session: a reset starts one.
+        config.write_text(body.format(port=port, token="second") + "tracker: {min_features: 40, max_features: 60}\n")
+        daemon.send_signal(signal.SIGHUP)
+        time.sleep(0.5)
+        reset = subprocess.run([str(parasight), "session", "reset", "--wait", "--tcp", f"127.0.0.1:{port}", "--token", "second"],
+                               capture_output=True, text=True, timeout=120)
+        assert reset.returncode == 0, reset.stderr
+        assert max(track_counts()) <= 60
     finally:
         daemon.send_signal(signal.SIGTERM)
         _, err = daemon.communicate(timeout=60)
