@@ -120,7 +120,10 @@ struct SourceArgs {
   int window = 0, overlap = 0;
   int keyframe_interval = pipeline::PipelineOptions().keyframe_interval;
   double min_track_survival = reconstruction::MapperOptions().min_track_survival;
+  int final_iterations = pipeline::PipelineOptions().mapper.final_iterations;
+  int block_iterations = pipeline::PipelineOptions().mapper.windows.block_refinement_iterations;
   bool free_running = false;
+  bool no_refind = false;
 };
 
 int ReconstructSource(const SourceArgs& args) {
@@ -138,6 +141,9 @@ int ReconstructSource(const SourceArgs& args) {
   options.pipeline.keyframe_interval = args.keyframe_interval;
   options.pipeline.lockstep_replay = !args.free_running;
   options.pipeline.mapper.min_track_survival = args.min_track_survival;
+  options.pipeline.mapper.final_iterations = args.final_iterations;
+  options.pipeline.refind_map_points = !args.no_refind;
+  options.pipeline.mapper.windows.block_refinement_iterations = args.block_iterations;
   if (args.window > 0) options.pipeline.mapper.windows.window = args.window;
   if (args.overlap > 0) options.pipeline.mapper.windows.overlap = args.overlap;
   if (options.pipeline.mapper.windows.overlap >= options.pipeline.mapper.windows.window) {
@@ -273,6 +279,15 @@ Runner RegisterReconstruct(CLI::App& app) {
                   "SOURCE: close a window early when fewer than this share of its first keyframe's tracks remain (0: never)")
       ->check(CLI::Range(0.0, 1.0))
       ->capture_default_str();
+  sub->add_option("--final-iterations", source_args->final_iterations,
+                  "SOURCE: Ceres iterations of the whole-map refinement at the end")
+      ->check(CLI::Range(1, 10000))
+      ->capture_default_str();
+  sub->add_option("--block-iterations", source_args->block_iterations, "SOURCE: Ceres iterations per block")
+      ->check(CLI::Range(1, 10000))
+      ->capture_default_str();
+  sub->add_flag("--no-refind", source_args->no_refind,
+               "SOURCE: do not predict lost map points into the next frame for the tracker to re-find");
   sub->add_flag("--free-running", source_args->free_running,
                "SOURCE: do not make the tracker wait for the mapper on replays (as with a live camera: "
                "lower pose latency, results that depend on thread timing)");

@@ -72,6 +72,20 @@ def test_a_synthetic_source_through_the_pipeline_is_scored_against_its_ground_tr
     assert model.num_points3D() == report["points"]
 
 
+def test_the_object_stays_accurate_where_its_corners_hide_tracked_points(parasight, tmp_path):
+    # Circling the building, map points go behind its corners; predicted there, a loose re-find
+    # latched onto the occluding wall and distorted the map (1.2 degrees, 3.4 px at 160 frames).
+    out = tmp_path / "object"
+    result = run(parasight, "reconstruct", "synthetic:object?frames=160&noise=0.5", "--out", out, timeout=600)
+    assert result.returncode == 0, result.stderr
+    report = json.loads((out / "report.json").read_text())
+    truth = report["ground_truth"]
+    assert report["frames_posed"] == 160
+    assert truth["trajectory_rms_percent"] < 0.08, truth
+    assert truth["rotation_mean_deg"] < 0.6, truth
+    assert report["rms_reprojection_px"] < 1.5, report
+
+
 def test_reconstruct_wants_a_source_or_tracks_not_both(parasight, tmp_path):
     neither = run(parasight, "reconstruct", "--out", tmp_path / "o")
     assert neither.returncode == 2 and "either a SOURCE or --tracks" in neither.stderr

@@ -286,8 +286,8 @@ TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time)
     if (!seed) continue;
     const LucasKanadeResult r = TrackPatch(it->second.patch, image, seed->x(), seed->y(), options_.lk);
     if (!r.ok || !InsideImage(image, r.x, r.y, window)) continue;
-    if (std::sqrt(r.residue / area) > options_.max_residue_rms) continue;
-    if (std::hypot(r.x - predicted.x(), r.y - predicted.y()) > options_.refind_search_radius + 2) continue;
+    if (std::sqrt(r.residue / area) > options_.refind_max_residue_rms) continue;
+    if (std::hypot(r.x - predicted.x(), r.y - predicted.y()) > options_.refind_max_offset) continue;
     StructureTensor tensor;
     if (!TensorAt(image, r.x, r.y, window, &tensor) || tensor.MinEigenvalue() / area < options_.min_eigenvalue_per_pixel) {
       continue;

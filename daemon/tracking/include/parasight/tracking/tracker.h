@@ -61,6 +61,11 @@ struct TrackerOptions {
   // Re-finding.
   int refind_memory_frames = 150;  // how long a lost feature's template is kept
   int refind_search_radius = 6;    // pixels searched around a predicted position
+  // A re-found feature must match its remembered window more closely than a tracked one (a point
+  // predicted behind an occluding surface otherwise "re-finds" on that surface), and land near the
+  // prediction: the pose that predicted it is good to a pixel or two.
+  double refind_max_residue_rms = 12.0;  // grey levels, after gain and bias (tracking allows 40)
+  double refind_max_offset = 3.0;        // pixels from the predicted position
 };
 
 struct Observation {
