@@ -46,6 +46,22 @@ def test_the_dinosaur_from_its_tracks(parasight, shared_data, tmp_path):
     assert error < 0.02, f"camera centres {100 * error:.2f} % of the radius off"
 
 
+def test_the_dinosaur_from_its_images_with_our_tracker(parasight, shared_data, tmp_path):
+    out = tmp_path / "dinoimg"
+    result = run(parasight, "reconstruct", "replay:" + str(shared_data / "dinosaur"), "--keyframe-interval", "1",
+                 "--window", "8", "--overlap", "4", "--out", out, timeout=600)
+    assert result.returncode == 0, result.stderr
+    report = json.loads((out / "report.json").read_text())
+    assert report["frames_posed"] == 36
+    tum = np.array([[float(v) for v in line.split()] for line in (out / "poses.tum").read_text().splitlines()
+                    if line and not line.startswith("#")])
+    centres = np.array([[float(v) for v in line.split()[1:]] for line in
+                        (shared_data / "dinosaur" / "centres.txt").read_text().splitlines() if not line.startswith("#")])
+    error = similarity_rms(tum[:, 1:4], centres)
+    # 1.5 % here (COLMAP: 0.358 %); before the strict re-find test 78 %.
+    assert error < 0.04, f"camera centres {100 * error:.2f} % of the radius off"
+
+
 def test_reconstruct_refuses_malformed_tracks(parasight, tmp_path):
     bad = tmp_path / "bad.txt"
     bad.write_text("1 2 3\n")
