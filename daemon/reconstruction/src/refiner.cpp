@@ -6,6 +6,7 @@
 #include <cmath>
 
 #include <ceres/ceres.h>
+#include <ceres/product_manifold.h>
 #include <ceres/rotation.h>
 
 namespace parasight::reconstruction {
@@ -20,8 +21,10 @@ struct ReprojectionCost {
       : pixel_(pixel), weight_(weight), aspect_(aspect), model_(model) {}
 
   template <typename T>
-  bool operator()(const T* q, const T* t, const T* point, const T* k, T* residual) const {
-    // q is Eigen's (x, y, z, w) order, as EigenQuaternionManifold expects.
+  bool operator()(const T* pose, const T* point, const T* k, T* residual) const {
+    // pose: the rotation in Eigen's (x, y, z, w) order, as EigenQuaternionManifold expects, then t.
+    const T* q = pose;
+    const T* t = pose + 4;
     const Eigen::Quaternion<T> rotation(q[3], q[0], q[1], q[2]);
     const Eigen::Matrix<T, 3, 1> p(point[0], point[1], point[2]);
     const Eigen::Matrix<T, 3, 1> c = rotation * p + Eigen::Matrix<T, 3, 1>(t[0], t[1], t[2]);
@@ -45,9 +48,13 @@ struct ReprojectionCost {
   DistortionModel model_;
 };
 
+// A camera is one parameter block (rotation and translation together): the Schur complement then
+// has one cell per pair of cameras sharing a point instead of four, and Ceres locks and fills each
+// cell once per point.
+constexpr int kPoseSize = 7;
+
 struct Blocks {
-  std::vector<std::array<double, 4>> rotations;  // x, y, z, w
-  std::vector<std::array<double, 3>> translations;
+  std::vector<std::array<double, kPoseSize>> poses;  // qx, qy, qz, qw, tx, ty, tz
   std::vector<std::array<double, 3>> points;
   std::vector<std::array<double, kIntrinsicsSize>> intrinsics;
 };
@@ -56,9 +63,8 @@ Blocks Load(const BundleProblem& p) {
   Blocks b;
   for (const BundleCamera& c : p.cameras) {
     const Eigen::Quaterniond q = c.cam_from_world.rotation().normalized();
-    b.rotations.push_back({q.x(), q.y(), q.z(), q.w()});
     const Eigen::Vector3d& t = c.cam_from_world.translation();
-    b.translations.push_back({t.x(), t.y(), t.z()});
+    b.poses.push_back({q.x(), q.y(), q.z(), q.w(), t.x(), t.y(), t.z()});
   }
   for (const BundlePoint& point : p.points) b.points.push_back({point.position.x(), point.position.y(), point.position.z()});
   for (const Intrinsics& k : p.intrinsics) {
@@ -71,9 +77,8 @@ Blocks Load(const BundleProblem& p) {
 
 void Store(const Blocks& b, BundleProblem* p) {
   for (std::size_t i = 0; i < p->cameras.size(); ++i) {
-    const auto& q = b.rotations[i];
-    const auto& t = b.translations[i];
-    p->cameras[i].cam_from_world = Pose(Eigen::Quaterniond(q[3], q[0], q[1], q[2]).normalized(), Eigen::Vector3d(t[0], t[1], t[2]));
+    const auto& x = b.poses[i];
+    p->cameras[i].cam_from_world = Pose(Eigen::Quaterniond(x[3], x[0], x[1], x[2]).normalized(), Eigen::Vector3d(x[4], x[5], x[6]));
   }
   for (std::size_t i = 0; i < p->points.size(); ++i) {
     p->points[i].position = Eigen::Vector3d(b.points[i][0], b.points[i][1], b.points[i][2]);
@@ -152,22 +157,20 @@ Expected<RefinerSummary> Refine(BundleProblem* problem, const RefinerOptions& op
       const auto ki = static_cast<std::size_t>(problem->cameras[ci].intrinsics);
       const Intrinsics& k = problem->intrinsics[ki];
       const double weight = max_confidence > 0 ? std::sqrt(o.confidence / max_confidence) : 1.0;
-      auto* cost = new ceres::AutoDiffCostFunction<ReprojectionCost, 2, 4, 3, 3, kIntrinsicsSize>(
+      auto* cost = new ceres::AutoDiffCostFunction<ReprojectionCost, 2, kPoseSize, 3, kIntrinsicsSize>(
           new ReprojectionCost(o.pixel, weight, k.fy / k.fx, k.model));
       ceres::LossFunction* loss = options.huber_px > 0 ? new ceres::HuberLoss(options.huber_px) : nullptr;
-      ceres_problem.AddResidualBlock(cost, loss, blocks.rotations[ci].data(), blocks.translations[ci].data(),
-                                     blocks.points[static_cast<std::size_t>(o.point)].data(), blocks.intrinsics[ki].data());
+      ceres_problem.AddResidualBlock(cost, loss, blocks.poses[ci].data(), blocks.points[static_cast<std::size_t>(o.point)].data(),
+                                     blocks.intrinsics[ki].data());
       camera_used[ci] = true;
       intrinsics_used[ki] = true;
     }
     if (ceres_problem.NumResidualBlocks() == 0) return false;
     for (std::size_t i = 0; i < problem->cameras.size(); ++i) {
       if (!camera_used[i]) continue;
-      ceres_problem.SetManifold(blocks.rotations[i].data(), new ceres::EigenQuaternionManifold);
-      if (problem->cameras[i].fixed) {
-        ceres_problem.SetParameterBlockConstant(blocks.rotations[i].data());
-        ceres_problem.SetParameterBlockConstant(blocks.translations[i].data());
-      }
+      ceres_problem.SetManifold(blocks.poses[i].data(), new ceres::ProductManifold<ceres::EigenQuaternionManifold, ceres::EuclideanManifold<3>>(
+                                                             ceres::EigenQuaternionManifold(), ceres::EuclideanManifold<3>()));
+      if (problem->cameras[i].fixed) ceres_problem.SetParameterBlockConstant(blocks.poses[i].data());
     }
     for (std::size_t i = 0; i < problem->points.size(); ++i) {
       if (problem->points[i].fixed && ceres_problem.HasParameterBlock(blocks.points[i].data())) {
@@ -192,8 +195,14 @@ Expected<RefinerSummary> Refine(BundleProblem* problem, const RefinerOptions& op
         ceres_problem.SetManifold(k, new ceres::SubsetManifold(kIntrinsicsSize, held));
       }
     }
+    int variable_cameras = 0;
+    for (std::size_t i = 0; i < problem->cameras.size(); ++i) variable_cameras += camera_used[i] && !problem->cameras[i].fixed;
     ceres::Solver::Options solver;
-    solver.linear_solver_type = ceres::SPARSE_SCHUR;
+    // A block's few dozen cameras make a reduced camera system of a few hundred unknowns, which a
+    // dense Cholesky solves faster than the sparse Schur machinery is assembled (whose per-cell
+    // locks and block-structure maps cost a fifth of a replay's time).
+    solver.linear_solver_type =
+        variable_cameras <= options.dense_schur_max_cameras ? ceres::DENSE_SCHUR : ceres::SPARSE_SCHUR;
     solver.max_num_iterations = options.max_iterations;
     solver.num_threads = options.threads;
     solver.logging_type = ceres::SILENT;

@@ -55,6 +55,9 @@ struct RefinerOptions {
   double outlier_factor = 5.0;
   double outlier_px = 2.0;
   int threads = 1;
+  // Up to this many cameras being refined the reduced camera system is solved densely
+  // (DENSE_SCHUR), beyond sparsely (SPARSE_SCHUR).
+  int dense_schur_max_cameras = 200;
 };
 
 struct RefinerSummary {
