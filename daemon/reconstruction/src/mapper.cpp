@@ -242,7 +242,7 @@ Expected<MapUpdate> Mapper::SolveWindow(std::size_t first, std::size_t last) {
   const std::size_t local_first =
       accepted_firsts_[blocks > static_cast<std::size_t>(options_.local_blocks) ? blocks - static_cast<std::size_t>(options_.local_blocks) : 0];
   if (Status s = RefineRange(local_first, false, options_.local_iterations, &update); !s.ok()) return s;
-  if (options_.release_focal_after_blocks > 0 && !focal_released_ &&
+  if (options_.windows.refine_focal && options_.release_focal_after_blocks > 0 && !focal_released_ &&
       static_cast<int>(blocks) >= options_.release_focal_after_blocks) {
     const double before = intrinsics_.fx;
     if (Status s = RefineRange(0, true, options_.final_iterations, &update); !s.ok()) return s;
