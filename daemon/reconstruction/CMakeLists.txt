@@ -9,6 +9,7 @@ parasight_add_layer_library(reconstruction parasight_reconstruction
     src/factorizer.cpp
     src/resection.cpp
     src/similarity.cpp
+    src/reprojection.cpp
     src/refiner.cpp
     src/block_steps.cpp
     src/windowed.cpp

@@ -1,5 +1,7 @@
 #include "parasight/reconstruction/refiner.h"
 
+#include "parasight/reconstruction/reprojection.h"
+
 #include <algorithm>
 #include <array>
 #include <chrono>
@@ -16,32 +18,21 @@ namespace {
 // held at its initial value; (d1, d2) = (k1, k2) for Brown, (kappa, unused) for Poelman 3D.
 constexpr int kIntrinsicsSize = 5;
 
-struct ReprojectionCost {
+// The residual of one observation with analytic Jacobians (reprojection.h; checked against finite
+// differences in refiner_test.cpp).
+class ReprojectionCost final : public ceres::SizedCostFunction<2, 7, 3, kIntrinsicsSize> {
+ public:
   ReprojectionCost(const Eigen::Vector2d& pixel, double weight, double aspect, DistortionModel model)
       : pixel_(pixel), weight_(weight), aspect_(aspect), model_(model) {}
 
-  template <typename T>
-  bool operator()(const T* pose, const T* point, const T* k, T* residual) const {
-    // pose: the rotation in Eigen's (x, y, z, w) order, as EigenQuaternionManifold expects, then t.
-    const T* q = pose;
-    const T* t = pose + 4;
-    const Eigen::Quaternion<T> rotation(q[3], q[0], q[1], q[2]);
-    const Eigen::Matrix<T, 3, 1> p(point[0], point[1], point[2]);
-    const Eigen::Matrix<T, 3, 1> c = rotation * p + Eigen::Matrix<T, 3, 1>(t[0], t[1], t[2]);
-    const T x = c[0] / c[2];
-    const T y = c[1] / c[2];
-    const T r2 = x * x + y * y;
-    T factor = T(1);
-    if (model_ == DistortionModel::kBrown) {
-      factor = T(1) + r2 * (k[3] + k[4] * r2);
-    } else if (model_ == DistortionModel::kPoelman3D) {
-      factor = T(1) / (T(1) + k[3] * r2);
-    }
-    residual[0] = T(weight_) * (k[0] * factor * x + k[1] - T(pixel_.x()));
-    residual[1] = T(weight_) * (T(aspect_) * k[0] * factor * y + k[2] - T(pixel_.y()));
+  bool Evaluate(double const* const* parameters, double* residuals, double** jacobians) const override {
+    const ReprojectionInput in{parameters[0], parameters[1], parameters[2], pixel_, weight_, aspect_, model_};
+    (void)EvaluateReprojection(in, residuals, jacobians ? jacobians[0] : nullptr, jacobians ? jacobians[1] : nullptr,
+                               jacobians ? jacobians[2] : nullptr);
     return true;
   }
 
+ private:
   Eigen::Vector2d pixel_;
   double weight_;
   double aspect_;
@@ -157,8 +148,7 @@ Expected<RefinerSummary> Refine(BundleProblem* problem, const RefinerOptions& op
       const auto ki = static_cast<std::size_t>(problem->cameras[ci].intrinsics);
       const Intrinsics& k = problem->intrinsics[ki];
       const double weight = max_confidence > 0 ? std::sqrt(o.confidence / max_confidence) : 1.0;
-      auto* cost = new ceres::AutoDiffCostFunction<ReprojectionCost, 2, kPoseSize, 3, kIntrinsicsSize>(
-          new ReprojectionCost(o.pixel, weight, k.fy / k.fx, k.model));
+      auto* cost = new ReprojectionCost(o.pixel, weight, k.fy / k.fx, k.model);
       ceres::LossFunction* loss = options.huber_px > 0 ? new ceres::HuberLoss(options.huber_px) : nullptr;
       ceres_problem.AddResidualBlock(cost, loss, blocks.poses[ci].data(), blocks.points[static_cast<std::size_t>(o.point)].data(),
                                      blocks.intrinsics[ki].data());
