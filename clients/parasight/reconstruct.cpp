@@ -47,7 +47,10 @@ double PercentileOf(std::vector<double> v, double q) {
 // similarity that best aligns them with the true ones, rotations after that alignment, and points
 // against the true surface along the ray of a camera that sees them. Lengths relative to the
 // scene size: the diagonal of the box holding the true camera centres and the true surface points.
-std::string EvaluateSynthetic(const std::string& uri, const v1::MapSnapshot& map) {
+// `live`: the live poses (frame id, cam_from_world) that were tracking, scored the same way with
+// their own alignment.
+std::string EvaluateSynthetic(const std::string& uri, const v1::MapSnapshot& map,
+                              const std::vector<std::pair<std::uint64_t, Pose>>& live) {
   Expected<capture::SourceUri> parsed = capture::SourceUri::Parse(uri);
   if (!parsed.ok() || parsed->scheme() != "synthetic" || map.cameras_size() < 3) return "null";
   Expected<capture::SyntheticSourceOptions> options = capture::SyntheticSourceOptions::FromUri(*parsed);
@@ -102,6 +105,37 @@ std::string EvaluateSynthetic(const std::string& uri, const v1::MapSnapshot& map
   const double size = box.diagonal().norm();
   double centre_sq = 0;
   for (double e : centre_errors) centre_sq += e * e;
+  // The live poses, aligned on their own (they are in the map's world as it was when each was
+  // solved, which a later block may have moved).
+  std::vector<Eigen::Vector3d> live_ours, live_truth;
+  std::vector<Pose> live_true_pose;
+  for (const auto& [frame, pose] : live) {
+    live_ours.push_back(pose.Center());
+    live_true_pose.push_back(camera.CamFromWorld(static_cast<std::int64_t>(frame)));
+    live_truth.push_back(live_true_pose.back().Center());
+  }
+  std::string live_json = "null";
+  if (live_ours.size() >= 3) {
+    Expected<reconstruction::Similarity> live_align = reconstruction::AlignSimilarity(live_ours, live_truth);
+    if (live_align.ok()) {
+      double sq = 0, worst = 0, rotation_sum = 0;
+      const Eigen::Matrix3d first = live.front().second.rotation().toRotationMatrix();
+      const Eigen::Matrix3d true_first0 = live_true_pose.front().rotation().toRotationMatrix();
+      for (std::size_t i = 0; i < live_ours.size(); ++i) {
+        const double e = ((*live_align)(live_ours[i]) - live_truth[i]).norm();
+        sq += e * e;
+        worst = std::max(worst, e);
+        const Eigen::Matrix3d ours_relative = live[i].second.rotation().toRotationMatrix() * first.transpose();
+        const Eigen::Matrix3d true_relative = live_true_pose[i].rotation().toRotationMatrix() * true_first0.transpose();
+        rotation_sum += Eigen::AngleAxisd(ours_relative.transpose() * true_relative).angle() * 180.0 / M_PI;
+      }
+      char l[256];
+      std::snprintf(l, sizeof l, "{\"frames\": %zu, \"trajectory_rms_percent\": %.4f, \"trajectory_max_percent\": %.4f, \"rotation_mean_deg\": %.4f}",
+                    live_ours.size(), 100 * std::sqrt(sq / static_cast<double>(live_ours.size())) / size, 100 * worst / size,
+                    rotation_sum / static_cast<double>(live_ours.size()));
+      live_json = l;
+    }
+  }
   char b[640];
   std::snprintf(b, sizeof b,
                 "{\"scene_size\": %.6g, \"cameras\": %zu, \"trajectory_rms\": %.6g, \"trajectory_rms_percent\": %.4f, "
@@ -112,7 +146,9 @@ std::string EvaluateSynthetic(const std::string& uri, const v1::MapSnapshot& map
                 100 * PercentileOf(centre_errors, 1.0) / size, std::accumulate(rotation_errors.begin(), rotation_errors.end(), 0.0) / static_cast<double>(rotation_errors.size()),
                 PercentileOf(rotation_errors, 1.0), point_errors.size(), 100 * PercentileOf(point_errors, 0.5) / size,
                 100 * PercentileOf(point_errors, 0.9) / size, camera.intrinsics().fx);
-  return b;
+  std::string json = b;
+  json.pop_back();  // the closing brace
+  return json + ", \"live_pose\": " + live_json + "}";
 }
 
 struct SourceArgs {
@@ -124,6 +160,7 @@ struct SourceArgs {
   int block_iterations = pipeline::PipelineOptions().mapper.windows.block_refinement_iterations;
   bool free_running = false;
   bool no_refind = false;
+  bool no_live_triangulation = false;
 };
 
 int ReconstructSource(const SourceArgs& args) {
@@ -143,6 +180,7 @@ int ReconstructSource(const SourceArgs& args) {
   options.pipeline.mapper.min_track_survival = args.min_track_survival;
   options.pipeline.mapper.final_iterations = args.final_iterations;
   options.pipeline.refind_map_points = !args.no_refind;
+  options.pipeline.live_triangulation = !args.no_live_triangulation;
   options.pipeline.mapper.windows.block_refinement_iterations = args.block_iterations;
   if (args.window > 0) options.pipeline.mapper.windows.window = args.window;
   if (args.overlap > 0) options.pipeline.mapper.windows.overlap = args.overlap;
@@ -209,7 +247,9 @@ int ReconstructSource(const SourceArgs& args) {
   // Live pose figures over the frames after the first map.
   std::vector<double> latency;
   std::uint64_t tracking = 0, lost = 0, initialising = 0;
+  std::vector<std::pair<std::uint64_t, Pose>> live_tracking;
   for (const v1::FramePose& p : run->poses) {
+    if (p.status() == v1::POSE_TRACKING) live_tracking.emplace_back(p.frame_id(), io::FromMessage(p.cam_from_world()));
     latency.push_back(p.latency_ms());
     tracking += p.status() == v1::POSE_TRACKING;
     lost += p.status() == v1::POSE_LOST;
@@ -237,7 +277,7 @@ int ReconstructSource(const SourceArgs& args) {
          << ", \"initialising\": " << initialising << ", \"latency_p50_ms\": " << Json(PercentileOf(latency, 0.5))
          << ", \"latency_p99_ms\": " << Json(PercentileOf(latency, 0.99)) << "},\n  \"frames_per_second\": "
          << Json(frames / run->seconds) << ",\n  \"seconds\": {\"blocks\": " << Json(solve_ms / 1e3) << ", \"total\": "
-         << Json(run->seconds) << "},\n  \"ground_truth\": " << EvaluateSynthetic(args.source, map) << "\n}\n";
+         << Json(run->seconds) << "},\n  \"ground_truth\": " << EvaluateSynthetic(args.source, map, live_tracking) << "\n}\n";
   files.push_back({"report.json", report.str()});
   if (Status s = io::WriteNamedFiles(args.out, files); !s.ok()) {
     std::fprintf(stderr, "parasight reconstruct: %s\n", s.ToString().c_str());
@@ -288,6 +328,8 @@ Runner RegisterReconstruct(CLI::App& app) {
       ->capture_default_str();
   sub->add_flag("--no-refind", source_args->no_refind,
                "SOURCE: do not predict lost map points into the next frame for the tracker to re-find");
+  sub->add_flag("--no-live-triangulation", source_args->no_live_triangulation,
+               "SOURCE with --free-running: the live pose uses only the map's points, not tracks it triangulates itself");
   sub->add_flag("--free-running", source_args->free_running,
                "SOURCE: do not make the tracker wait for the mapper on replays (as with a live camera: "
                "lower pose latency, results that depend on thread timing)");

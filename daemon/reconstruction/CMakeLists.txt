@@ -14,6 +14,7 @@ parasight_add_layer_library(reconstruction parasight_reconstruction
     src/block_steps.cpp
     src/windowed.cpp
     src/mapper.cpp
+    src/live_points.cpp
   LINK parasight_common Ceres::ceres)
 # Dense linear algebra dominates; let GCC vectorize it.
 target_compile_options(parasight_reconstruction PRIVATE -O3)

@@ -5,3 +5,4 @@ parasight_add_test(reconstruction similarity similarity_test.cpp LINK parasight_
 parasight_add_test(reconstruction refiner refiner_test.cpp LINK parasight_reconstruction TIMEOUT 600)
 parasight_add_test(reconstruction windowed windowed_test.cpp LINK parasight_reconstruction TIMEOUT 900)
 parasight_add_test(reconstruction mapper mapper_test.cpp LINK parasight_reconstruction TIMEOUT 900)
+parasight_add_test(reconstruction live_points live_points_test.cpp LINK parasight_reconstruction)

@@ -205,6 +205,9 @@ void Pipeline::TrackingLoop() {
   std::uint64_t window_frames = 0;
   std::optional<std::pair<int, int>> size;
   std::optional<Pose> last_good;   // the newest pose solved from the map
+  reconstruction::LivePoints live_points(options_.live_points);
+  const MapSnapshot* live_points_map = nullptr;  // the snapshot live_points was last reconciled with
+  std::shared_ptr<const MapSnapshot> held_map;   // keeps that snapshot alive while compared by address
   Intrinsics intrinsics;           // as used for the live pose (the map's once there is one)
   while (true) {
     std::optional<capture::Frame> frame = frames_.Pop(std::chrono::milliseconds(200));
@@ -260,11 +263,19 @@ void Pipeline::TrackingLoop() {
     if (map && !map->empty()) {
       intrinsics = map->intrinsics;
       const Pose start = last_good ? *last_good : map->cameras.rbegin()->second.cam_from_world;
-      Expected<reconstruction::ResectionSummary> live =
-          reconstruction::LocalizeFrame(*map, mapped.observations, start, options_.resection);
+      if (map.get() != live_points_map) {  // a new map: its points replace ours
+        live_points.ForgetMapped(*map);
+        live_points_map = map.get();
+        held_map = map;
+      }
+      // Only when the tracker runs ahead of the mapper (a live source, or a replay not in lockstep).
+      const bool live_triangulation = options_.live_triangulation && !(options_.lockstep_replay && !info_.live);
+      Expected<reconstruction::ResectionSummary> live = reconstruction::LocalizeFrame(
+          *map, mapped.observations, start, options_.resection, live_triangulation ? &live_points.points() : nullptr);
       if (live.ok() && live->status == reconstruction::ResectionStatus::kTracking) {
         status = v1::POSE_TRACKING;
         last_good = live->cam_from_world;
+        if (live_triangulation) live_points.AddPosedFrame(*last_good, mapped.observations, *map);
         pose.set_inliers(static_cast<std::uint32_t>(live->inliers));
       } else {
         status = v1::POSE_LOST;

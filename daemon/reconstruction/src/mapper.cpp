@@ -474,13 +474,19 @@ std::optional<Pose> LinearPose(const std::vector<Eigen::Vector3d>& points, const
 }  // namespace
 
 Expected<ResectionSummary> LocalizeFrame(const MapSnapshot& map, const std::vector<TrackObservation>& observations,
-                                         const Pose& start, const ResectionOptions& options) {
+                                         const Pose& start, const ResectionOptions& options,
+                                         const std::unordered_map<std::uint64_t, Eigen::Vector3d>* extra) {
   if (map.empty()) return FailedPrecondition("the map is empty");
   ResectionProblem problem;
   for (const TrackObservation& o : observations) {
-    auto it = map.points.find(o.track);
-    if (it == map.points.end()) continue;
-    problem.points.push_back(it->second.position);
+    const Eigen::Vector3d* point = nullptr;
+    if (auto it = map.points.find(o.track); it != map.points.end()) {
+      point = &it->second.position;
+    } else if (extra != nullptr) {
+      if (auto e = extra->find(o.track); e != extra->end()) point = &e->second;
+    }
+    if (point == nullptr) continue;
+    problem.points.push_back(*point);
     problem.pixels.push_back(o.pixel);
     problem.confidences.push_back(o.confidence);
   }

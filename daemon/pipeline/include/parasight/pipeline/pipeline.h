@@ -23,6 +23,7 @@
 #include "parasight/common/intrinsics.h"
 #include "parasight/common/status.h"
 #include "parasight/pipeline/bounded_queue.h"
+#include "parasight/reconstruction/live_points.h"
 #include "parasight/reconstruction/mapper.h"
 #include "parasight/tracking/tracker.h"
 
@@ -59,6 +60,11 @@ struct PipelineOptions {
   // A live source whose unsolved keyframes exceed this many windows skips to the newest window.
   int max_pending_windows = 3;
   bool refind_map_points = true;  // predict lost map points into the next frame (thesis 5.1.1)
+  // When the tracker runs ahead of the mapper (live sources, replays without lockstep): the live
+  // pose triangulates tracks from its own recent poses and resects against them too until the map
+  // has them (reconstruction/live_points.h). Lockstep replays do not need it (the map never lags).
+  bool live_triangulation = true;
+  reconstruction::LivePointsOptions live_points;
   // Replays (not live sources): the tracker waits for the mapper after each keyframe, so the map
   // the live pose and the re-finding see does not depend on thread timing and a replay gives the
   // same result every time. Live sources never wait.

@@ -153,7 +153,9 @@ class Mapper {
 
 // The live pose (DESIGN.md "pose (same thread)"): resection of the frame's tracked features that
 // have map points, started from `start`. kFailedPrecondition for an empty map.
+// `extra` (optional): points of tracks the map does not have yet (LivePoints), used alongside.
 Expected<ResectionSummary> LocalizeFrame(const MapSnapshot& map, const std::vector<TrackObservation>& observations,
-                                         const Pose& start, const ResectionOptions& options = {});
+                                         const Pose& start, const ResectionOptions& options = {},
+                                         const std::unordered_map<std::uint64_t, Eigen::Vector3d>* extra = nullptr);
 
 }  // namespace parasight::reconstruction
