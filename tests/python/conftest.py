@@ -29,3 +29,11 @@ def shared_data() -> pathlib.Path:
     if not path.is_dir():
         pytest.skip(f"shared data folder {path} is absent")
     return path
+
+
+@pytest.fixture(scope="session")
+def parasightd(build_dir) -> pathlib.Path:
+    exe = build_dir / "daemon" / "parasightd"
+    if not exe.exists():
+        pytest.fail(f"{exe} is missing; run scripts/dev build first")
+    return exe

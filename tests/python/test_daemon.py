@@ -9,23 +9,8 @@ import stat
 import subprocess
 import time
 
-import pytest
-
 from conftest import ROOT
-
-
-@pytest.fixture
-def parasightd(build_dir):
-    exe = build_dir / "daemon" / "parasightd"
-    if not exe.exists():
-        pytest.fail(f"{exe} is missing")
-    return exe
-
-
-def start(parasightd, *args):
-    proc = subprocess.Popen([str(parasightd), *map(str, args)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
-    return proc
+from daemon_support import start
 
 
 def wait_for(path, timeout=20):

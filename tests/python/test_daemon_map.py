@@ -1,38 +1,18 @@
 """parasightd's map: streamed as it grows, persisted per block in the session directory (readable
 after kill -9), finished on SIGTERM, exported on request."""
 import json
-import os
 import signal
 import subprocess
 import sys
-import time
-
-import pytest
 
 from conftest import ROOT
 
 sys.path.insert(0, str(ROOT / "clients" / "python"))
 from parasight_client import parasight_pb2  # noqa: E402  (the committed generated module)
 
+from daemon_support import start, wait_until  # noqa: E402
+
 ROOM = "synthetic:room?width=320&height=240"
-
-
-@pytest.fixture
-def parasightd(build_dir):
-    return build_dir / "daemon" / "parasightd"
-
-
-def start(parasightd, *args):
-    return subprocess.Popen([str(parasightd), *map(str, args)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-
-
-def wait_until(predicate, timeout, what):
-    end = time.time() + timeout
-    while time.time() < end:
-        if predicate():
-            return
-        time.sleep(0.05)
-    raise AssertionError(f"{what} within {timeout} s")
 
 
 def session_of(root):

@@ -7,27 +7,9 @@ import subprocess
 import threading
 import time
 
-import pytest
+from daemon_support import start, wait_until
 
 ROOM = "synthetic:room?width=320&height=240"
-
-
-@pytest.fixture
-def parasightd(build_dir):
-    return build_dir / "daemon" / "parasightd"
-
-
-def start(parasightd, *args):
-    return subprocess.Popen([str(parasightd), *map(str, args)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-
-
-def wait_until(predicate, timeout, what):
-    end = time.time() + timeout
-    while time.time() < end:
-        if predicate():
-            return
-        time.sleep(0.05)
-    raise AssertionError(f"{what} within {timeout} s")
 
 
 def session(parasight, sock, *args, timeout=180):
