@@ -271,7 +271,8 @@ void Pipeline::TrackingLoop() {
       // Only when the tracker runs ahead of the mapper (a live source, or a replay not in lockstep).
       const bool live_triangulation = options_.live_triangulation && !(options_.lockstep_replay && !info_.live);
       Expected<reconstruction::ResectionSummary> live = reconstruction::LocalizeFrame(
-          *map, mapped.observations, start, options_.resection, live_triangulation ? &live_points.points() : nullptr);
+          *map, mapped.observations, start, options_.resection, live_triangulation ? &live_points.points() : nullptr,
+          options_.live_points_below);
       if (live.ok() && live->status == reconstruction::ResectionStatus::kTracking) {
         status = v1::POSE_TRACKING;
         last_good = live->cam_from_world;

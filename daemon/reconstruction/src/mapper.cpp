@@ -475,20 +475,27 @@ std::optional<Pose> LinearPose(const std::vector<Eigen::Vector3d>& points, const
 
 Expected<ResectionSummary> LocalizeFrame(const MapSnapshot& map, const std::vector<TrackObservation>& observations,
                                          const Pose& start, const ResectionOptions& options,
-                                         const std::unordered_map<std::uint64_t, Eigen::Vector3d>* extra) {
+                                         const std::unordered_map<std::uint64_t, Eigen::Vector3d>* extra, int extra_below) {
   if (map.empty()) return FailedPrecondition("the map is empty");
   ResectionProblem problem;
   for (const TrackObservation& o : observations) {
-    const Eigen::Vector3d* point = nullptr;
     if (auto it = map.points.find(o.track); it != map.points.end()) {
-      point = &it->second.position;
-    } else if (extra != nullptr) {
-      if (auto e = extra->find(o.track); e != extra->end()) point = &e->second;
+      problem.points.push_back(it->second.position);
+      problem.pixels.push_back(o.pixel);
+      problem.confidences.push_back(o.confidence);
     }
-    if (point == nullptr) continue;
-    problem.points.push_back(*point);
-    problem.pixels.push_back(o.pixel);
-    problem.confidences.push_back(o.confidence);
+  }
+  // The extra points are triangulated from live poses only (less accurate than the map's refined
+  // ones): they join only when the map's points in view are few.
+  if (extra != nullptr && static_cast<int>(problem.points.size()) < extra_below) {
+    for (const TrackObservation& o : observations) {
+      if (map.points.count(o.track) != 0) continue;
+      if (auto e = extra->find(o.track); e != extra->end()) {
+        problem.points.push_back(e->second);
+        problem.pixels.push_back(o.pixel);
+        problem.confidences.push_back(o.confidence);
+      }
+    }
   }
   Expected<ResectionSummary> from_start = Resect(problem, map.intrinsics, start, options);
   if (from_start.ok() && from_start->status == ResectionStatus::kTracking) return from_start;

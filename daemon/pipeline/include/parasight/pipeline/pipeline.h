@@ -65,6 +65,9 @@ struct PipelineOptions {
   // has them (reconstruction/live_points.h). Lockstep replays do not need it (the map never lags).
   bool live_triangulation = true;
   reconstruction::LivePointsOptions live_points;
+  // ... used only while fewer than this many of the frame's tracks have map points: they are
+  // triangulated from live poses and less accurate than the map's refined points.
+  int live_points_below = 60;
   // Replays (not live sources): the tracker waits for the mapper after each keyframe, so the map
   // the live pose and the re-finding see does not depend on thread timing and a replay gives the
   // same result every time. Live sources never wait.

@@ -153,9 +153,11 @@ class Mapper {
 
 // The live pose (DESIGN.md "pose (same thread)"): resection of the frame's tracked features that
 // have map points, started from `start`. kFailedPrecondition for an empty map.
-// `extra` (optional): points of tracks the map does not have yet (LivePoints), used alongside.
+// `extra` (optional): points of tracks the map does not have yet (LivePoints), used alongside the
+// map's when fewer than `extra_below` of the frame's tracks have map points.
 Expected<ResectionSummary> LocalizeFrame(const MapSnapshot& map, const std::vector<TrackObservation>& observations,
                                          const Pose& start, const ResectionOptions& options = {},
-                                         const std::unordered_map<std::uint64_t, Eigen::Vector3d>* extra = nullptr);
+                                         const std::unordered_map<std::uint64_t, Eigen::Vector3d>* extra = nullptr,
+                                         int extra_below = 60);
 
 }  // namespace parasight::reconstruction
