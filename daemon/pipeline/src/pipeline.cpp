@@ -9,11 +9,6 @@ namespace {
 
 using reconstruction::MapSnapshot;
 
-std::int64_t WallNanoseconds() {
-  return std::chrono::duration_cast<std::chrono::nanoseconds>(std::chrono::system_clock::now().time_since_epoch())
-      .count();
-}
-
 double Percentile(std::vector<double> values, double q) {
   if (values.empty()) return 0;
   const auto k = static_cast<std::size_t>(q * static_cast<double>(values.size() - 1));
@@ -172,7 +167,7 @@ void Pipeline::CaptureLoop() {
       if (code == StatusCode::kTimeout) continue;
       if (code == StatusCode::kDeviceLost) {
         v1::Event event;
-        event.set_wall_time_ns(WallNanoseconds());
+        event.set_wall_time_ns(WallClockNanoseconds());
         event.set_camera_lost(frame.status().message());
         publisher_->Event(event);
         continue;  // the source keeps looking for the camera
@@ -185,7 +180,7 @@ void Pipeline::CaptureLoop() {
     }
     if (frame->flags.new_segment && frame->id.value() > 0) {
       v1::Event event;
-      event.set_wall_time_ns(WallNanoseconds());
+      event.set_wall_time_ns(WallClockNanoseconds());
       event.set_camera_reconnected(info_.uri);
       publisher_->Event(event);
     }
@@ -206,8 +201,9 @@ void Pipeline::TrackingLoop() {
   std::optional<std::pair<int, int>> size;
   std::optional<Pose> last_good;   // the newest pose solved from the map
   reconstruction::LivePoints live_points(options_.live_points);
-  const MapSnapshot* live_points_map = nullptr;  // the snapshot live_points was last reconciled with
-  std::shared_ptr<const MapSnapshot> held_map;   // keeps that snapshot alive while compared by address
+  std::shared_ptr<const MapSnapshot> live_points_map;  // the snapshot live_points was last reconciled with
+  // Only when the tracker runs ahead of the mapper (a live source, or a replay not in lockstep).
+  const bool live_triangulation = options_.live_triangulation && !(options_.lockstep_replay && !info_.live);
   Intrinsics intrinsics;           // as used for the live pose (the map's once there is one)
   while (true) {
     std::optional<capture::Frame> frame = frames_.Pop(std::chrono::milliseconds(200));
@@ -263,13 +259,10 @@ void Pipeline::TrackingLoop() {
     if (map && !map->empty()) {
       intrinsics = map->intrinsics;
       const Pose start = last_good ? *last_good : map->cameras.rbegin()->second.cam_from_world;
-      if (map.get() != live_points_map) {  // a new map: its points replace ours
+      if (map != live_points_map) {  // a new map: its points replace ours
         live_points.ForgetMapped(*map);
-        live_points_map = map.get();
-        held_map = map;
+        live_points_map = map;
       }
-      // Only when the tracker runs ahead of the mapper (a live source, or a replay not in lockstep).
-      const bool live_triangulation = options_.live_triangulation && !(options_.lockstep_replay && !info_.live);
       Expected<reconstruction::ResectionSummary> live = reconstruction::LocalizeFrame(
           *map, mapped.observations, start, options_.resection, live_triangulation ? &live_points.points() : nullptr,
           options_.live_points_below);
@@ -381,7 +374,7 @@ void Pipeline::ReconstructionLoop() {
       }
       if (Status s = mapper.AddFrame(std::move(*frame)); !s.ok()) {
         v1::Event event;
-        event.set_wall_time_ns(WallNanoseconds());
+        event.set_wall_time_ns(WallClockNanoseconds());
         event.set_warning("mapper: " + s.message());
         publisher_->Event(event);
         std::lock_guard lock(lockstep_mutex_);
@@ -426,7 +419,7 @@ void Pipeline::ReconstructionLoop() {
         PublishUpdate(*final_update, true);
       } else {
         v1::Event event;
-        event.set_wall_time_ns(WallNanoseconds());
+        event.set_wall_time_ns(WallClockNanoseconds());
         event.set_warning("no final map: " + final_update.status().message());
         publisher_->Event(event);
       }
@@ -446,7 +439,7 @@ void Pipeline::PublishUpdate(const reconstruction::MapUpdate& update, bool final
   const std::shared_ptr<const MapSnapshot> map = CurrentMap();
   if (update.solved_window) {
     v1::Event event;
-    event.set_wall_time_ns(WallNanoseconds());
+    event.set_wall_time_ns(WallClockNanoseconds());
     v1::BlockSummary* b = event.mutable_block_solved();
     b->set_block_id(stats_.blocks_solved);
     b->set_first_frame_id(static_cast<std::uint64_t>(update.block.first_frame));

@@ -31,6 +31,12 @@ constexpr double SecondsBetween(DeviceTime from, DeviceTime to) {
   return static_cast<double>(to.nanoseconds() - from.nanoseconds()) * 1e-9;
 }
 
+// Now on the wall clock (UTC), in nanoseconds since the Unix epoch: for event timestamps that a
+// person or another machine reads, never for intervals.
+inline std::int64_t WallClockNanoseconds() {
+  return std::chrono::duration_cast<std::chrono::nanoseconds>(std::chrono::system_clock::now().time_since_epoch()).count();
+}
+
 // A time on this process's monotonic clock.
 using SteadyClock = std::chrono::steady_clock;
 using SteadyTime = SteadyClock::time_point;
