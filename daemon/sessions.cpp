@@ -8,17 +8,12 @@
 
 #include "parasight/capture/open_source.h"
 #include "parasight/capture/v4l2/device_io.h"
+#include "parasight/common/time.h"
 #include "parasight/io/atomic_file.h"
 #include "parasight/io/map_files.h"
 
 namespace parasight::daemon {
 namespace {
-
-std::uint64_t WallNanoseconds() {
-  timespec ts{};
-  ::clock_gettime(CLOCK_REALTIME, &ts);
-  return static_cast<std::uint64_t>(ts.tv_sec) * 1000000000ull + static_cast<std::uint64_t>(ts.tv_nsec);
-}
 
 std::string JsonString(const std::string& text) {
   std::string json = "\"";
@@ -117,7 +112,7 @@ std::string Sessions::NewSessionId() {
 
 void Sessions::PublishSessionEvent(const std::string& started, const std::string& stopped) {
   v1::Event event;
-  event.set_wall_time_ns(WallNanoseconds());
+  event.set_wall_time_ns(WallClockNanoseconds());
   if (!started.empty()) event.set_session_started(started);
   if (!stopped.empty()) event.set_session_stopped(stopped);
   server_->PublishEvent(std::move(event));
@@ -141,7 +136,7 @@ Expected<SessionInfo> Sessions::StartLocked(const std::string& requested, const 
   const std::string uri = requested.empty() ? options_.configured_source : requested;
   Expected<std::unique_ptr<capture::FrameSource>> source = capture::OpenSource(uri);
   if (!source.ok()) return Status(source.status().code(), uri + ": " + source.status().message());
-  auto running = std::make_unique<Running>();
+  auto running = std::make_shared<Running>();
   running->info.id = id.empty() ? NewSessionId() : id;
   running->info.source = uri;
   running->info.running = true;
@@ -185,7 +180,7 @@ Expected<SessionInfo> Sessions::StartLocked(const std::string& requested, const 
 SessionInfo Sessions::StopSession() {
   std::lock_guard lock(mutex_);
   if (!running_) return last_;
-  std::shared_ptr<Running> running(running_.release());
+  std::shared_ptr<Running> running = std::move(running_);
   running->info.running = false;
   last_ = running->info;
   ++stops_pending_;
@@ -198,7 +193,7 @@ Expected<SessionInfo> Sessions::Reset() {
   std::lock_guard lock(mutex_);
   if (shut_down_) return FailedPrecondition("parasightd is shutting down");
   const std::string uri = running_ ? running_->info.source : (last_.source.empty() ? options_.configured_source : last_.source);
-  std::shared_ptr<Running> old(running_.release());
+  std::shared_ptr<Running> old = std::move(running_);
   if (old) {
     old->publisher->Mute();  // its last block must not land in the new session's map
     old->info.running = false;
@@ -219,7 +214,7 @@ Expected<SessionInfo> Sessions::Reset() {
     if (!started.ok()) {
       Log("reset: " + started.status().ToString());
       v1::Event event;
-      event.set_wall_time_ns(WallNanoseconds());
+      event.set_wall_time_ns(WallClockNanoseconds());
       event.set_warning("reset: no new session: " + started.status().message());
       server_->PublishEvent(std::move(event));
     }
@@ -276,7 +271,7 @@ void Sessions::Shutdown() {
   {
     std::lock_guard lock(mutex_);
     shut_down_ = true;
-    running.reset(running_.release());
+    running = std::move(running_);
     if (running) {
       running->info.running = false;
       last_ = running->info;

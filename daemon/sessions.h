@@ -95,7 +95,7 @@ class Sessions {
   std::unique_ptr<server::Server> server_;
 
   mutable std::mutex mutex_;
-  std::unique_ptr<Running> running_;
+  std::shared_ptr<Running> running_;  // shared with the worker job that stops it
   SessionInfo last_;
   pipeline::PipelineStats last_stats_;
   int stops_pending_ = 0;
