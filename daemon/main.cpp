@@ -4,31 +4,25 @@
 #include <sys/stat.h>
 #include <systemd/sd-daemon.h>
 
-#include <unistd.h>
-
 #include <algorithm>
-#include <atomic>
+#include <chrono>
 #include <csignal>
-#include <ctime>
-#include <optional>
 #include <cstdio>
 #include <fstream>
-#include <map>
-#include <set>
 #include <string>
 #include <thread>
+#include <vector>
 
 #include <CLI/CLI.hpp>
 #include <yaml-cpp/yaml.h>
 
 #include "parasight/capture/open_source.h"
-#include "sessions.h"
 #include "parasight/io/atomic_file.h"
 #include "parasight/io/formats.h"
-#include "parasight/io/map_files.h"
 #include "parasight/pipeline/pipeline.h"
 #include "parasight/server/server.h"
 #include "parasight_version.h"
+#include "sessions.h"
 
 namespace {
 
