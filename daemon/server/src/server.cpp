@@ -108,7 +108,7 @@ struct Server::Impl {
   // The inbox: what the pipeline published since the loop last looked.
   std::mutex inbox_mutex;
   // options.token (SIGHUP), session_id and source_uri (a new session) change while the loop reads them.
-  std::mutex token_mutex;
+  std::mutex options_mutex;
   // Poses and track batches in publishing order. The pipeline and this thread are decoupled by
   // this short queue so a late wake-up of the server thread loses nothing; only a client that does
   // not keep up gets latest-wins (see Offer).
@@ -343,7 +343,7 @@ struct Server::Impl {
       }
       std::string token;
       {
-        std::lock_guard lock(token_mutex);
+        std::lock_guard lock(options_mutex);
         token = options.token;
       }
       if (client.tcp && !SameToken(hello.token(), token)) {
@@ -358,7 +358,7 @@ struct Server::Impl {
       w->mutable_version()->set_minor(proto::kProtocolMinor);
       w->set_server_name(options.server_name);
       {
-        std::lock_guard lock(token_mutex);
+        std::lock_guard lock(options_mutex);
         w->set_session_id(options.session_id);
         w->set_source_uri(options.source_uri);
       }
@@ -699,13 +699,13 @@ Expected<std::unique_ptr<Server>> Server::Start(ServerOptions options, ControlHa
 Status Server::SetToken(std::string token) {
   const bool tcp = std::any_of(impl_->listeners.begin(), impl_->listeners.end(), [](const Listener& l) { return l.tcp; });
   if (tcp && token.empty()) return InvalidArgument("TCP listeners need a token; keeping the current one");
-  std::lock_guard lock(impl_->token_mutex);
+  std::lock_guard lock(impl_->options_mutex);
   impl_->options.token = std::move(token);
   return Status::Ok();
 }
 
 void Server::SetSession(std::string session_id, std::string source_uri) {
-  std::lock_guard lock(impl_->token_mutex);
+  std::lock_guard lock(impl_->options_mutex);
   impl_->options.session_id = std::move(session_id);
   impl_->options.source_uri = std::move(source_uri);
 }
