@@ -8,12 +8,6 @@ namespace parasight::reconstruction {
 
 LivePoints::LivePoints(LivePointsOptions options) : options_(options) {}
 
-void LivePoints::Clear() {
-  history_.clear();
-  points_.clear();
-  order_.clear();
-}
-
 void LivePoints::ForgetMapped(const MapSnapshot& map) {
   for (auto it = points_.begin(); it != points_.end();) {
     if (map.points.count(it->first) != 0) {

@@ -9,7 +9,6 @@
 
 #include <ceres/ceres.h>
 #include <ceres/product_manifold.h>
-#include <ceres/rotation.h>
 
 namespace parasight::reconstruction {
 namespace {
@@ -18,9 +17,14 @@ namespace {
 // held at its initial value; (d1, d2) = (k1, k2) for Brown, (kappa, unused) for Poelman 3D.
 constexpr int kIntrinsicsSize = 5;
 
+// A camera is one parameter block (rotation and translation together): the Schur complement then
+// has one cell per pair of cameras sharing a point instead of four, and Ceres locks and fills each
+// cell once per point.
+constexpr int kPoseSize = 7;
+
 // The residual of one observation with analytic Jacobians (reprojection.h; checked against finite
 // differences in refiner_test.cpp).
-class ReprojectionCost final : public ceres::SizedCostFunction<2, 7, 3, kIntrinsicsSize> {
+class ReprojectionCost final : public ceres::SizedCostFunction<2, kPoseSize, 3, kIntrinsicsSize> {
  public:
   ReprojectionCost(const Eigen::Vector2d& pixel, double weight, double aspect, DistortionModel model)
       : pixel_(pixel), weight_(weight), aspect_(aspect), model_(model) {}
@@ -38,11 +42,6 @@ class ReprojectionCost final : public ceres::SizedCostFunction<2, 7, 3, kIntrins
   double aspect_;
   DistortionModel model_;
 };
-
-// A camera is one parameter block (rotation and translation together): the Schur complement then
-// has one cell per pair of cameras sharing a point instead of four, and Ceres locks and fills each
-// cell once per point.
-constexpr int kPoseSize = 7;
 
 struct Blocks {
   std::vector<std::array<double, kPoseSize>> poses;  // qx, qy, qz, qw, tx, ty, tz
