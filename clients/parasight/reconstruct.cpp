@@ -43,12 +43,50 @@ double PercentileOf(std::vector<double> v, double q) {
   return v[static_cast<std::size_t>(q * static_cast<double>(v.size() - 1))];
 }
 
-// Scores a map of the synthetic camera against its ground truth: camera centres after the
-// similarity that best aligns them with the true ones, rotations after that alignment, and points
-// against the true surface along the ray of a camera that sees them. Lengths relative to the
-// scene size: the diagonal of the box holding the true camera centres and the true surface points.
-// `live`: the live poses (frame id, cam_from_world) that were tracking, scored the same way with
-// their own alignment.
+// A trajectory against the truth: camera centres after the similarity that best aligns them with
+// the true ones, and rotations relative to the first camera, which no alignment can hide or cause.
+struct TrajectoryScore {
+  reconstruction::Similarity align;
+  std::vector<double> centre_errors, rotation_errors;  // per camera; degrees for rotations
+};
+
+std::optional<TrajectoryScore> ScoreTrajectory(const std::vector<Pose>& ours_pose, const std::vector<Pose>& true_pose) {
+  std::vector<Eigen::Vector3d> ours, truth;
+  for (std::size_t i = 0; i < ours_pose.size(); ++i) {
+    ours.push_back(ours_pose[i].Center());
+    truth.push_back(true_pose[i].Center());
+  }
+  if (ours.size() < 3) return std::nullopt;
+  Expected<reconstruction::Similarity> align = reconstruction::AlignSimilarity(ours, truth);
+  if (!align.ok()) return std::nullopt;
+  TrajectoryScore score{*align, {}, {}};
+  const Eigen::Matrix3d ours_first = ours_pose.front().rotation().toRotationMatrix();
+  const Eigen::Matrix3d true_first = true_pose.front().rotation().toRotationMatrix();
+  for (std::size_t i = 0; i < ours.size(); ++i) {
+    score.centre_errors.push_back((score.align(ours[i]) - truth[i]).norm());
+    const Eigen::Matrix3d ours_relative = ours_pose[i].rotation().toRotationMatrix() * ours_first.transpose();
+    const Eigen::Matrix3d true_relative = true_pose[i].rotation().toRotationMatrix() * true_first.transpose();
+    score.rotation_errors.push_back(Eigen::AngleAxisd(ours_relative.transpose() * true_relative).angle() * 180.0 / M_PI);
+  }
+  return score;
+}
+
+double Rms(const std::vector<double>& v) {
+  double sq = 0;
+  for (double e : v) sq += e * e;
+  return v.empty() ? 0.0 : std::sqrt(sq / static_cast<double>(v.size()));
+}
+
+double Mean(const std::vector<double>& v) {
+  return v.empty() ? 0.0 : std::accumulate(v.begin(), v.end(), 0.0) / static_cast<double>(v.size());
+}
+
+// Scores a map of the synthetic camera against its ground truth: its cameras (ScoreTrajectory),
+// and its points against the true surface along the ray of a camera that sees them. Lengths
+// relative to the scene size: the diagonal of the box holding the true camera centres and the true
+// surface points. `live`: the live poses (frame id, cam_from_world) that were tracking, scored the
+// same way with their own alignment (they are in the map's world as it was when each was solved,
+// which a later block may have moved).
 std::string EvaluateSynthetic(const std::string& uri, const v1::MapSnapshot& map,
                               const std::vector<std::pair<std::uint64_t, Pose>>& live) {
   Expected<capture::SourceUri> parsed = capture::SourceUri::Parse(uri);
@@ -56,35 +94,24 @@ std::string EvaluateSynthetic(const std::string& uri, const v1::MapSnapshot& map
   Expected<capture::SyntheticSourceOptions> options = capture::SyntheticSourceOptions::FromUri(*parsed);
   if (!options.ok()) return "null";
   const capture::synthetic::SyntheticCamera camera(options->camera);
-  std::vector<Eigen::Vector3d> ours, truth;
   std::vector<Pose> ours_pose, true_pose;
   for (const v1::MapCamera& c : map.cameras()) {
     ours_pose.push_back(io::FromMessage(c.cam_from_world()));
     true_pose.push_back(camera.CamFromWorld(static_cast<std::int64_t>(c.frame_id())));
-    ours.push_back(ours_pose.back().Center());
-    truth.push_back(true_pose.back().Center());
   }
-  Expected<reconstruction::Similarity> align = reconstruction::AlignSimilarity(ours, truth);
-  if (!align.ok()) return "null";
+  const std::optional<TrajectoryScore> cameras = ScoreTrajectory(ours_pose, true_pose);
+  if (!cameras) return "null";
+  const reconstruction::Similarity& align = cameras->align;
   Eigen::AlignedBox3d box;
-  for (const Eigen::Vector3d& t : truth) box.extend(t);
-  std::vector<double> centre_errors, rotation_errors, point_errors;
-  // Rotations relative to the first posed camera, which no alignment can hide or cause.
-  const Eigen::Matrix3d ours_first = ours_pose.front().rotation().toRotationMatrix();
-  const Eigen::Matrix3d true_first = true_pose.front().rotation().toRotationMatrix();
-  for (std::size_t i = 0; i < ours.size(); ++i) {
-    centre_errors.push_back(((*align)(ours[i]) - truth[i]).norm());
-    const Eigen::Matrix3d ours_relative = ours_pose[i].rotation().toRotationMatrix() * ours_first.transpose();
-    const Eigen::Matrix3d true_relative = true_pose[i].rotation().toRotationMatrix() * true_first.transpose();
-    rotation_errors.push_back(Eigen::AngleAxisd(ours_relative.transpose() * true_relative).angle() * 180.0 / M_PI);
-  }
+  for (const Pose& t : true_pose) box.extend(t.Center());
+  std::vector<double> point_errors;
   capture::GroundTruth gt;
   gt.intrinsics = camera.intrinsics();
   gt.scene = camera.scene();
   // A point is scored against the true surface along the rays of up to 20 cameras spread over the
   // sequence, keeping the closest hit: some of them see it unoccluded when it is right.
   for (const v1::MapPoint& p : map.points()) {
-    const Eigen::Vector3d x = (*align)(Eigen::Vector3d(p.position().x(), p.position().y(), p.position().z()));
+    const Eigen::Vector3d x = align(Eigen::Vector3d(p.position().x(), p.position().y(), p.position().z()));
     double best = std::numeric_limits<double>::infinity();
     Eigen::Vector3d best_hit;
     for (std::size_t i = 0; i < true_pose.size(); i += std::max<std::size_t>(1, true_pose.size() / 20)) {
@@ -103,52 +130,31 @@ std::string EvaluateSynthetic(const std::string& uri, const v1::MapSnapshot& map
     box.extend(best_hit);
   }
   const double size = box.diagonal().norm();
-  double centre_sq = 0;
-  for (double e : centre_errors) centre_sq += e * e;
-  // The live poses, aligned on their own (they are in the map's world as it was when each was
-  // solved, which a later block may have moved).
-  std::vector<Eigen::Vector3d> live_ours, live_truth;
-  std::vector<Pose> live_true_pose;
+  std::vector<Pose> live_ours, live_truth;
   for (const auto& [frame, pose] : live) {
-    live_ours.push_back(pose.Center());
-    live_true_pose.push_back(camera.CamFromWorld(static_cast<std::int64_t>(frame)));
-    live_truth.push_back(live_true_pose.back().Center());
+    live_ours.push_back(pose);
+    live_truth.push_back(camera.CamFromWorld(static_cast<std::int64_t>(frame)));
   }
   std::string live_json = "null";
-  if (live_ours.size() >= 3) {
-    Expected<reconstruction::Similarity> live_align = reconstruction::AlignSimilarity(live_ours, live_truth);
-    if (live_align.ok()) {
-      double sq = 0, worst = 0, rotation_sum = 0;
-      const Eigen::Matrix3d first = live.front().second.rotation().toRotationMatrix();
-      const Eigen::Matrix3d true_first0 = live_true_pose.front().rotation().toRotationMatrix();
-      for (std::size_t i = 0; i < live_ours.size(); ++i) {
-        const double e = ((*live_align)(live_ours[i]) - live_truth[i]).norm();
-        sq += e * e;
-        worst = std::max(worst, e);
-        const Eigen::Matrix3d ours_relative = live[i].second.rotation().toRotationMatrix() * first.transpose();
-        const Eigen::Matrix3d true_relative = live_true_pose[i].rotation().toRotationMatrix() * true_first0.transpose();
-        rotation_sum += Eigen::AngleAxisd(ours_relative.transpose() * true_relative).angle() * 180.0 / M_PI;
-      }
-      char l[256];
-      std::snprintf(l, sizeof l, "{\"frames\": %zu, \"trajectory_rms_percent\": %.4f, \"trajectory_max_percent\": %.4f, \"rotation_mean_deg\": %.4f}",
-                    live_ours.size(), 100 * std::sqrt(sq / static_cast<double>(live_ours.size())) / size, 100 * worst / size,
-                    rotation_sum / static_cast<double>(live_ours.size()));
-      live_json = l;
-    }
+  if (const std::optional<TrajectoryScore> l = ScoreTrajectory(live_ours, live_truth)) {
+    char lb[256];
+    std::snprintf(lb, sizeof lb,
+                  "{\"frames\": %zu, \"trajectory_rms_percent\": %.4f, \"trajectory_max_percent\": %.4f, \"rotation_mean_deg\": %.4f}",
+                  l->centre_errors.size(), 100 * Rms(l->centre_errors) / size, 100 * PercentileOf(l->centre_errors, 1.0) / size,
+                  Mean(l->rotation_errors));
+    live_json = lb;
   }
-  char b[640];
+  char b[1024];
   std::snprintf(b, sizeof b,
                 "{\"scene_size\": %.6g, \"cameras\": %zu, \"trajectory_rms\": %.6g, \"trajectory_rms_percent\": %.4f, "
                 "\"trajectory_max_percent\": %.4f, \"rotation_mean_deg\": %.4f, \"rotation_max_deg\": %.4f, "
-                "\"points_scored\": %zu, \"point_median_percent\": %.4f, \"point_p90_percent\": %.4f, \"focal_truth\": %.6g}",
-                size, ours.size(), std::sqrt(centre_sq / static_cast<double>(ours.size())),
-                100 * std::sqrt(centre_sq / static_cast<double>(ours.size())) / size,
-                100 * PercentileOf(centre_errors, 1.0) / size, std::accumulate(rotation_errors.begin(), rotation_errors.end(), 0.0) / static_cast<double>(rotation_errors.size()),
-                PercentileOf(rotation_errors, 1.0), point_errors.size(), 100 * PercentileOf(point_errors, 0.5) / size,
-                100 * PercentileOf(point_errors, 0.9) / size, camera.intrinsics().fx);
-  std::string json = b;
-  json.pop_back();  // the closing brace
-  return json + ", \"live_pose\": " + live_json + "}";
+                "\"points_scored\": %zu, \"point_median_percent\": %.4f, \"point_p90_percent\": %.4f, \"focal_truth\": %.6g, "
+                "\"live_pose\": %s}",
+                size, cameras->centre_errors.size(), Rms(cameras->centre_errors), 100 * Rms(cameras->centre_errors) / size,
+                100 * PercentileOf(cameras->centre_errors, 1.0) / size, Mean(cameras->rotation_errors),
+                PercentileOf(cameras->rotation_errors, 1.0), point_errors.size(), 100 * PercentileOf(point_errors, 0.5) / size,
+                100 * PercentileOf(point_errors, 0.9) / size, camera.intrinsics().fx, live_json.c_str());
+  return b;
 }
 
 struct SourceArgs {
