@@ -29,6 +29,7 @@ struct FactorizeArgs {
   double tolerance = 1e-5;
   int max_iterations = 0;
   int probes = reconstruction::VarProOptions().probes;
+  bool no_core = false;
 };
 
 double Median(std::vector<double> v) {
@@ -69,6 +70,7 @@ int RunFactorize(const FactorizeArgs& args) {
       reconstruction::VarProOptions options;
       if (args.max_iterations > 0) options.max_iterations = args.max_iterations;
       options.probes = args.probes;
+      options.use_core = !args.no_core;
       (void)reconstruction::SolveFromRandomStart(problem, options, seed, &summary);
     } else {
       reconstruction::AlternationOptions options;
@@ -142,6 +144,8 @@ Runner RegisterFactorize(CLI::App& app) {
   sub->add_option("--probes", args->probes,
                   "varpro: initial values tried per start by successive halving (1 = plain VarPro)")
       ->capture_default_str()->check(CLI::Range(1, 1024));
+  sub->add_flag("--no-core", args->no_core,
+                "varpro: solve the whole matrix from the start, not its most-seen columns first (for comparison)");
   sub->add_flag("--json", args->json, "print one JSON object: rms, nnz, iterations, seconds, starts_reaching_best, per_start");
   return [args] { return RunFactorize(*args); };
 }

@@ -150,6 +150,94 @@ void Retract(Eigen::MatrixXd* a, Eigen::VectorXd* t) {
   if (t && t->size() > 0) *t -= *a * (a->transpose() * *t);
 }
 
+
+// A's rows stored contiguously (row-major), so the per-column kernels below read one row as R
+// consecutive doubles.
+using RowMajorMatrix = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+
+// One column's shape for U = [A t] (the weighted least squares of SolveColumn) with R fixed at
+// compile time, then its weighted residuals; adds its squared residuals to *cost. This runs for
+// every column at every cost evaluation, and at R = 3 or 4 fixed-size Eigen is several times
+// faster than the dynamic code.
+template <int R>
+bool EliminateColumnFixed(const Observations& obs, int j, const RowMajorMatrix& a, const Eigen::VectorXd* t,
+                          double ridge, double* shape, double* residual, double* cost) {
+  using Vec = Eigen::Matrix<double, R, 1>;
+  using Mat = Eigen::Matrix<double, R, R>;
+  Mat normal = Mat::Zero();
+  Vec rhs = Vec::Zero();
+  const int begin = obs.col_start[static_cast<std::size_t>(j)], end = obs.col_start[static_cast<std::size_t>(j) + 1];
+  for (int k = begin; k < end; ++k) {
+    const auto& e = obs.by_col[static_cast<std::size_t>(k)];
+    const Eigen::Map<const Vec> ai(a.data() + static_cast<Eigen::Index>(e.index) * R);
+    const double w2 = e.weight * e.weight;
+    normal.noalias() += (w2 * ai) * ai.transpose();
+    rhs.noalias() += (w2 * (e.value - (t ? (*t)(e.index) : 0.0))) * ai;
+  }
+  normal.diagonal().array() += ridge * std::max(normal.trace(), 1e-300);
+  const Eigen::LLT<Mat> llt(normal);
+  if (llt.info() != Eigen::Success) return false;
+  const Vec s = llt.solve(rhs);
+  if (!s.allFinite()) return false;
+  for (int k = begin; k < end; ++k) {
+    const auto& e = obs.by_col[static_cast<std::size_t>(k)];
+    const Eigen::Map<const Vec> ai(a.data() + static_cast<Eigen::Index>(e.index) * R);
+    const double rk = e.weight * (e.value - ai.dot(s) - (t ? (*t)(e.index) : 0.0));
+    residual[k - begin] = rk;
+    *cost += rk * rk;
+  }
+  for (int l = 0; l < R; ++l) shape[l] = s(l);
+  return true;
+}
+
+// One column's RW2 Gauss-Newton blocks and gradient with the rank R and the width W of
+// U = [A t] fixed at compile time (W = R, or R + 1 for the affine form). With A_j the column's
+// weighted rows of A and A_j^T A_j = L L^T, the projector is P_j = I - B B^T, B = A_j L^-T;
+// block (a, b) += w_a w_b P_j(a, b) v v^T over the upper triangle (a <= b) and the gradient
+// -= w_a r_a v, v = [s_j; 1]. The entries of a column are in increasing row order, so a <= b is
+// kb >= ka. `rows_b` is scratch for p x R values. This is the solver's inner loop; fixed-size
+// Eigen makes it several times faster than the dynamic code.
+template <int R, int W>
+bool AddColumnGaussNewtonFixed(const Observations::Entry* entries, int p, const double* residual,
+                               const RowMajorMatrix& a, const double* shape, double ridge, double* h,
+                               Eigen::Index stride, double* gradient, double* rows_b) {
+  using RowR = Eigen::Matrix<double, 1, R>;
+  using MatR = Eigen::Matrix<double, R, R>;
+  using VecW = Eigen::Matrix<double, W, 1>;
+  using MatW = Eigen::Matrix<double, W, W>;
+  MatR normal = MatR::Zero();
+  for (int k = 0; k < p; ++k) {
+    const RowR ak = entries[k].weight * Eigen::Map<const RowR>(a.data() + static_cast<Eigen::Index>(entries[k].index) * R);
+    normal.noalias() += ak.transpose() * ak;
+  }
+  normal.diagonal().array() += ridge * std::max(normal.trace(), 1e-300);
+  const Eigen::LLT<MatR> llt(normal);
+  if (llt.info() != Eigen::Success) return false;
+  for (int k = 0; k < p; ++k) {  // b_k^T = L^-1 (w_k a_k)^T
+    Eigen::Map<RowR> bk(rows_b + static_cast<Eigen::Index>(k) * R);
+    bk = entries[k].weight * Eigen::Map<const RowR>(a.data() + static_cast<Eigen::Index>(entries[k].index) * R);
+    llt.matrixL().solveInPlace(bk.transpose());
+  }
+  VecW v;
+  for (int l = 0; l < R; ++l) v(l) = shape[l];
+  if constexpr (W > R) v(R) = 1.0;
+  const MatW vv = v * v.transpose();
+  for (int ka = 0; ka < p; ++ka) {
+    const auto& ea = entries[ka];
+    Eigen::Map<VecW>(gradient + static_cast<Eigen::Index>(ea.index) * W) -= (ea.weight * residual[ka]) * v;
+    const Eigen::Map<const RowR> ba(rows_b + static_cast<Eigen::Index>(ka) * R);
+    for (int kb = ka; kb < p; ++kb) {
+      const auto& eb = entries[kb];
+      const double projector = (ka == kb ? 1.0 : 0.0) - ba.dot(Eigen::Map<const RowR>(rows_b + static_cast<Eigen::Index>(kb) * R));
+      Eigen::Map<MatW, 0, Eigen::OuterStride<>> block(
+          h + static_cast<Eigen::Index>(eb.index) * W * stride + static_cast<Eigen::Index>(ea.index) * W,
+          Eigen::OuterStride<>(stride));
+      block.noalias() += (ea.weight * eb.weight * projector) * vv;
+    }
+  }
+  return true;
+}
+
 }  // namespace
 
 int LowRankProblem::ObservedCount() const { return static_cast<int>((weights.array() > 0.0).count()); }
@@ -235,8 +323,10 @@ double WeightedRms(const LowRankProblem& problem, const LowRankSolution& solutio
 bool VarProOptions::IsValid(std::string* error) const {
   if (max_iterations < 1 || !(function_tolerance >= 0.0) || !(gradient_tolerance >= 0.0) ||
       !(initial_damping > 0.0) || !(column_ridge >= 0.0) || probes < 1 || probe_iterations < 1 ||
-      !(probe_growth >= 1.0)) {
-    if (error) *error = "varpro options: iterations and probes must be >= 1, tolerances >= 0, damping > 0, growth >= 1";
+      !(probe_growth >= 1.0) || core_row_observations < 0 || !(core_min_count_ratio >= 1.0) ||
+      !(core_max_fraction > 0.0 && core_max_fraction <= 1.0)) {
+    if (error) *error = "varpro options: iterations and probes must be >= 1, tolerances >= 0, damping > 0, growth >= 1, "
+                      "core_row_observations >= 0, core_min_count_ratio >= 1, core_max_fraction in (0, 1]";
     return false;
   }
   return true;
@@ -269,29 +359,45 @@ LowRankSolution RunVarPro(const VarProOptions& options, const LowRankProblem& pr
   current.s.resize(n, r);
 
   ColumnWorkspace column_workspace(r);
+  RowMajorMatrix a_rows(m, r);
   // Eliminates the shapes for U = [A t]: fills s and the per-entry residuals, returns the cost.
-  std::vector<double> residual(static_cast<std::size_t>(obs.count));
+  // Columns seen at most `rank` times are fitted exactly whatever A is (zero residual, no
+  // contribution to the Gauss-Newton matrix: most of dino.txt's 2-frame tracks), so inside the
+  // iterations (`all_columns` false) they are skipped and their shapes filled in at the end.
+  std::vector<double> residual(static_cast<std::size_t>(obs.count), 0.0);
   auto eliminate = [&](const Eigen::MatrixXd& a, const Eigen::VectorXd& t, Eigen::MatrixXd* shapes,
-                       std::vector<double>* res) -> double {
+                       std::vector<double>* res, bool all_columns) -> double {
     double cost = 0.0;
+    const Eigen::VectorXd* translation = problem.affine ? &t : nullptr;
+    a_rows = a;
     Eigen::VectorXd sj(r);
     for (int j = 0; j < n; ++j) {
-      if (!SolveColumn(obs, j, a, problem.affine ? &t : nullptr, options.column_ridge, &sj, nullptr, &column_workspace)) {
-        return std::numeric_limits<double>::infinity();
+      const int begin = obs.col_start[static_cast<std::size_t>(j)];
+      if (!all_columns && obs.ColumnCount(j) <= r) continue;
+      double* out = res->data() + begin;
+      bool solved = false;
+      if (r == 3 || r == 4) {
+        double shape[4];
+        solved = r == 3 ? EliminateColumnFixed<3>(obs, j, a_rows, translation, options.column_ridge, shape, out, &cost)
+                        : EliminateColumnFixed<4>(obs, j, a_rows, translation, options.column_ridge, shape, out, &cost);
+        if (solved) {
+          for (int l = 0; l < r; ++l) (*shapes)(j, l) = shape[l];
+        }
+      } else if ((solved = SolveColumn(obs, j, a, translation, options.column_ridge, &sj, nullptr, &column_workspace))) {
+        shapes->row(j) = sj.transpose();
+        for (int k = begin; k < obs.col_start[static_cast<std::size_t>(j) + 1]; ++k) {
+          const auto& e = obs.by_col[static_cast<std::size_t>(k)];
+          const double rk = e.weight * (e.value - a.row(e.index).dot(sj) - (translation ? t(e.index) : 0.0));
+          out[k - begin] = rk;
+          cost += rk * rk;
+        }
       }
-      shapes->row(j) = sj.transpose();
-      for (int k = obs.col_start[static_cast<std::size_t>(j)]; k < obs.col_start[static_cast<std::size_t>(j) + 1]; ++k) {
-        const auto& e = obs.by_col[static_cast<std::size_t>(k)];
-        const double predicted = a.row(e.index).dot(sj) + (problem.affine ? t(e.index) : 0.0);
-        const double rk = e.weight * (e.value - predicted);
-        (*res)[static_cast<std::size_t>(k)] = rk;
-        cost += rk * rk;
-      }
+      if (!solved) return std::numeric_limits<double>::infinity();
     }
     return 0.5 * cost;
   };
 
-  double cost = eliminate(current.a, current.t, &current.s, &residual);
+  double cost = eliminate(current.a, current.t, &current.s, &residual, false);
   s.initial_cost = cost;
   if (!std::isfinite(cost)) {
     s.message = "a column's least squares is singular at the initial value";
@@ -302,12 +408,15 @@ LowRankSolution RunVarPro(const VarProOptions& options, const LowRankProblem& pr
 
   Eigen::MatrixXd hessian(unknowns, unknowns);
   Eigen::VectorXd gradient(unknowns);
-  Eigen::MatrixXd trial_shapes(n, r);
+  Eigen::MatrixXd trial_shapes(n, r), trial_a;
+  Eigen::VectorXd trial_t;
   std::vector<double> trial_residual(residual.size());
   double lambda = -1.0;
   s.termination = TerminationType::kNoConvergence;
   // Work space reused by every column (no allocation in the loops).
-  Eigen::MatrixXd work_a(m, r), work_b(m, r), work_normal(r, r), inverse_normal(r, r), vv(width, width);
+  Eigen::MatrixXd work_a(m, r), work_normal(r, r), inverse_normal(r, r), vv(width, width);
+  RowMajorMatrix work_b(m, r);  // row-major: the kernels read rows of B as contiguous doubles
+  RowMajorMatrix current_rows(m, r);
   Eigen::LLT<Eigen::MatrixXd> normal_llt(r);
   Eigen::VectorXd v(width);
   for (s.iterations = 0; s.iterations < options.max_iterations;) {
@@ -315,6 +424,7 @@ LowRankSolution RunVarPro(const VarProOptions& options, const LowRankProblem& pr
     // projector P_j = I - A_j (A_j^T A_j)^-1 A_j^T onto the complement of the weighted rows of A.
     hessian.setZero();
     gradient.setZero();
+    current_rows = current.a;
     const bool full = options.jacobian == VarProJacobian::kGolubPereyra;
     for (int j = 0; j < n; ++j) {
       const int begin = obs.col_start[static_cast<std::size_t>(j)];
@@ -322,6 +432,26 @@ LowRankSolution RunVarPro(const VarProOptions& options, const LowRankProblem& pr
       // A column seen no more than `rank` times is fitted exactly whatever A is: its projector,
       // residual and so its whole contribution vanish (most of dino.txt's 2-frame tracks).
       if (p <= r) continue;
+      double* h = hessian.data();
+      const Eigen::Index stride = hessian.rows();
+      if (!full && (r == 3 || r == 4)) {
+        const Observations::Entry* entries = obs.by_col.data() + begin;
+        const double* column_residual = residual.data() + begin;
+        double shape[4];
+        for (int l = 0; l < r; ++l) shape[l] = current.s(j, l);
+        bool ok = false;
+        if (r == 3 && problem.affine) {
+          ok = AddColumnGaussNewtonFixed<3, 4>(entries, p, column_residual, current_rows, shape, options.column_ridge, h, stride, gradient.data(), work_b.data());
+        } else if (r == 3) {
+          ok = AddColumnGaussNewtonFixed<3, 3>(entries, p, column_residual, current_rows, shape, options.column_ridge, h, stride, gradient.data(), work_b.data());
+        } else if (problem.affine) {
+          ok = AddColumnGaussNewtonFixed<4, 5>(entries, p, column_residual, current_rows, shape, options.column_ridge, h, stride, gradient.data(), work_b.data());
+        } else {
+          ok = AddColumnGaussNewtonFixed<4, 4>(entries, p, column_residual, current_rows, shape, options.column_ridge, h, stride, gradient.data(), work_b.data());
+        }
+        if (ok) continue;
+        // A singular column: the generic code below handles it as it always did.
+      }
       auto rows_a = work_a.topRows(p);
       for (int k = 0; k < p; ++k) {
         const auto& e = obs.by_col[static_cast<std::size_t>(begin + k)];
@@ -358,10 +488,8 @@ LowRankSolution RunVarPro(const VarProOptions& options, const LowRankProblem& pr
       v.head(r) = current.s.row(j).transpose();
       if (problem.affine) v(r) = 1.0;
       vv.noalias() = v * v.transpose();
-      // The upper triangle only (rows ia <= ib), with raw loops: this is the inner loop of the
+      // Any other width, or the full Jacobian: the upper triangle only (rows ia <= ib), with raw loops: this is the inner loop of the
       // solver and Eigen's dynamic block expressions cost more than the 16 multiply-adds.
-      double* h = hessian.data();
-      const Eigen::Index stride = hessian.rows();
       for (int ka = 0; ka < p; ++ka) {
         const auto& ea = obs.by_col[static_cast<std::size_t>(begin + ka)];
         gradient.segment(ea.index * width, width) -= ea.weight * residual[static_cast<std::size_t>(begin + ka)] * v;
@@ -406,18 +534,19 @@ LowRankSolution RunVarPro(const VarProOptions& options, const LowRankProblem& pr
         continue;
       }
       const Eigen::VectorXd step = llt.solve(-gradient);
-      LowRankSolution trial = current;
+      trial_a = current.a;
+      trial_t = current.t;
       for (int i = 0; i < m; ++i) {
-        trial.a.row(i) += step.segment(i * width, r).transpose();
-        if (problem.affine) trial.t(i) += step(i * width + r);
+        trial_a.row(i) += step.segment(i * width, r).transpose();
+        if (problem.affine) trial_t(i) += step(i * width + r);
       }
-      Retract(&trial.a, problem.affine ? &trial.t : nullptr);
-      const double trial_cost = eliminate(trial.a, trial.t, &trial_shapes, &trial_residual);
+      Retract(&trial_a, problem.affine ? &trial_t : nullptr);
+      const double trial_cost = eliminate(trial_a, trial_t, &trial_shapes, &trial_residual, false);
       if (trial_cost < cost) {
         const double decrease = (cost - trial_cost) / std::max(cost, 1e-300);
-        current.a = trial.a;
-        current.t = trial.t;
-        current.s = trial_shapes;
+        current.a.swap(trial_a);
+        current.t.swap(trial_t);
+        current.s.swap(trial_shapes);  // rows of exactly fitted columns are filled in at the end
         residual.swap(trial_residual);
         cost = trial_cost;
         lambda = std::max(lambda * options.damping_decrease, 1e-15 * mean_diagonal);
@@ -438,6 +567,8 @@ LowRankSolution RunVarPro(const VarProOptions& options, const LowRankProblem& pr
     if (!accepted || s.termination == TerminationType::kConvergence) break;
   }
   if (s.termination == TerminationType::kNoConvergence) s.message = "iteration limit reached";
+  // Every column's shape (the exactly fitted ones were skipped inside the iterations).
+  cost = eliminate(current.a, current.t, &current.s, &residual, true);
   s.final_cost = cost;
   s.rms = obs.count > 0 ? std::sqrt(2.0 * cost / obs.count) : 0.0;
   s.seconds = SecondsSince(start);
@@ -633,23 +764,24 @@ LowRankSolution RandomInitialization(const LowRankProblem& problem, std::uint64_
   return x;
 }
 
-LowRankSolution SolveFromRandomStart(const LowRankProblem& problem, const VarProOptions& options, std::uint64_t seed,
-                                     LowRankSummary* summary) {
-  const auto start = Clock::now();
+namespace {
+
+// Successive halving over `options.probes` random initial values (VarProOptions::probes), then
+// the survivor run to convergence. Adds the iterations to *iterations; *initial_cost gets the
+// first probe's initial cost.
+LowRankSolution SolveByHalving(const LowRankProblem& problem, const Observations& obs, const VarProOptions& options,
+                               std::uint64_t seed, int* iterations, double* initial_cost, LowRankSummary* final) {
   struct Candidate {
     LowRankSolution x;
     double cost;
   };
   std::vector<Candidate> candidates;
-  const Observations obs(problem);
   const int probes = std::max(1, options.probes);
   for (int q = 0; q < probes; ++q) {
     // Probe 0 is the start's own initial value, so probes = 1 is plain VarPro from `seed`.
     const std::uint64_t probe_seed = q == 0 ? seed : seed * 1000003ULL + static_cast<std::uint64_t>(q) + 0x51ULL;
     candidates.push_back({RandomInitialization(problem, probe_seed), 0.0});
   }
-  int iterations = 0;
-  double initial_cost = -1.0;
   VarProOptions probe_options = options;
   double budget = std::max(1, options.probe_iterations);
   while (candidates.size() > 1) {
@@ -659,18 +791,90 @@ LowRankSolution SolveFromRandomStart(const LowRankProblem& problem, const VarPro
       LowRankSummary s;
       c.x = RunVarPro(probe_options, problem, obs, c.x, &s);
       c.cost = s.IsSolutionUsable() ? s.final_cost : std::numeric_limits<double>::infinity();
-      iterations += s.iterations;
-      if (initial_cost < 0.0) initial_cost = s.initial_cost;
+      *iterations += s.iterations;
+      if (*initial_cost < 0.0) *initial_cost = s.initial_cost;
     }
     std::stable_sort(candidates.begin(), candidates.end(),
                      [](const Candidate& a, const Candidate& b) { return a.cost < b.cost; });
     candidates.resize(candidates.size() / 2);
   }
+  LowRankSolution x = RunVarPro(options, problem, obs, candidates.front().x, final);
+  if (*initial_cost < 0.0) *initial_cost = final->initial_cost;
+  *iterations += final->iterations;
+  return x;
+}
+
+}  // namespace
+
+std::vector<int> CoreColumns(const LowRankProblem& problem, const VarProOptions& options) {
+  const int m = problem.rows(), n = problem.cols();
+  std::vector<int> all(static_cast<std::size_t>(n));
+  std::iota(all.begin(), all.end(), 0);
+  if (!options.use_core || n == 0) return all;
+  const int width = problem.rank + (problem.affine ? 1 : 0);
+  const int needed = options.core_row_observations > 0 ? options.core_row_observations : 4 * width;
+  std::vector<int> count(static_cast<std::size_t>(n), 0);
+  for (int j = 0; j < n; ++j) count[static_cast<std::size_t>(j)] = static_cast<int>((problem.weights.col(j).array() > 0.0).count());
+  std::vector<int> order = all;
+  std::stable_sort(order.begin(), order.end(), [&](int a, int b) { return count[static_cast<std::size_t>(a)] > count[static_cast<std::size_t>(b)]; });
+  // Add columns from the most seen down, a whole count at a time, until every row has enough.
+  std::vector<int> row_seen(static_cast<std::size_t>(m), 0);
+  int rows_short = needed > 0 ? m : 0;
+  std::size_t taken = 0;
+  while (taken < order.size() && rows_short > 0) {
+    const int level = count[static_cast<std::size_t>(order[taken])];
+    while (taken < order.size() && count[static_cast<std::size_t>(order[taken])] == level) {
+      const int j = order[taken++];
+      for (int i = 0; i < m; ++i) {
+        if (problem.weights(i, j) > 0.0 && ++row_seen[static_cast<std::size_t>(i)] == needed) --rows_short;
+      }
+    }
+  }
+  if (rows_short > 0 || static_cast<double>(taken) >= options.core_max_fraction * n) return all;
+  const int median_count = count[static_cast<std::size_t>(order[order.size() / 2])];
+  const int core_least = count[static_cast<std::size_t>(order[taken - 1])];
+  if (core_least < options.core_min_count_ratio * median_count) return all;
+  std::vector<int> core(order.begin(), order.begin() + static_cast<std::ptrdiff_t>(taken));
+  std::sort(core.begin(), core.end());
+  return core;
+}
+
+LowRankSolution SolveFromRandomStart(const LowRankProblem& problem, const VarProOptions& options, std::uint64_t seed,
+                                     LowRankSummary* summary) {
+  const auto start = Clock::now();
+  const Observations obs(problem);
+  int iterations = 0;
+  double initial_cost = -1.0;
   LowRankSummary s;
-  LowRankSolution x = RunVarPro(options, problem, obs, candidates.front().x, &s);
-  s.iterations += iterations;
+  LowRankSolution x;
+  const std::vector<int> core = CoreColumns(problem, options);
+  std::string core_note;
+  if (static_cast<int>(core.size()) < problem.cols()) {
+    LowRankProblem sub;
+    sub.rank = problem.rank;
+    sub.affine = problem.affine;
+    sub.values.resize(problem.rows(), static_cast<Eigen::Index>(core.size()));
+    sub.weights.resize(problem.rows(), static_cast<Eigen::Index>(core.size()));
+    for (std::size_t k = 0; k < core.size(); ++k) {
+      sub.values.col(static_cast<Eigen::Index>(k)) = problem.values.col(core[k]);
+      sub.weights.col(static_cast<Eigen::Index>(k)) = problem.weights.col(core[k]);
+    }
+    LowRankSummary core_summary;
+    double core_initial = -1.0;
+    const LowRankSolution core_x = SolveByHalving(sub, Observations(sub), options, seed, &iterations, &core_initial, &core_summary);
+    x = RunVarPro(options, problem, obs, core_x, &s);
+    iterations += s.iterations;
+    initial_cost = s.initial_cost;  // the whole matrix's cost at the core's motion
+    char note[96];
+    std::snprintf(note, sizeof note, "core of %zu columns first, rms %.6f", core.size(), core_summary.rms);
+    core_note = note;
+  } else {
+    x = SolveByHalving(problem, obs, options, seed, &iterations, &initial_cost, &s);
+  }
+  s.iterations = iterations;
   if (initial_cost >= 0.0) s.initial_cost = initial_cost;
-  if (probes > 1) s.message += " (best of " + std::to_string(probes) + " probes)";
+  if (options.probes > 1) s.message += " (best of " + std::to_string(options.probes) + " probes)";
+  if (!core_note.empty()) s.message += " (" + core_note + ")";
   s.seconds = SecondsSince(start);
   if (summary) *summary = s;
   return x;

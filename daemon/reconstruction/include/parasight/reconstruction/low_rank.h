@@ -108,6 +108,20 @@ struct VarProOptions {
   int probes = 16;
   int probe_iterations = 8;
   double probe_growth = 1.5;
+  // Random starts on a matrix whose columns are seen very unequally (dino.txt: 2300 of its 4983
+  // tracks span 2 frames, 336 span 7 or more) first solve a core: the most-seen columns, down to
+  // the largest observation count that still leaves every row `core_row_observations`
+  // observations (0: 4 times the width of U = [A t]). The probes and halving run on the core,
+  // then the whole matrix starts from the core's motion. The core has fewer poor minima: on
+  // dino.txt a single trajectory reached the optimum from 12 of 20 starts with it, 4 of 20
+  // without. Only for matrices seen unequally: not used when the core's least-seen column is
+  // seen fewer than `core_min_count_ratio` times as often as the median column, or the core
+  // would keep at least `core_max_fraction` of the columns (so fully and evenly observed
+  // matrices, random fill included, are solved whole), or with use_core false.
+  bool use_core = true;
+  int core_row_observations = 0;
+  double core_min_count_ratio = 2.0;
+  double core_max_fraction = 0.9;
   // Ridge added to each column's normal equations, relative to their trace, so that columns
   // seen barely `rank` times stay solvable. Default 1e-12 (does not move the optimum).
   double column_ridge = 1e-12;
@@ -157,9 +171,14 @@ class AlternationSolver {
 LowRankSolution RandomInitialization(const LowRankProblem& problem, std::uint64_t seed);
 
 // One random start of the default solver: VarPro with successive-halving probes (see
-// VarProOptions::probes) from initial values drawn from `seed`.
+// VarProOptions::probes) from initial values drawn from `seed`, on the core of the matrix first
+// when it has one (VarProOptions::use_core).
 LowRankSolution SolveFromRandomStart(const LowRankProblem& problem, const VarProOptions& options,
                                      std::uint64_t seed, LowRankSummary* summary);
+
+// The columns of VarProOptions' core (increasing order), or all columns when the matrix has no
+// core worth solving first.
+std::vector<int> CoreColumns(const LowRankProblem& problem, const VarProOptions& options);
 
 // Runs SolveFromRandomStart from `starts` seeds (seed, seed+1, ...).
 struct MultiStartResult {
