@@ -156,6 +156,9 @@ LengthStats Lengths(const TrackLog& log) {
 
 struct GroundTruthStats {
   double median = 0, p90 = 0, drift_share = 0, spearman = 0;
+  // Mean number of frames a track follows its ground-truth point before it is first more than
+  // 2 px off (all its frames when never): the length of the part of a track that is right.
+  double mean_length_within_2px = 0;
   std::size_t measured = 0;
 };
 
@@ -165,6 +168,7 @@ GroundTruthStats AgainstGroundTruth(const Sequence& s, const TrackLog& log) {
   GroundTruthStats stats;
   std::vector<double> errors, confidences;
   std::size_t tracks = 0, drifted = 0;
+  std::vector<double> right_lengths;
   for (const auto& [id, obs] : TracksOf(log)) {
     if (obs.size() < 2) continue;
     const capture::GroundTruth& birth = *s.frames[static_cast<std::size_t>(obs.front().frame)].ground_truth;
@@ -172,6 +176,7 @@ GroundTruthStats AgainstGroundTruth(const Sequence& s, const TrackLog& log) {
     if (!point) continue;
     bool drift = false;
     bool any = false;
+    std::size_t right = obs.size();
     for (std::size_t k = 1; k < obs.size(); ++k) {
       const capture::GroundTruth& gt = *s.frames[static_cast<std::size_t>(obs[k].frame)].ground_truth;
       const std::optional<Eigen::Vector2d> projected = gt.Project(*point);
@@ -186,11 +191,13 @@ GroundTruthStats AgainstGroundTruth(const Sequence& s, const TrackLog& log) {
       errors.push_back(e);
       confidences.push_back(obs[k].confidence);
       any = true;
+      if (e > 2.0 && !drift) right = k;
       if (e > 2.0) drift = true;
     }
     if (any) {
       ++tracks;
       drifted += drift;
+      right_lengths.push_back(static_cast<double>(right));
     }
   }
   stats.median = Quantile(errors, 0.5);
@@ -198,6 +205,7 @@ GroundTruthStats AgainstGroundTruth(const Sequence& s, const TrackLog& log) {
   stats.drift_share = tracks ? static_cast<double>(drifted) / static_cast<double>(tracks) : 0;
   stats.measured = errors.size();
   stats.spearman = Spearman(confidences, errors);
+  stats.mean_length_within_2px = Mean(right_lengths);
   return stats;
 }
 
@@ -325,8 +333,8 @@ void Synthetic(int frames) {
     for (auto [who, log] : {std::pair<const char*, const TrackLog*>{"ours", &ours}, {"peer 21x21 L3", &peer}}) {
       const GroundTruthStats g = AgainstGroundTruth(s, *log);
       PrintLengths(who, *log);
-      std::printf("    %-22s error median %.3f px  p90 %.3f px  drift>2px %.1f%% of tracks  (%zu obs)", "", g.median, g.p90,
-                  100 * g.drift_share, g.measured);
+      std::printf("    %-22s error median %.3f px  p90 %.3f px  drift>2px %.1f%% of tracks  (%zu obs)  length within 2 px %.2f",
+                  "", g.median, g.p90, 100 * g.drift_share, g.measured, g.mean_length_within_2px);
       if (log == &ours) std::printf("  spearman(gamma, error) %.3f", g.spearman);
       std::printf("\n");
     }
