@@ -113,6 +113,9 @@ double ReprojectionError(const BundleProblem& problem, const BundleObservation& 
 }
 
 Expected<RefinerSummary> Refine(BundleProblem* problem, const RefinerOptions& options) {
+  if (!(options.pre_release_function_tolerance > 0 && options.pre_release_function_tolerance < 1)) {
+    return InvalidArgument("refiner: pre_release_function_tolerance must be in (0, 1)");
+  }
   for (const BundleCamera& c : problem->cameras) {
     if (c.intrinsics < 0 || c.intrinsics >= static_cast<int>(problem->intrinsics.size())) {
       return InvalidArgument("refiner: camera intrinsics index out of range");
@@ -195,6 +198,11 @@ Expected<RefinerSummary> Refine(BundleProblem* problem, const RefinerOptions& op
     solver.max_num_iterations = options.max_iterations;
     solver.num_threads = options.threads;
     solver.logging_type = ceres::SILENT;
+    // Before a release the solve only has to bring shape and motion near their optimum; the
+    // solve with the intrinsics free goes on from there.
+    const bool release_follows = !release_intrinsics && (options.refine_focal || options.refine_principal_point ||
+                                                         options.refine_distortion);
+    if (release_follows) solver.function_tolerance = options.pre_release_function_tolerance;
     ceres::Solver::Summary report;
     ceres::Solve(solver, &ceres_problem, &report);
     summary.iterations += static_cast<int>(report.iterations.size());

@@ -50,6 +50,11 @@ struct RefinerOptions {
   bool refine_focal = false;
   bool refine_principal_point = false;
   bool refine_distortion = false;
+  // Relative cost decrease at which the solve with the intrinsics held (when they are released
+  // afterwards) stops. Default 1e-5 (Ceres's own is 1e-6): on the dinosaur from its tracks that
+  // solve crawled 0.1 in 6250 per iteration for 40 of its 50 iterations, a quarter of the
+  // reconstruction's time, and the released solve then reached the same optimum.
+  double pre_release_function_tolerance = 1e-5;
   // Outlier rejection (2.7): drop observations whose error exceeds both `outlier_px` and
   // `outlier_factor` times the median error, then solve again; 0 disables.
   double outlier_factor = 5.0;
