@@ -206,6 +206,10 @@ TEST(Refine, MalformedProblemsAreRefused) {
   BundleProblem empty;
   empty.intrinsics = {Intrinsics()};
   EXPECT_FALSE(Refine(&empty).ok());
+  Truth good = MakeScene(0.5, 0.0, Intrinsics::FromFieldOfView(640, 480, 60), 6);
+  RefinerOptions options;
+  options.pre_release_function_tolerance = 0;
+  EXPECT_EQ(Refine(&good.problem, options).status().code(), StatusCode::kInvalidArgument);
 }
 
 }  // namespace
