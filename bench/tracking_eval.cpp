@@ -76,6 +76,7 @@ tracking::TrackerOptions WithOverrides(tracking::TrackerOptions options) {
     else if (key == "merge") options.merge_distance = v;
     else if (key == "distance") options.detector.min_distance = v;
     else if (key == "quality") options.detector.relative_threshold = v;
+    else if (key == "retry") options.retry_with_pyramidal_lk = v != 0;
     else if (key == "score_window") options.detector.score_window = static_cast<int>(v);
     else if (key == "normalise") options.lk.normalise_brightness = options.flow.lk.normalise_brightness = v != 0;
     else if (key == "pyramidal") options.initialisation = v != 0 ? tracking::MotionInitialisation::kPyramidalLk : options.initialisation;

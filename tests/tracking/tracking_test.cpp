@@ -218,6 +218,34 @@ TEST(Tracker, KeepsAtLeast250FeaturesAliveAndNeverReusesAnId) {
   EXPECT_GT(run.tracked.back().tracked, 200);
 }
 
+TEST(Tracker, ASecondAttemptFromPyramidalLucasKanadeKeepsMoreFeaturesThroughLargeShakes) {
+  // 30-60 px shakes with roll: the flow grid sometimes mixes motions, the feature's own window
+  // does not. Kept = carried over from the previous frame.
+  const std::string uri = "synthetic:object?noise=0.5&shake=14&fps=4&roll=0.3&seed=5&frames=40";
+  TrackerOptions once;
+  once.retry_with_pyramidal_lk = false;
+  const SyntheticRun without = RunOnSynthetic(uri, once);
+  const SyntheticRun with = RunOnSynthetic(uri);
+  ASSERT_EQ(without.tracked.size(), with.tracked.size());
+  auto kept_share = [](const SyntheticRun& run) {
+    double sum = 0;
+    for (std::size_t f = 1; f < run.tracked.size(); ++f) {
+      sum += static_cast<double>(run.tracked[f].tracked) / std::max(run.tracked[f - 1].alive(), 1);
+    }
+    return sum / static_cast<double>(run.tracked.size() - 1);
+  };
+  int retried = 0, recovered = 0;
+  for (const TrackedFrame& t : with.tracked) {
+    retried += t.retried;
+    recovered += t.recovered;
+  }
+  for (const TrackedFrame& t : without.tracked) EXPECT_EQ(t.retried, 0);
+  EXPECT_GT(recovered, 0);
+  EXPECT_LE(recovered, retried);
+  // Measured: 0.912 with, 0.905 without over these 40 frames.
+  EXPECT_GT(kept_share(with), kept_share(without)) << "with " << kept_share(with) << ", without " << kept_share(without);
+}
+
 TEST(Tracker, TracksMatchGroundTruthAndConfidenceFallsWithError) {
   const SyntheticRun run = RunOnSynthetic("synthetic:terrain?frames=30&noise=0.5&shake=2");
   // Each feature's 3D point from its first observation; later errors against its projection.

@@ -41,6 +41,11 @@ struct TrackerOptions {
   int window = 13;          // feature window side, pixels (the thesis uses 11-15)
   int pyramid_levels = 5;   // including full resolution; 5 follows motions of 60+ pixels
   MotionInitialisation initialisation = MotionInitialisation::kHierarchicalFlow;
+  // A feature whose hierarchical-flow track fails (no convergence, residue or forward-backward)
+  // is tracked once more from per-feature pyramidal Lucas-Kanade, forward and backward, and kept
+  // when that passes every test: where the flow grid mixes two motions (an occluding edge, a
+  // 60 px shake with roll) the feature's own window can still find it.
+  bool retry_with_pyramidal_lk = true;
   HierarchicalFlowOptions flow;
   // After the sparse flow, each feature's own window refines the estimate at the pyramid levels
   // below flow.finest_level (and above 0) before the full-resolution iterations: the flow carries
@@ -95,6 +100,8 @@ struct TrackedFrame {
   std::vector<LostFeature> lost;
   int tracked = 0;                        // carried over from the previous frame
   int flow_nodes = 0;                     // sparse-flow grid points evaluated (cost accounting)
+  int retried = 0;                        // second attempts (TrackerOptions::retry_with_pyramidal_lk)
+  int recovered = 0;                      // of which passed every test and kept the feature
   TrackerTimings timings;
   int alive() const { return static_cast<int>(observations.size()); }
 };
