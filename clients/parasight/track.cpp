@@ -99,6 +99,8 @@ Runner RegisterTrack(CLI::App& app) {
   sub->add_option("--max-fb", args->tracker.max_forward_backward_error, "forward-backward check threshold, pixels")
       ->check(CLI::PositiveNumber)
       ->capture_default_str();
+  sub->add_flag("--no-retry", [args](std::int64_t) { args->tracker.retry_with_pyramidal_lk = false; },
+                "do not track a failed feature a second time from per-feature pyramidal Lucas-Kanade");
   return [args] {
     if (args->tracker.window % 2 == 0) {
       std::fprintf(stderr, "parasight track: --window must be odd\n");
