@@ -397,7 +397,8 @@ LowRankSolution RunVarPro(const VarProOptions& options, const LowRankProblem& pr
     return 0.5 * cost;
   };
 
-  double cost = eliminate(current.a, current.t, &current.s, &residual, false);
+  // All columns once, so that every shape is defined even if the solve stops here.
+  double cost = eliminate(current.a, current.t, &current.s, &residual, true);
   s.initial_cost = cost;
   if (!std::isfinite(cost)) {
     s.message = "a column's least squares is singular at the initial value";
