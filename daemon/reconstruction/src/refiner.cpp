@@ -138,6 +138,8 @@ Expected<RefinerSummary> Refine(BundleProblem* problem, const RefinerOptions& op
   for (const BundleObservation& o : problem->observations) max_confidence = std::max(max_confidence, o.confidence);
 
   Blocks blocks = Load(*problem);
+  // Whether any intrinsic is refined: then shape and motion are solved first with them held.
+  const bool release = options.refine_focal || options.refine_principal_point || options.refine_distortion;
   auto solve = [&](bool release_intrinsics) {
     ceres::Problem::Options problem_options;
     problem_options.manifold_ownership = ceres::TAKE_OWNERSHIP;
@@ -200,9 +202,7 @@ Expected<RefinerSummary> Refine(BundleProblem* problem, const RefinerOptions& op
     solver.logging_type = ceres::SILENT;
     // Before a release the solve only has to bring shape and motion near their optimum; the
     // solve with the intrinsics free goes on from there.
-    const bool release_follows = !release_intrinsics && (options.refine_focal || options.refine_principal_point ||
-                                                         options.refine_distortion);
-    if (release_follows) solver.function_tolerance = options.pre_release_function_tolerance;
+    if (release && !release_intrinsics) solver.function_tolerance = options.pre_release_function_tolerance;
     ceres::Solver::Summary report;
     ceres::Solve(solver, &ceres_problem, &report);
     summary.iterations += static_cast<int>(report.iterations.size());
@@ -212,7 +212,6 @@ Expected<RefinerSummary> Refine(BundleProblem* problem, const RefinerOptions& op
 
   if (!solve(false)) return Status(StatusCode::kNumerical, "refiner: Ceres found no usable solution");
   Store(blocks, problem);
-  const bool release = options.refine_focal || options.refine_principal_point || options.refine_distortion;
   if (release) {
     // Shape and motion have converged with the intrinsics fixed; only now let them move.
     if (!solve(true)) return Status(StatusCode::kNumerical, "refiner: Ceres failed once the intrinsics were released");
