@@ -150,7 +150,6 @@ void Retract(Eigen::MatrixXd* a, Eigen::VectorXd* t) {
   if (t && t->size() > 0) *t -= *a * (a->transpose() * *t);
 }
 
-
 // A's rows stored contiguously (row-major), so the per-column kernels below read one row as R
 // consecutive doubles.
 using RowMajorMatrix = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
@@ -369,14 +368,15 @@ LowRankSolution RunVarPro(const VarProOptions& options, const LowRankProblem& pr
                        std::vector<double>* res, bool all_columns) -> double {
     double cost = 0.0;
     const Eigen::VectorXd* translation = problem.affine ? &t : nullptr;
-    a_rows = a;
+    const bool fixed_size = r == 3 || r == 4;
+    if (fixed_size) a_rows = a;
     Eigen::VectorXd sj(r);
     for (int j = 0; j < n; ++j) {
       const int begin = obs.col_start[static_cast<std::size_t>(j)];
       if (!all_columns && obs.ColumnCount(j) <= r) continue;
       double* out = res->data() + begin;
       bool solved = false;
-      if (r == 3 || r == 4) {
+      if (fixed_size) {
         double shape[4];
         solved = r == 3 ? EliminateColumnFixed<3>(obs, j, a_rows, translation, options.column_ridge, shape, out, &cost)
                         : EliminateColumnFixed<4>(obs, j, a_rows, translation, options.column_ridge, shape, out, &cost);
@@ -425,17 +425,18 @@ LowRankSolution RunVarPro(const VarProOptions& options, const LowRankProblem& pr
     // projector P_j = I - A_j (A_j^T A_j)^-1 A_j^T onto the complement of the weighted rows of A.
     hessian.setZero();
     gradient.setZero();
-    current_rows = current.a;
     const bool full = options.jacobian == VarProJacobian::kGolubPereyra;
+    const bool fixed_size = !full && (r == 3 || r == 4);
+    if (fixed_size) current_rows = current.a;
+    double* h = hessian.data();
+    const Eigen::Index stride = hessian.rows();
     for (int j = 0; j < n; ++j) {
       const int begin = obs.col_start[static_cast<std::size_t>(j)];
       const int p = obs.ColumnCount(j);
       // A column seen no more than `rank` times is fitted exactly whatever A is: its projector,
       // residual and so its whole contribution vanish (most of dino.txt's 2-frame tracks).
       if (p <= r) continue;
-      double* h = hessian.data();
-      const Eigen::Index stride = hessian.rows();
-      if (!full && (r == 3 || r == 4)) {
+      if (fixed_size) {
         const Observations::Entry* entries = obs.by_col.data() + begin;
         const double* column_residual = residual.data() + begin;
         double shape[4];
@@ -489,8 +490,9 @@ LowRankSolution RunVarPro(const VarProOptions& options, const LowRankProblem& pr
       v.head(r) = current.s.row(j).transpose();
       if (problem.affine) v(r) = 1.0;
       vv.noalias() = v * v.transpose();
-      // Any other width, or the full Jacobian: the upper triangle only (rows ia <= ib), with raw loops: this is the inner loop of the
-      // solver and Eigen's dynamic block expressions cost more than the 16 multiply-adds.
+      // Other ranks, the full Jacobian or a singular column: the upper triangle only (rows
+      // ia <= ib), with raw loops: Eigen's dynamic block expressions cost more than the 16
+      // multiply-adds.
       for (int ka = 0; ka < p; ++ka) {
         const auto& ea = obs.by_col[static_cast<std::size_t>(begin + ka)];
         gradient.segment(ea.index * width, width) -= ea.weight * residual[static_cast<std::size_t>(begin + ka)] * v;
