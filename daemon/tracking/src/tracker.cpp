@@ -146,6 +146,7 @@ TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time)
       std::size_t index;
       LucasKanadeResult result;
       double min_eigenvalue;
+      bool checked_backward;  // by the second attempt, which runs the forward-backward test itself
     };
     std::vector<Candidate> candidates;
     candidates.reserve(features_.size());
@@ -153,12 +154,10 @@ TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time)
     // The second attempt of `retry_with_pyramidal_lk`: every test of steps 2 and 3 again, with
     // both directions initialised by the feature's own pyramidal Lucas-Kanade.
     const bool retry = options_.retry_with_pyramidal_lk && options_.initialisation != MotionInitialisation::kPyramidalLk;
-    int& retried = out.retried;
-    int& recovered = out.recovered;
     auto track_again = [&](const Feature& f, Candidate* out_candidate) {
-      ++retried;
+      ++out.retried;
       PatchTemplate from;
-      if (!from.Extract(previous_.level(0), f.x, f.y, window)) return false;
+      if (!from.Extract(before, f.x, f.y, window)) return false;
       const FlowEstimate ahead = PyramidalFlow(previous_, current, f.x, f.y, window, 1, options_.flow.lk);
       const LucasKanadeResult r = TrackPatch(from, image, f.x + ahead.u, f.y + ahead.v, options_.lk);
       if (!r.ok || !InsideImage(image, r.x, r.y, window) || std::sqrt(r.residue / area) > options_.max_residue_rms) {
@@ -168,15 +167,15 @@ TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time)
       if (!to.Extract(image, r.x, r.y, window) || to.min_eigenvalue() / area < options_.min_eigenvalue_per_pixel) return false;
       if (options_.forward_backward) {
         const FlowEstimate back_flow = PyramidalFlow(current, previous_, r.x, r.y, window, 1, options_.flow.lk);
-        const LucasKanadeResult back = TrackPatch(to, previous_.level(0), r.x + back_flow.u, r.y + back_flow.v, options_.lk);
+        const LucasKanadeResult back = TrackPatch(to, before, r.x + back_flow.u, r.y + back_flow.v, options_.lk);
         if (!back.ok || std::hypot(back.x - f.x, back.y - f.y) > options_.max_forward_backward_error) return false;
       }
       out_candidate->result = r;
       out_candidate->min_eigenvalue = to.min_eigenvalue();
-      ++recovered;
+      out_candidate->checked_backward = true;
+      ++out.recovered;
       return true;
     };
-    std::vector<bool> retried_ok;  // per candidate: came from the second attempt (already checked)
     for (std::size_t i = 0; i < features_.size(); ++i) {
       const Feature& f = features_[i];
       if (!patch.Extract(before, f.x, f.y, window)) {
@@ -186,11 +185,9 @@ TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time)
       const LucasKanadeResult r = TrackPatch(patch, image, starts[i].x(), starts[i].y(), options_.lk);
       if (retry && ((!r.ok && InsideImage(image, starts[i].x(), starts[i].y(), window)) ||
                     (r.ok && InsideImage(image, r.x, r.y, window) && std::sqrt(r.residue / area) > options_.max_residue_rms))) {
-        Candidate again{i, r, 0.0};
+        Candidate again{i, r, 0.0, false};
         if (track_again(f, &again)) {
           candidates.push_back(again);
-          retried_ok.resize(candidates.size(), false);
-          retried_ok.back() = true;
           continue;
         }
       }
@@ -219,8 +216,7 @@ TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time)
         }
         min_eigenvalue = tensor.MinEigenvalue();
       }
-      candidates.push_back({i, r, min_eigenvalue});
-      retried_ok.resize(candidates.size(), false);
+      candidates.push_back({i, r, min_eigenvalue, false});
     }
     out.timings.refinement_ms = MillisecondsSince(stage);
 
@@ -231,7 +227,7 @@ TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time)
     if (options_.forward_backward && !candidates.empty()) {
       HierarchicalFlow backward(current, previous_, options_.flow);
       for (std::size_t c = 0; c < candidates.size(); ++c) {
-        if (retried_ok[c]) continue;  // checked both ways by the second attempt
+        if (candidates[c].checked_backward) continue;
         const Feature& f = features_[candidates[c].index];
         const LucasKanadeResult& r = candidates[c].result;
         if (!patch.Extract(image, r.x, r.y, window) ||
