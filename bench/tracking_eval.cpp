@@ -466,13 +466,6 @@ void Dinosaur() {
   }
 }
 
-void SpeedWithThreads(const Sequence& s, int frames, int threads);
-
-void Speed(int frames) {
-  const Sequence s = Load("synthetic:object?noise=0.5&shake=2&seed=9&frames=" + std::to_string(frames), frames);
-  for (int threads : {0, 1}) SpeedWithThreads(s, frames, threads);
-}
-
 // `threads` 0: OpenCV's default (its parallel_for spreads the peer's calcOpticalFlowPyrLK, corner
 // detection and pyramids over the cores); 1: every OpenCV call on one thread, as our tracker is
 // (parasightd gives the tracker one thread of its own).
@@ -484,7 +477,7 @@ void SpeedWithThreads(const Sequence& s, int frames, int threads) {
   same.window = ours_options.window;
   same.max_level = ours_options.pyramid_levels - 1;
   std::printf("speed (640x480, %d frames, min/max features 250/300), OpenCV threads: %s\n", frames,
-              threads > 0 ? "1" : (std::to_string(cv::getNumThreads()) + " (default)").c_str());
+              (threads > 0 ? std::to_string(threads) : std::to_string(cv::getNumThreads()) + " (default)").c_str());
   // Alternate the runs so both see the same machine load; the ratio is taken per round (the two
   // runs of a round are seconds apart) and its median reported.
   std::vector<double> ours_ms, peer_ms, peer_ref_ms, ratio, ratio_ref;
@@ -501,6 +494,11 @@ void SpeedWithThreads(const Sequence& s, int frames, int threads) {
   std::printf("    peer reference (21x21, 3 levels) %.2f ms/frame  ratio %.2f\n", Quantile(peer_ref_ms, 0.5),
               Quantile(ratio_ref, 0.5));
   cv::setNumThreads(previous_threads);
+}
+
+void Speed(int frames) {
+  const Sequence s = Load("synthetic:object?noise=0.5&shake=2&seed=9&frames=" + std::to_string(frames), frames);
+  for (int threads : {0, 1}) SpeedWithThreads(s, frames, threads);
 }
 
 }  // namespace
