@@ -76,6 +76,12 @@ tracking::TrackerOptions WithOverrides(tracking::TrackerOptions options) {
     else if (key == "merge") options.merge_distance = v;
     else if (key == "distance") options.detector.min_distance = v;
     else if (key == "quality") options.detector.relative_threshold = v;
+    else if (key == "align") options.align_to_reference = v != 0;
+    else if (key == "affine_epsilon") options.affine.epsilon = v;
+    else if (key == "affine_iterations") options.affine.max_iterations = static_cast<int>(v);
+    else if (key == "ref_residue") options.max_reference_residue_rms = v;
+    else if (key == "ref_correction") options.max_reference_correction = v;
+    else if (key == "ref_distortion") options.max_reference_distortion = v;
     else if (key == "retry") options.retry_with_pyramidal_lk = v != 0;
     else if (key == "score_window") options.detector.score_window = static_cast<int>(v);
     else if (key == "normalise") options.lk.normalise_brightness = options.flow.lk.normalise_brightness = v != 0;
@@ -92,6 +98,7 @@ TrackLog RunOurs(const Sequence& s, const tracking::TrackerOptions& base) {
   std::map<std::string, int> reasons;
   std::map<std::uint64_t, std::string> reason_of;
   tracking::TrackerTimings sum;
+  long aligned = 0, renewed = 0;
   for (const capture::Frame& f : s.frames) {
     const tracking::TrackedFrame tracked = tracker.Track(f.grey, f.id, f.device_time);
     sum.pyramid_ms += tracked.timings.pyramid_ms;
@@ -99,6 +106,9 @@ TrackLog RunOurs(const Sequence& s, const tracking::TrackerOptions& base) {
     sum.refinement_ms += tracked.timings.refinement_ms;
     sum.forward_backward_ms += tracked.timings.forward_backward_ms;
     sum.detection_ms += tracked.timings.detection_ms;
+    sum.alignment_ms += tracked.timings.alignment_ms;
+    aligned += tracked.aligned;
+    renewed += tracked.renewed;
     sum.total_ms += tracked.timings.total_ms;
     for (const tracking::LostFeature& l : tracked.lost) {
       ++reasons[tracking::LossReasonName(l.reason)];
@@ -119,10 +129,18 @@ TrackLog RunOurs(const Sequence& s, const tracking::TrackerOptions& base) {
     }
     std::printf(" | inside:");
     for (const auto& [why, n] : inside) std::printf(" %s %d", why.c_str(), n);
+    std::map<std::string, std::vector<double>> border_of;
+    for (const auto& [id, obs] : TracksOf(log)) {
+      const TrackObservation& o = obs.back();
+      if (o.frame + 1 >= static_cast<int>(s.frames.size())) continue;
+      border_of[reason_of.count(id) ? reason_of[id] : "?"].push_back(std::min(std::min(o.x, w - 1 - o.x), std::min(o.y, h - 1 - o.y)));
+    }
+    std::printf(" | border distance median/p90:");
+    for (auto& [why, d] : border_of) std::printf(" %s %.1f/%.1f", why.c_str(), Quantile(d, 0.5), Quantile(d, 0.9));
     const double n = static_cast<double>(s.frames.size());
-    std::printf(") ms/frame: pyramid %.2f init %.2f refine %.2f fb %.2f detect %.2f total %.2f\n", sum.pyramid_ms / n,
-                sum.initialisation_ms / n, sum.refinement_ms / n, sum.forward_backward_ms / n, sum.detection_ms / n,
-                sum.total_ms / n);
+    std::printf(") aligned %ld renewed %ld; ms/frame: pyramid %.2f init %.2f refine %.2f fb %.2f align %.2f detect %.2f total %.2f\n",
+                aligned, renewed, sum.pyramid_ms / n, sum.initialisation_ms / n, sum.refinement_ms / n,
+                sum.forward_backward_ms / n, sum.alignment_ms / n, sum.detection_ms / n, sum.total_ms / n);
   }
   return log;
 }
@@ -170,6 +188,7 @@ GroundTruthStats AgainstGroundTruth(const Sequence& s, const TrackLog& log) {
   std::vector<double> errors, confidences;
   std::size_t tracks = 0, drifted = 0;
   std::vector<double> right_lengths;
+  FILE* dump = std::getenv("PARASIGHT_EVAL_DUMP") && log.frames.front().front().min_eigenvalue > 0 ? std::fopen(std::getenv("PARASIGHT_EVAL_DUMP"), "a") : nullptr;
   for (const auto& [id, obs] : TracksOf(log)) {
     if (obs.size() < 2) continue;
     const capture::GroundTruth& birth = *s.frames[static_cast<std::size_t>(obs.front().frame)].ground_truth;
@@ -191,6 +210,7 @@ GroundTruthStats AgainstGroundTruth(const Sequence& s, const TrackLog& log) {
       const double e = std::hypot(obs[k].x - projected->x(), obs[k].y - projected->y());
       errors.push_back(e);
       confidences.push_back(obs[k].confidence);
+      if (dump != nullptr) std::fprintf(dump, "%llu,%d,%d,%.3f,%.3f,%.6g,%.6g,%.6g,%.5f\n", static_cast<unsigned long long>(id), obs[k].frame, static_cast<int>(k), obs[k].x, obs[k].y, obs[k].confidence, obs[k].residue, obs[k].min_eigenvalue, e);
       any = true;
       if (e > 2.0 && !drift) right = k;
       if (e > 2.0) drift = true;
@@ -201,6 +221,7 @@ GroundTruthStats AgainstGroundTruth(const Sequence& s, const TrackLog& log) {
       right_lengths.push_back(static_cast<double>(right));
     }
   }
+  if (dump != nullptr) std::fclose(dump);
   stats.median = Quantile(errors, 0.5);
   stats.p90 = Quantile(errors, 0.9);
   stats.drift_share = tracks ? static_cast<double>(drifted) / static_cast<double>(tracks) : 0;

@@ -23,6 +23,7 @@ struct TrackPoint {
   std::uint64_t id;
   double x, y;
   double confidence;
+  double residue = 0, min_eigenvalue = 0;
 };
 
 // What one tracker produced on one sequence.
@@ -100,7 +101,7 @@ class PeerTracker {
 
 inline void Record(const tracking::TrackedFrame& tracked, TrackLog* log) {
   std::vector<TrackPoint> frame;
-  for (const tracking::Observation& o : tracked.observations) frame.push_back({o.id.value(), o.x, o.y, o.confidence});
+  for (const tracking::Observation& o : tracked.observations) frame.push_back({o.id.value(), o.x, o.y, o.confidence, o.residue, o.min_eigenvalue});
   log->frames.push_back(std::move(frame));
   log->carried.push_back(tracked.tracked);
   log->milliseconds.push_back(tracked.timings.total_ms);
@@ -110,11 +111,12 @@ inline void Record(const tracking::TrackedFrame& tracked, TrackLog* log) {
 struct TrackObservation {
   int frame;
   double x, y, confidence;
+  double residue = 0, min_eigenvalue = 0;
 };
 inline std::map<std::uint64_t, std::vector<TrackObservation>> TracksOf(const TrackLog& log) {
   std::map<std::uint64_t, std::vector<TrackObservation>> tracks;
   for (std::size_t f = 0; f < log.frames.size(); ++f) {
-    for (const TrackPoint& p : log.frames[f]) tracks[p.id].push_back({static_cast<int>(f), p.x, p.y, p.confidence});
+    for (const TrackPoint& p : log.frames[f]) tracks[p.id].push_back({static_cast<int>(f), p.x, p.y, p.confidence, p.residue, p.min_eigenvalue});
   }
   return tracks;
 }

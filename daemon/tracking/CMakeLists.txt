@@ -1,6 +1,7 @@
 # tracking: images in, features with confidences out. No devices, no sockets, no Ceres.
 parasight_add_layer_library(tracking parasight_tracking
   SOURCES
+    src/affine_alignment.cpp
     src/image_pyramid.cpp
     src/lucas_kanade.cpp
     src/sparse_flow.cpp

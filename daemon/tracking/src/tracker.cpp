@@ -5,6 +5,9 @@
 #include <limits>
 #include <optional>
 
+#include <Eigen/SVD>
+#include <opencv2/core/utility.hpp>
+
 namespace parasight::tracking {
 namespace {
 
@@ -36,6 +39,20 @@ std::optional<Eigen::Vector2d> BestOffset(const PatchTemplate& patch, const cv::
     }
   }
   return where;
+}
+
+// Runs body(i) for every i in [0, n) on OpenCV's thread pool (one thread under
+// cv::setNumThreads(1)); the calls must be independent of each other.
+template <typename Body>
+void ForEachIndex(std::size_t n, const Body& body) {
+  if (n == 0) return;
+  const int stripes = std::max(1, cv::getNumThreads() * 4);
+  cv::parallel_for_(
+      cv::Range(0, static_cast<int>(n)),
+      [&](const cv::Range& range) {
+        for (int i = range.start; i < range.end; ++i) body(static_cast<std::size_t>(i));
+      },
+      stripes);
 }
 
 }  // namespace
@@ -80,17 +97,29 @@ std::vector<FeatureId> Tracker::RefindableIds() const {
   return ids;
 }
 
-FlowEstimate Tracker::Initialise(HierarchicalFlow& flow, const ImagePyramid& from, const ImagePyramid& to, double x,
+FlowEstimate Tracker::CoarseFlow(HierarchicalFlow& flow, double x, double y) const {
+  if (options_.initialisation == MotionInitialisation::kPyramidalLk) return {};
+  return flow.At(x, y);
+}
+
+FlowEstimate Tracker::RefineFlow(const FlowEstimate& coarse, const ImagePyramid& from, const ImagePyramid& to, double x,
                                  double y) const {
   if (options_.initialisation == MotionInitialisation::kPyramidalLk) {
     return PyramidalFlow(from, to, x, y, options_.window, 1, options_.flow.lk);
   }
-  FlowEstimate estimate = flow.At(x, y);
   const int flow_level = std::min(options_.flow.finest_level, from.levels() - 1);
   if (options_.refine_own_window_below_flow && flow_level > 1) {
-    estimate = PyramidalFlow(from, to, x, y, options_.window, 1, options_.flow.lk, flow_level - 1, estimate);
+    return PyramidalFlow(from, to, x, y, options_.window, 1, options_.flow.lk, flow_level - 1, coarse);
   }
-  return estimate;
+  return coarse;
+}
+
+void Tracker::RenewReference(Feature* feature, const cv::Mat& image) const {
+  feature->shape = Eigen::Matrix2d::Identity();
+  feature->reference.reset();
+  if (!options_.align_to_reference) return;
+  auto reference = std::make_shared<ReferenceWindow>();
+  if (reference->Extract(image, feature->x, feature->y, options_.window)) feature->reference = std::move(reference);
 }
 
 void Tracker::Remember(const Feature& feature, const cv::Mat& previous_level0) {
@@ -127,129 +156,178 @@ TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time)
   std::vector<double> residues;
   if (!previous_.empty() && !features_.empty()) {
     const cv::Mat& before = previous_.level(0);
-    // 1. Initial motion of every feature.
+    const std::size_t count = features_.size();
+    // 1. Initial motion of every feature: the sparse flow's grid is evaluated lazily and memoised,
+    // so it is queried on this thread; each feature's own-window refinement then runs in parallel.
     stage = Clock::now();
-    std::vector<Eigen::Vector2d> starts(features_.size());
+    std::vector<FlowEstimate> coarse(count);
     HierarchicalFlow forward(previous_, current, options_.flow);
-    for (std::size_t i = 0; i < features_.size(); ++i) {
+    for (std::size_t i = 0; i < count; ++i) coarse[i] = CoarseFlow(forward, features_[i].x, features_[i].y);
+    std::vector<Eigen::Vector2d> starts(count);
+    ForEachIndex(count, [&](std::size_t i) {
       const Feature& f = features_[i];
-      FlowEstimate flow;
-      flow = Initialise(forward, previous_, current, f.x, f.y);
+      const FlowEstimate flow = RefineFlow(coarse[i], previous_, current, f.x, f.y);
       starts[i] = Eigen::Vector2d(f.x + flow.u, f.y + flow.v);
-    }
+    });
     out.flow_nodes = forward.evaluated_nodes();
     out.timings.initialisation_ms = MillisecondsSince(stage);
 
     // 2. Full-resolution Lucas-Kanade and the per-feature tests.
     stage = Clock::now();
-    struct Candidate {
-      std::size_t index;
+    // What happened to one feature in steps 2, 3 and 3b; filled in parallel, gathered in order.
+    struct Outcome {
+      bool alive = false;
+      LossReason reason = LossReason::kNotConverged;
+      bool remember = false;   // keep the window for re-finding
       LucasKanadeResult result;
-      double min_eigenvalue;
-      bool checked_backward;  // by the second attempt, which runs the forward-backward test itself
+      double min_eigenvalue = 0;
+      bool checked_backward = false;  // by the second attempt, which runs the forward-backward test itself
+      bool retried = false, recovered = false, aligned = false;
+      Feature moved;
     };
-    std::vector<Candidate> candidates;
-    candidates.reserve(features_.size());
-    PatchTemplate patch;
+    std::vector<Outcome> outcomes(count);
     // The second attempt of `retry_with_pyramidal_lk`: every test of steps 2 and 3 again, with
     // both directions initialised by the feature's own pyramidal Lucas-Kanade.
     const bool retry = options_.retry_with_pyramidal_lk && options_.initialisation != MotionInitialisation::kPyramidalLk;
-    auto track_again = [&](const Feature& f, Candidate* out_candidate) {
-      ++out.retried;
-      PatchTemplate from;
+    auto track_again = [&](const Feature& f, Outcome* o) {
+      o->retried = true;
+      thread_local PatchTemplate from, to;
       if (!from.Extract(before, f.x, f.y, window)) return false;
       const FlowEstimate ahead = PyramidalFlow(previous_, current, f.x, f.y, window, 1, options_.flow.lk);
       const LucasKanadeResult r = TrackPatch(from, image, f.x + ahead.u, f.y + ahead.v, options_.lk);
       if (!r.ok || !InsideImage(image, r.x, r.y, window) || std::sqrt(r.residue / area) > options_.max_residue_rms) {
         return false;
       }
-      PatchTemplate to;
       if (!to.Extract(image, r.x, r.y, window) || to.min_eigenvalue() / area < options_.min_eigenvalue_per_pixel) return false;
       if (options_.forward_backward) {
         const FlowEstimate back_flow = PyramidalFlow(current, previous_, r.x, r.y, window, 1, options_.flow.lk);
         const LucasKanadeResult back = TrackPatch(to, before, r.x + back_flow.u, r.y + back_flow.v, options_.lk);
         if (!back.ok || std::hypot(back.x - f.x, back.y - f.y) > options_.max_forward_backward_error) return false;
       }
-      out_candidate->result = r;
-      out_candidate->min_eigenvalue = to.min_eigenvalue();
-      out_candidate->checked_backward = true;
-      ++out.recovered;
+      o->result = r;
+      o->min_eigenvalue = to.min_eigenvalue();
+      o->checked_backward = true;
+      o->recovered = true;
+      o->alive = true;
       return true;
     };
-    for (std::size_t i = 0; i < features_.size(); ++i) {
+    auto lose = [](Outcome* o, LossReason reason, bool remember) {
+      o->alive = false;
+      o->reason = reason;
+      o->remember = remember;
+    };
+    ForEachIndex(count, [&](std::size_t i) {
       const Feature& f = features_[i];
-      if (!patch.Extract(before, f.x, f.y, window)) {
-        out.lost.push_back({f.id, LossReason::kLeftImage});
-        continue;
-      }
+      Outcome& o = outcomes[i];
+      thread_local PatchTemplate patch;
+      if (!patch.Extract(before, f.x, f.y, window)) return lose(&o, LossReason::kLeftImage, false);
       const LucasKanadeResult r = TrackPatch(patch, image, starts[i].x(), starts[i].y(), options_.lk);
       if (retry && ((!r.ok && InsideImage(image, starts[i].x(), starts[i].y(), window)) ||
                     (r.ok && InsideImage(image, r.x, r.y, window) && std::sqrt(r.residue / area) > options_.max_residue_rms))) {
-        Candidate again{i, r, 0.0, false};
-        if (track_again(f, &again)) {
-          candidates.push_back(again);
-          continue;
-        }
+        if (track_again(f, &o)) return;
       }
       if (!r.ok || !InsideImage(image, r.x, r.y, window)) {
-        const bool left = !r.ok ? !InsideImage(image, starts[i].x(), starts[i].y(), window)
-                                : true;
-        out.lost.push_back({f.id, left ? LossReason::kLeftImage : LossReason::kNotConverged});
-        Remember(f, before);
-        continue;
+        const bool left = !r.ok ? !InsideImage(image, starts[i].x(), starts[i].y(), window) : true;
+        return lose(&o, left ? LossReason::kLeftImage : LossReason::kNotConverged, true);
       }
-      if (std::sqrt(r.residue / area) > options_.max_residue_rms) {
-        out.lost.push_back({f.id, LossReason::kResidue});
-        Remember(f, before);
-        continue;
-      }
+      if (std::sqrt(r.residue / area) > options_.max_residue_rms) return lose(&o, LossReason::kResidue, true);
       // lambda_min at the new position: from the backward template when the forward-backward check
       // extracts it anyway (step 3), else here.
-      double min_eigenvalue = 0;
       if (!options_.forward_backward) {
         StructureTensor tensor;
         if (!TensorAt(image, r.x, r.y, window, &tensor) ||
             tensor.MinEigenvalue() / area < options_.min_eigenvalue_per_pixel) {
-          out.lost.push_back({f.id, LossReason::kLowTexture});
-          Remember(f, before);
-          continue;
+          return lose(&o, LossReason::kLowTexture, true);
         }
-        min_eigenvalue = tensor.MinEigenvalue();
+        o.min_eigenvalue = tensor.MinEigenvalue();
       }
-      candidates.push_back({i, r, min_eigenvalue, false});
-    }
+      o.alive = true;
+      o.result = r;
+    });
     out.timings.refinement_ms = MillisecondsSince(stage);
 
     // 3. Forward-backward: track the new window back into the previous frame, initialised the same
     // way but independently (from the new position, by the backward flow).
     stage = Clock::now();
-    std::vector<bool> keep(candidates.size(), true);
-    if (options_.forward_backward && !candidates.empty()) {
+    if (options_.forward_backward) {
       HierarchicalFlow backward(current, previous_, options_.flow);
-      for (std::size_t c = 0; c < candidates.size(); ++c) {
-        if (candidates[c].checked_backward) continue;
-        const Feature& f = features_[candidates[c].index];
-        const LucasKanadeResult& r = candidates[c].result;
-        if (!patch.Extract(image, r.x, r.y, window) ||
-            patch.min_eigenvalue() / area < options_.min_eigenvalue_per_pixel) {
-          keep[c] = false;
-          out.lost.push_back({f.id, LossReason::kLowTexture});
-          Remember(f, before);
-          continue;
-        }
-        candidates[c].min_eigenvalue = patch.min_eigenvalue();
-        const FlowEstimate flow = Initialise(backward, current, previous_, r.x, r.y);
-        const LucasKanadeResult back = TrackPatch(patch, before, r.x + flow.u, r.y + flow.v, options_.lk);
-        if (!back.ok || std::hypot(back.x - f.x, back.y - f.y) > options_.max_forward_backward_error) {
-          if (retry && track_again(f, &candidates[c])) continue;
-          keep[c] = false;
-          out.lost.push_back({f.id, LossReason::kForwardBackward});
-          Remember(f, before);
+      std::vector<FlowEstimate> back_coarse(count);
+      for (std::size_t i = 0; i < count; ++i) {
+        if (outcomes[i].alive && !outcomes[i].checked_backward) {
+          back_coarse[i] = CoarseFlow(backward, outcomes[i].result.x, outcomes[i].result.y);
         }
       }
+      ForEachIndex(count, [&](std::size_t i) {
+        Outcome& o = outcomes[i];
+        if (!o.alive || o.checked_backward) return;
+        const Feature& f = features_[i];
+        const LucasKanadeResult& r = o.result;
+        thread_local PatchTemplate patch;
+        if (!patch.Extract(image, r.x, r.y, window) || patch.min_eigenvalue() / area < options_.min_eigenvalue_per_pixel) {
+          return lose(&o, LossReason::kLowTexture, true);
+        }
+        o.min_eigenvalue = patch.min_eigenvalue();
+        const FlowEstimate flow = RefineFlow(back_coarse[i], current, previous_, r.x, r.y);
+        const LucasKanadeResult back = TrackPatch(patch, before, r.x + flow.u, r.y + flow.v, options_.lk);
+        if (!back.ok || std::hypot(back.x - f.x, back.y - f.y) > options_.max_forward_backward_error) {
+          if (retry && track_again(f, &o)) return;
+          lose(&o, LossReason::kForwardBackward, true);
+        }
+      });
       out.flow_nodes += backward.evaluated_nodes();
     }
     out.timings.forward_backward_ms = MillisecondsSince(stage);
+
+    // 3b. Drift correction against each feature's reference window.
+    stage = Clock::now();
+    ForEachIndex(count, [&](std::size_t i) {
+      Outcome& o = outcomes[i];
+      if (!o.alive) return;
+      Feature& m = o.moved;
+      m = features_[i];
+      LucasKanadeResult& r = o.result;
+      m.x = r.x;
+      m.y = r.y;
+      if (!options_.align_to_reference) return;
+      if (m.reference != nullptr) {
+        AffineWarp from_step;
+        from_step.a = m.shape;
+        from_step.centre = Eigen::Vector2d(r.x, r.y);
+        const AffineAlignmentResult a = m.reference->Align(image, from_step, options_.affine);
+        if (a.ok && std::sqrt(a.residue / area) <= options_.max_reference_residue_rms &&
+            (a.warp.centre - from_step.centre).norm() <= options_.max_reference_correction &&
+            InsideImage(image, a.warp.centre.x(), a.warp.centre.y(), window)) {
+          const Eigen::Vector2d stretch = Eigen::JacobiSVD<Eigen::Matrix2d>(a.warp.a).singularValues();
+          if (stretch(0) <= options_.max_reference_distortion && stretch(1) >= 1 / options_.max_reference_distortion) {
+            o.aligned = true;
+            m.shape = a.warp.a;
+            m.x = r.x = a.warp.centre.x();
+            m.y = r.y = a.warp.centre.y();
+            // The measurement is now this alignment: its residue is the E of the confidence.
+            r.residue = a.residue;
+          }
+        }
+      }
+      if (!o.aligned) RenewReference(&m, image);
+    });
+    out.timings.alignment_ms = MillisecondsSince(stage);
+
+    // Gathered in feature order: losses, re-finding memory and counters exactly as a serial pass.
+    std::vector<std::size_t> candidates;
+    candidates.reserve(count);
+    for (std::size_t i = 0; i < count; ++i) {
+      Outcome& o = outcomes[i];
+      out.retried += o.retried;
+      out.recovered += o.recovered;
+      if (o.alive) {
+        out.aligned += o.aligned;
+        out.renewed += options_.align_to_reference && !o.aligned;
+        candidates.push_back(i);
+        continue;
+      }
+      out.lost.push_back({features_[i].id, o.reason});
+      if (o.remember) Remember(features_[i], before);
+    }
 
     // 4. Merges: two windows that converged onto the same spot track the same thing; the older
     // feature keeps it (features_ is in birth order).
@@ -260,10 +338,10 @@ TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time)
     auto cell_key = [&](double x, double y) {
       return (static_cast<std::int64_t>(std::floor(y / cell)) << 32) + static_cast<std::int64_t>(std::floor(x / cell));
     };
-    for (std::size_t c = 0; c < candidates.size(); ++c) {
-      if (!keep[c]) continue;
-      const Feature& f = features_[candidates[c].index];
-      const LucasKanadeResult& r = candidates[c].result;
+    for (const std::size_t i : candidates) {
+      Outcome& candidate = outcomes[i];
+      const Feature& f = features_[i];
+      const LucasKanadeResult& r = candidate.result;
       bool merged = false;
       const auto cx = static_cast<std::int64_t>(std::floor(r.x / cell));
       const auto cy = static_cast<std::int64_t>(std::floor(r.y / cell));
@@ -283,16 +361,13 @@ TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time)
       }
       cells[cell_key(r.x, r.y)].push_back(kept_positions.size());
       kept_positions.emplace_back(r.x, r.y);
-      Feature moved = f;
-      moved.x = r.x;
-      moved.y = r.y;
-      survivors.push_back(moved);
+      survivors.push_back(std::move(candidate.moved));
       Observation o;
       o.id = f.id;
       o.x = r.x;
       o.y = r.y;
       o.residue = r.residue;
-      o.min_eigenvalue = candidates[c].min_eigenvalue;
+      o.min_eigenvalue = candidate.min_eigenvalue;
       o.confidence = Confidence(o.min_eigenvalue, r.residue);
       observations.push_back(o);
       residues.push_back(r.residue);
@@ -336,8 +411,13 @@ TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time)
       }
     }
     if (clash) continue;
-    Feature resumed{id, r.x, r.y, it->second.born_frame};
-    survivors.push_back(resumed);
+    Feature resumed;
+    resumed.id = id;
+    resumed.x = r.x;
+    resumed.y = r.y;
+    resumed.born_frame = it->second.born_frame;
+    RenewReference(&resumed, image);
+    survivors.push_back(std::move(resumed));
     Observation o{id, r.x, r.y, Confidence(tensor.MinEigenvalue(), r.residue), r.residue, tensor.MinEigenvalue()};
     observations.push_back(o);
     out.resumed.push_back(id);
@@ -355,7 +435,13 @@ TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time)
     for (const DetectedFeature& d : detected) {
       if (!patch.Extract(image, d.x, d.y, window)) continue;
       const FeatureId id(next_id_++);
-      survivors.push_back({id, d.x, d.y, frame_index_});
+      Feature born;
+      born.id = id;
+      born.x = d.x;
+      born.y = d.y;
+      born.born_frame = frame_index_;
+      RenewReference(&born, image);
+      survivors.push_back(std::move(born));
       // A new feature is where it was defined; its confidence uses the residue typical of this
       // sequence's tracks (there is no residue of its own yet).
       const double residue = typical_residue_ > 0 ? typical_residue_ : area;

@@ -9,10 +9,12 @@
 // feature; re-found where the caller predicts lost features to be; and new features detected whenever
 // fewer than `min_features` are alive, up to `max_features`. Ids are never reused.
 //
-// Threading: a Tracker is used from one thread.
+// Threading: a Tracker is used from one thread. Within Track() the per-feature work runs on
+// OpenCV's thread pool (cv::setNumThreads limits it); results do not depend on the thread count.
 
 #include <chrono>
 #include <cstdint>
+#include <memory>
 #include <string>
 #include <unordered_map>
 #include <vector>
@@ -22,6 +24,7 @@
 
 #include "parasight/common/ids.h"
 #include "parasight/common/time.h"
+#include "parasight/tracking/affine_alignment.h"
 #include "parasight/tracking/feature_detector.h"
 #include "parasight/tracking/image_pyramid.h"
 #include "parasight/tracking/lucas_kanade.h"
@@ -53,6 +56,18 @@ struct TrackerOptions {
   // boundaries, where interpolated flow mixes the motions of both sides.
   bool refine_own_window_below_flow = true;
   LucasKanadeOptions lk;    // the final full-resolution iterations
+  // Drift correction (Shi and Tomasi 1994): each feature keeps its window from the frame it was
+  // born in (its reference); after the frame-to-frame step the reference is aligned to the new
+  // image by an affine warp and the feature's position taken from that alignment, so the small
+  // errors of successive steps do not add up. The reference is renewed at the frame-to-frame
+  // position when the alignment fails, its residue exceeds max_reference_residue_rms, it lands
+  // farther than max_reference_correction from the frame-to-frame position or its warp has
+  // stretched the window by more than max_reference_distortion (the surface has turned too far).
+  bool align_to_reference = true;
+  AffineAlignmentOptions affine;
+  double max_reference_residue_rms = 20.0;  // grey levels, RMS after gain and bias
+  double max_reference_correction = 1.0;    // pixels
+  double max_reference_distortion = 1.5;    // largest singular value of A, or 1 / its smallest
   // Loss tests.
   double max_residue_rms = 40.0;          // grey levels, RMS over the window (after gain and bias)
   double min_eigenvalue_per_pixel = 0.5;  // lambda_min / window area at the new position (grey^2/px^2)
@@ -88,7 +103,7 @@ struct LostFeature {
 
 struct TrackerTimings {
   double pyramid_ms = 0, initialisation_ms = 0, refinement_ms = 0, forward_backward_ms = 0,
-         refind_ms = 0, detection_ms = 0, total_ms = 0;
+         alignment_ms = 0, refind_ms = 0, detection_ms = 0, total_ms = 0;
 };
 
 struct TrackedFrame {
@@ -102,6 +117,8 @@ struct TrackedFrame {
   int flow_nodes = 0;                     // sparse-flow grid points evaluated (cost accounting)
   int retried = 0;                        // second attempts (TrackerOptions::retry_with_pyramidal_lk)
   int recovered = 0;                      // of which passed every test and kept the feature
+  int aligned = 0;                        // positions corrected against the reference window
+  int renewed = 0;                        // references renewed (alignment failed or none yet)
   TrackerTimings timings;
   int alive() const { return static_cast<int>(observations.size()); }
 };
@@ -129,6 +146,10 @@ class Tracker {
     FeatureId id;
     double x = 0, y = 0;
     std::int64_t born_frame = 0;
+    // align_to_reference: the reference window (shared by the per-frame copies of the feature)
+    // and the affine shape it was last aligned with.
+    std::shared_ptr<const ReferenceWindow> reference;
+    Eigen::Matrix2d shape = Eigen::Matrix2d::Identity();
   };
   struct Memory {
     PatchTemplate patch;
@@ -137,7 +158,12 @@ class Tracker {
   };
 
   void Remember(const Feature& feature, const cv::Mat& previous_level0);
-  FlowEstimate Initialise(HierarchicalFlow& flow, const ImagePyramid& from, const ImagePyramid& to, double x,
+  // A fresh reference window for `feature` at its current position in `image` (identity shape).
+  void RenewReference(Feature* feature, const cv::Mat& image) const;
+  // A feature's initial motion in two parts: the sparse flow's estimate (memoising: one thread),
+  // then the refinement by its own window (independent per feature: run in parallel).
+  FlowEstimate CoarseFlow(HierarchicalFlow& flow, double x, double y) const;
+  FlowEstimate RefineFlow(const FlowEstimate& coarse, const ImagePyramid& from, const ImagePyramid& to, double x,
                           double y) const;
 
   TrackerOptions options_;
