@@ -5,11 +5,15 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
+#include <map>
 #include <set>
 
+#include <opencv2/core/utility.hpp>
 #include <opencv2/imgproc.hpp>
 
 #include "parasight/capture/open_source.h"
+#include "parasight/tracking/affine_alignment.h"
 #include "parasight/tracking/feature_detector.h"
 #include "parasight/tracking/image_pyramid.h"
 #include "parasight/tracking/lucas_kanade.h"
@@ -95,6 +99,46 @@ TEST(LucasKanade, AFlatWindowHasNoSolution) {
   ASSERT_TRUE(patch.Extract(flat, 30, 30, 11));
   EXPECT_NEAR(patch.min_eigenvalue(), 0, 1e-6);
   EXPECT_FALSE(TrackPatch(patch, flat, 30, 30, {}).ok);
+}
+
+// The image with x' = a x + t around (cx, cy): a known affine warp to recover.
+cv::Mat AffineWarped(const cv::Mat& image, const Eigen::Matrix2d& a, const Eigen::Vector2d& centre,
+                     const Eigen::Vector2d& moved_to) {
+  // dst(x') = src(x) with x' = moved_to + a (x - centre).
+  const Eigen::Vector2d t = moved_to - a * centre;
+  cv::Mat m = (cv::Mat_<double>(2, 3) << a(0, 0), a(0, 1), t.x(), a(1, 0), a(1, 1), t.y());
+  cv::Mat out;
+  cv::warpAffine(image, out, m, image.size(), cv::INTER_CUBIC, cv::BORDER_REFLECT);
+  return out;
+}
+
+TEST(AffineAlignment, RecoversAKnownStretchShearAndShiftOfATexturedWindow) {
+  const cv::Mat a = Texture(200, 160, 4);
+  Eigen::Matrix2d shape;
+  shape << 1.10, 0.06, -0.05, 0.93;  // 10 % stretch, a little shear and rotation
+  const Eigen::Vector2d centre(100, 80), moved_to(103.4, 77.8);
+  const cv::Mat b = AffineWarped(a, shape, centre, moved_to);
+  ReferenceWindow reference;
+  ASSERT_TRUE(reference.Extract(AsFloat(a), centre.x(), centre.y(), 15));
+  AffineWarp start;
+  start.centre = moved_to + Eigen::Vector2d(0.8, -0.6);  // where a translation-only step might leave it
+  const AffineAlignmentResult r = reference.Align(AsFloat(b), start, {});
+  ASSERT_TRUE(r.ok);
+  EXPECT_LT((r.warp.centre - moved_to).norm(), 0.03) << r.warp.centre.transpose();
+  EXPECT_LT((r.warp.a - shape).cwiseAbs().maxCoeff(), 0.01) << r.warp.a;
+  EXPECT_LT(r.iterations, 10);
+  // Translation alone, from the same start, is pulled off by the unmodelled stretch.
+  const LucasKanadeResult translation = TrackPatch(reference.patch(), AsFloat(b), start.centre.x(), start.centre.y(), {});
+  EXPECT_GT(translation.residue, 4 * r.residue);
+}
+
+TEST(AffineAlignment, AFlatWindowCannotBeAReference) {
+  const cv::Mat flat(100, 100, CV_32F, cv::Scalar(90));
+  ReferenceWindow reference;
+  EXPECT_FALSE(reference.Extract(flat, 50, 50, 13));
+  cv::Mat edge = flat.clone();
+  edge.colRange(50, 100).setTo(160);  // a single straight edge: slides along itself
+  EXPECT_FALSE(reference.Extract(edge, 50, 50, 13));
 }
 
 TEST(FeatureDetector, AFlatImageHasNoFeaturesAndATexturedOneIsFilledWithoutOverlap) {
@@ -285,7 +329,74 @@ TEST(Tracker, TracksMatchGroundTruthAndConfidenceFallsWithError) {
     sab += (re[i] - mean) * (rc[i] - mean);
     saa += (re[i] - mean) * (re[i] - mean);
   }
-  EXPECT_LT(sab / saa, -0.03);
+  std::printf("spearman(confidence, error) %.3f over %zu observations\n", sab / saa, errors.size());
+  EXPECT_LT(sab / saa, -0.1);  // measured -0.19
+}
+
+// Median error of the observations made at least `min_age` frames after their feature was born,
+// against the projection of its ground-truth point (lifted from its first observation).
+double MedianErrorOfOldObservations(const SyntheticRun& run, std::size_t min_age) {
+  std::map<std::uint64_t, std::pair<Eigen::Vector3d, std::size_t>> points;
+  std::vector<double> errors;
+  for (std::size_t f = 0; f < run.tracked.size(); ++f) {
+    const capture::GroundTruth& gt = *run.frames[f].ground_truth;
+    for (const Observation& o : run.tracked[f].observations) {
+      auto it = points.find(o.id.value());
+      if (it == points.end()) {
+        if (auto p = gt.LiftByRay({o.x, o.y})) points[o.id.value()] = {*p, f};
+        continue;
+      }
+      if (f - it->second.second < min_age) continue;
+      const std::optional<Eigen::Vector2d> projected = gt.Project(it->second.first);
+      if (projected) errors.push_back(std::hypot(o.x - projected->x(), o.y - projected->y()));
+    }
+  }
+  if (errors.empty()) return std::numeric_limits<double>::infinity();
+  std::nth_element(errors.begin(), errors.begin() + static_cast<std::ptrdiff_t>(errors.size() / 2), errors.end());
+  return errors[errors.size() / 2];
+}
+
+TEST(Tracker, AligningEachFeatureToItsReferenceWindowStopsDrift) {
+  // Frame-to-frame steps each add a little error; on the terrain (a slanted surface approached by
+  // the camera) they add up. Measured: 0.043 px aligned, 0.486 px frame-to-frame only (80 frames,
+  // observations 40+ frames old).
+  const std::string uri = "synthetic:terrain?frames=80&noise=0.5&shake=2&seed=3";
+  TrackerOptions frame_to_frame;
+  frame_to_frame.align_to_reference = false;
+  const SyntheticRun without = RunOnSynthetic(uri, frame_to_frame);
+  const SyntheticRun with = RunOnSynthetic(uri);
+  int aligned = 0;
+  for (const TrackedFrame& t : with.tracked) aligned += t.aligned;
+  for (const TrackedFrame& t : without.tracked) EXPECT_EQ(t.aligned, 0);
+  EXPECT_GT(aligned, 250 * 70);
+  const double drifted = MedianErrorOfOldObservations(without, 40);
+  const double corrected = MedianErrorOfOldObservations(with, 40);
+  std::printf("median error 40+ frames after birth: aligned %.3f px, frame-to-frame %.3f px\n", corrected, drifted);
+  EXPECT_LT(corrected, 0.1);
+  EXPECT_LT(corrected, 0.5 * drifted);
+}
+
+TEST(Tracker, ResultsDoNotDependOnTheNumberOfThreads) {
+  const std::string uri = "synthetic:object?frames=15&noise=0.5&shake=2";
+  const int threads = cv::getNumThreads();
+  cv::setNumThreads(1);
+  const SyntheticRun one = RunOnSynthetic(uri);
+  cv::setNumThreads(std::max(threads, 2));
+  const SyntheticRun many = RunOnSynthetic(uri);
+  cv::setNumThreads(threads);
+  ASSERT_EQ(one.tracked.size(), many.tracked.size());
+  for (std::size_t f = 0; f < one.tracked.size(); ++f) {
+    const std::vector<Observation>& a = one.tracked[f].observations;
+    const std::vector<Observation>& b = many.tracked[f].observations;
+    ASSERT_EQ(a.size(), b.size()) << "frame " << f;
+    for (std::size_t i = 0; i < a.size(); ++i) {
+      EXPECT_EQ(a[i].id, b[i].id);
+      EXPECT_EQ(a[i].x, b[i].x);
+      EXPECT_EQ(a[i].y, b[i].y);
+      EXPECT_EQ(a[i].confidence, b[i].confidence);
+    }
+    ASSERT_EQ(one.tracked[f].lost.size(), many.tracked[f].lost.size());
+  }
 }
 
 TEST(Tracker, ALostFeatureResumesItsIdWhereTheCallerPredictsIt) {
