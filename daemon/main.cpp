@@ -119,13 +119,15 @@ Status LoadConfig(const std::string& path, Config* config) {
     }
     if (root["group"]) config->group = root["group"].as<std::string>();
     if (const YAML::Node t = root["tracker"]) {
-      if (Status s = CheckKeys(t, "tracker", {"window", "levels", "min_features", "max_features"}); !s.ok()) {
+      if (Status s = CheckKeys(t, "tracker", {"window", "levels", "min_features", "max_features", "align_to_reference"});
+          !s.ok()) {
         return InvalidArgument(path + ": " + s.message());
       }
       if (t["window"]) config->tracker.window = t["window"].as<int>();
       if (t["levels"]) config->tracker.pyramid_levels = t["levels"].as<int>();
       if (t["min_features"]) config->tracker.min_features = t["min_features"].as<int>();
       if (t["max_features"]) config->tracker.max_features = t["max_features"].as<int>();
+      if (t["align_to_reference"]) config->tracker.align_to_reference = t["align_to_reference"].as<bool>();
     }
     if (root["session_dir"]) config->session_dir = root["session_dir"].as<std::string>();
     if (root["calibration"]) config->calibration = root["calibration"].as<std::string>();

@@ -8,6 +8,7 @@ tracker:
   levels: 5
   min_features: 250
   max_features: 300
+  align_to_reference: true   # correct each step against the feature's birth window (stops drift)
 # Sessions (map.pb, points.ply, poses.tum, colmap/, session.json per block) go under this folder;
 # the unit's StateDirectory is /var/lib/parasight/<instance>.
 session_dir: /var/lib/parasight/webcam

@@ -166,6 +166,7 @@ struct SourceArgs {
   int block_iterations = pipeline::PipelineOptions().mapper.windows.block_refinement_iterations;
   bool free_running = false;
   bool no_refind = false;
+  bool no_align = false;
   bool no_live_triangulation = false;
 };
 
@@ -186,6 +187,7 @@ int ReconstructSource(const SourceArgs& args) {
   options.pipeline.mapper.min_track_survival = args.min_track_survival;
   options.pipeline.mapper.final_iterations = args.final_iterations;
   options.pipeline.refind_map_points = !args.no_refind;
+  options.pipeline.tracker.align_to_reference = !args.no_align;
   options.pipeline.live_triangulation = !args.no_live_triangulation;
   options.pipeline.mapper.windows.block_refinement_iterations = args.block_iterations;
   if (args.window > 0) options.pipeline.mapper.windows.window = args.window;
@@ -334,6 +336,9 @@ Runner RegisterReconstruct(CLI::App& app) {
       ->capture_default_str();
   sub->add_flag("--no-refind", source_args->no_refind,
                "SOURCE: do not predict lost map points into the next frame for the tracker to re-find");
+  sub->add_flag("--no-align", source_args->no_align,
+               "SOURCE: the tracker's frame-to-frame steps only, without the affine alignment to each feature's "
+               "reference window that stops drift");
   sub->add_flag("--no-live-triangulation", source_args->no_live_triangulation,
                "SOURCE with --free-running: the live pose uses only the map's points, not tracks it triangulates itself");
   sub->add_flag("--free-running", source_args->free_running,

@@ -101,6 +101,9 @@ Runner RegisterTrack(CLI::App& app) {
       ->capture_default_str();
   sub->add_flag("--no-retry", [args](std::int64_t) { args->tracker.retry_with_pyramidal_lk = false; },
                 "do not track a failed feature a second time from per-feature pyramidal Lucas-Kanade");
+  sub->add_flag("--no-align", [args](std::int64_t) { args->tracker.align_to_reference = false; },
+                "frame-to-frame steps only: do not correct each position by aligning the feature's reference "
+                "window (from its birth) with an affine warp (the correction that stops drift)");
   return [args] {
     if (args->tracker.window % 2 == 0) {
       std::fprintf(stderr, "parasight track: --window must be odd\n");
