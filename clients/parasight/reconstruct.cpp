@@ -167,6 +167,11 @@ struct SourceArgs {
   bool free_running = false;
   bool no_refind = false;
   bool no_align = false;
+  bool no_reobserve = false;
+  int reobserve_rounds = pipeline::PipelineOptions().reobserve_rounds;
+  double reobserve_angle = pipeline::PipelineOptions().reobserve_max_angle_deg;
+  int reobserve_gap = pipeline::PipelineOptions().reobserve_min_gap_keyframes;
+  double reobserve_residue = pipeline::PipelineOptions().reobserver.max_residue_rms;
   bool no_live_triangulation = false;
 };
 
@@ -188,6 +193,11 @@ int ReconstructSource(const SourceArgs& args) {
   options.pipeline.mapper.final_iterations = args.final_iterations;
   options.pipeline.refind_map_points = !args.no_refind;
   options.pipeline.tracker.align_to_reference = !args.no_align;
+  options.pipeline.reobserve_after_replay = !args.no_reobserve;
+  options.pipeline.reobserve_rounds = args.reobserve_rounds;
+  options.pipeline.reobserve_max_angle_deg = args.reobserve_angle;
+  options.pipeline.reobserve_min_gap_keyframes = args.reobserve_gap;
+  options.pipeline.reobserver.max_residue_rms = args.reobserve_residue;
   options.pipeline.live_triangulation = !args.no_live_triangulation;
   options.pipeline.mapper.windows.block_refinement_iterations = args.block_iterations;
   if (args.window > 0) options.pipeline.mapper.windows.window = args.window;
@@ -281,10 +291,11 @@ int ReconstructSource(const SourceArgs& args) {
          << ",\n  \"intrinsics\": {\"width\": " << k.width() << ", \"height\": " << k.height() << ", \"fx\": " << Json(k.fx())
          << ", \"fy\": " << Json(k.fy()) << ", \"cx\": " << Json(k.cx()) << ", \"cy\": " << Json(k.cy())
          << ", \"calibrated\": " << (args.calib.empty() ? "false" : "true") << "},\n  \"blocks\": " << run->blocks.size()
-         << ",\n  \"blocks_pasted\": " << pasted << ",\n  \"live_pose\": {\"tracking\": " << tracking << ", \"lost\": " << lost
+         << ",\n  \"blocks_pasted\": " << pasted << ",\n  \"reobservations\": " << run->stats.reobservations
+         << ",\n  \"live_pose\": {\"tracking\": " << tracking << ", \"lost\": " << lost
          << ", \"initialising\": " << initialising << ", \"latency_p50_ms\": " << Json(PercentileOf(latency, 0.5))
          << ", \"latency_p99_ms\": " << Json(PercentileOf(latency, 0.99)) << "},\n  \"frames_per_second\": "
-         << Json(frames / run->seconds) << ",\n  \"seconds\": {\"blocks\": " << Json(solve_ms / 1e3) << ", \"total\": "
+         << Json(frames / run->seconds) << ",\n  \"seconds\": {\"blocks\": " << Json(solve_ms / 1e3) << ", \"reobserve\": " << Json(run->stats.reobserve_seconds) << ", \"total\": "
          << Json(run->seconds) << "},\n  \"ground_truth\": " << EvaluateSynthetic(args.source, map, live_tracking) << "\n}\n";
   files.push_back({"report.json", report.str()});
   if (Status s = io::WriteNamedFiles(args.out, files); !s.ok()) {
@@ -339,6 +350,27 @@ Runner RegisterReconstruct(CLI::App& app) {
   sub->add_flag("--no-align", source_args->no_align,
                "SOURCE: the tracker's frame-to-frame steps only, without the affine alignment to each feature's "
                "reference window that stops drift");
+  sub->add_flag("--no-reobserve", source_args->no_reobserve,
+               "SOURCE: after the final map, do not look for map points in the keyframes that lost them (by each "
+               "point's window at birth, where the map predicts it), which closes loops such as a turntable's");
+  sub->add_option("--reobserve-rounds", source_args->reobserve_rounds,
+                  "SOURCE: re-observation rounds (each: search, then refine the whole map)")
+      ->check(CLI::Range(1, 10))
+      ->capture_default_str();
+  sub->add_option("--reobserve-angle", source_args->reobserve_angle,
+                  "SOURCE: search a keyframe for a point only when it sees the point within this many degrees of "
+                  "the point's first view")
+      ->check(CLI::Range(1.0, 90.0))
+      ->capture_default_str();
+  sub->add_option("--reobserve-gap", source_args->reobserve_gap,
+                  "SOURCE: search a keyframe for a point only this many keyframes or more from every keyframe that "
+                  "observed it (a revisit)")
+      ->check(CLI::Range(1, 100000))
+      ->capture_default_str();
+  sub->add_option("--reobserve-residue", source_args->reobserve_residue,
+                  "SOURCE: largest RMS difference (grey levels, after gain and bias) of a re-observed window")
+      ->check(CLI::Range(1.0, 100.0))
+      ->capture_default_str();
   sub->add_flag("--no-live-triangulation", source_args->no_live_triangulation,
                "SOURCE with --free-running: the live pose uses only the map's points, not tracks it triangulates itself");
   sub->add_flag("--free-running", source_args->free_running,

@@ -6,6 +6,7 @@ parasight_add_layer_library(tracking parasight_tracking
     src/lucas_kanade.cpp
     src/sparse_flow.cpp
     src/feature_detector.cpp
+    src/reobserver.cpp
     src/tracker.cpp
   LINK parasight_common opencv_core opencv_imgproc)
 # The window loops (bilinear sampling, gradient sums) are written to vectorize.

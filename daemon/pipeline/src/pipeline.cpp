@@ -2,12 +2,35 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <set>
+#include <unordered_map>
 
 namespace parasight::pipeline {
 namespace {
 
 using reconstruction::MapSnapshot;
+
+// `later` applied after `update`: the union of what changed, points removed last.
+void MergeInto(reconstruction::MapUpdate* update, const reconstruction::MapUpdate& later) {
+  auto append = [](std::vector<std::uint64_t>* to, const std::vector<std::uint64_t>& from) {
+    to->insert(to->end(), from.begin(), from.end());
+    std::sort(to->begin(), to->end());
+    to->erase(std::unique(to->begin(), to->end()), to->end());
+  };
+  append(&update->points_added, later.points_added);
+  append(&update->points_updated, later.points_updated);
+  append(&update->points_removed, later.points_removed);
+  append(&update->cameras_added, later.cameras_added);
+  append(&update->cameras_updated, later.cameras_updated);
+  const std::set<std::uint64_t> removed(update->points_removed.begin(), update->points_removed.end());
+  std::erase_if(update->points_added, [&](std::uint64_t id) { return removed.count(id) != 0; });
+  std::erase_if(update->points_updated, [&](std::uint64_t id) { return removed.count(id) != 0; });
+  update->intrinsics_changed = update->intrinsics_changed || later.intrinsics_changed;
+  update->seconds += later.seconds;
+  update->refine_seconds += later.refine_seconds;
+}
+
 
 double Percentile(std::vector<double> values, double q) {
   if (values.empty()) return 0;
@@ -304,6 +327,14 @@ void Pipeline::TrackingLoop() {
         std::lock_guard lock(lockstep_mutex_);
         sent = ++keyframes_sent_;
       }
+      if (options_.reobserve_after_replay && !info_.live) {
+        std::vector<tracking::KeyframePoint> points;
+        points.reserve(tracked.observations.size());
+        for (const tracking::Observation& o : tracked.observations) points.push_back({o.id, o.x, o.y});
+        std::lock_guard lock(reobserver_mutex_);
+        if (!reobserver_) reobserver_ = std::make_unique<tracking::Reobserver>(options_.reobserver);
+        reobserver_->AddKeyframe(mapped.frame_id, frame->grey, points);
+      }
       (void)mapper_frames_.Push(std::move(mapped), Overflow::kBlock);
       if (wait) {
         std::unique_lock lock(lockstep_mutex_);
@@ -412,6 +443,9 @@ void Pipeline::ReconstructionLoop() {
     if (!discard_map_) {
       Expected<reconstruction::MapUpdate> final_update = mapper.Finish();
       if (final_update.ok()) {
+        if (std::optional<reconstruction::MapUpdate> again = Reobserve(&mapper)) {
+          MergeInto(&*final_update, *again);
+        }
         {
           std::lock_guard lock(map_mutex_);
           map_ = mapper.snapshot();
@@ -433,6 +467,91 @@ void Pipeline::ReconstructionLoop() {
   std::lock_guard lock(stats_mutex_);
   stats_.finished = true;
   finished_cv_.notify_all();
+}
+
+std::optional<reconstruction::MapUpdate> Pipeline::Reobserve(reconstruction::Mapper* mapper) {
+  std::unique_ptr<tracking::Reobserver> reobserver;
+  {
+    std::lock_guard lock(reobserver_mutex_);
+    reobserver = std::move(reobserver_);  // tracking has ended: no more keyframes
+  }
+  if (!reobserver || stop_) return std::nullopt;
+  const auto start = std::chrono::steady_clock::now();
+  struct AddTime {
+    std::chrono::steady_clock::time_point start;
+    Pipeline* pipeline;
+    ~AddTime() {
+      std::lock_guard lock(pipeline->stats_mutex_);
+      pipeline->stats_.reobserve_seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    }
+  } add_time{start, this};
+  const double min_cosine = std::cos(options_.reobserve_max_angle_deg * M_PI / 180.0);
+  const double margin = options_.reobserver.window / 2 + 1;
+  std::optional<reconstruction::MapUpdate> merged;
+  for (int round = 0; round < options_.reobserve_rounds && !stop_; ++round) {
+    const std::shared_ptr<const MapSnapshot> map = mapper->snapshot();
+    if (!map || map->empty()) break;
+    const Intrinsics& k = map->intrinsics;
+    // Each point's keyframes (indices in order): a keyframe close to them saw the point leave the
+    // view or the tracker lose it a moment ago; only revisits are worth the search.
+    const std::vector<std::uint64_t> keyframes = reobserver->Keyframes();
+    std::unordered_map<std::uint64_t, std::vector<int>> seen_at;
+    for (int i = 0; i < static_cast<int>(keyframes.size()); ++i) {
+      for (const auto& [track, point] : map->points) {
+        if (reobserver->Observed(keyframes[static_cast<std::size_t>(i)], FeatureId(track))) seen_at[track].push_back(i);
+      }
+    }
+    const int gap = options_.reobserve_min_gap_keyframes;
+    std::vector<tracking::Prediction> predictions;
+    for (int i = 0; i < static_cast<int>(keyframes.size()); ++i) {
+      const std::uint64_t frame_id = keyframes[static_cast<std::size_t>(i)];
+      auto camera = map->cameras.find(frame_id);
+      if (camera == map->cameras.end()) continue;
+      const Pose& cam_from_world = camera->second.cam_from_world;
+      const Eigen::Vector3d centre = cam_from_world.Center();
+      for (const auto& [track, point] : map->points) {
+        const FeatureId id(track);
+        std::uint64_t birth_frame = 0;
+        if (reobserver->Observed(frame_id, id) || !reobserver->BirthFrame(id, &birth_frame)) continue;
+        const std::vector<int>& seen = seen_at[track];
+        const auto next = std::lower_bound(seen.begin(), seen.end(), i);
+        if ((next != seen.end() && *next - i < gap) || (next != seen.begin() && i - *(next - 1) < gap)) continue;
+        auto birth_camera = map->cameras.find(birth_frame);
+        if (birth_camera == map->cameras.end()) continue;
+        const Eigen::Vector3d in_camera = cam_from_world * point.position;
+        if (in_camera.z() <= 0) continue;
+        const Eigen::Vector2d pixel = k.Project(in_camera);
+        if (pixel.x() < margin || pixel.y() < margin || pixel.x() > k.width - 1 - margin || pixel.y() > k.height - 1 - margin) {
+          continue;
+        }
+        const Eigen::Vector3d now = (point.position - centre).normalized();
+        const Eigen::Vector3d then = (point.position - birth_camera->second.cam_from_world.Center()).normalized();
+        if (now.dot(then) < min_cosine) continue;
+        predictions.push_back({frame_id, id, pixel});
+      }
+    }
+    const std::vector<tracking::Reobservation> found = reobserver->Find(predictions);
+    std::vector<std::pair<std::uint64_t, reconstruction::TrackObservation>> late;
+    late.reserve(found.size());
+    for (const tracking::Reobservation& r : found) {
+      late.push_back({r.frame_id, {r.id.value(), Eigen::Vector2d(r.x, r.y), r.confidence}});
+      reobserver->MarkObserved(r.frame_id, r.id);
+    }
+    int added = 0;
+    Expected<reconstruction::MapUpdate> update = mapper->AddLateObservations(late, options_.reobserve_iterations, &added);
+    {
+      std::lock_guard lock(stats_mutex_);
+      stats_.reobservations += static_cast<std::uint64_t>(added);
+      if (!update.ok()) stats_.last_error = "re-observation: " + update.status().ToString();
+    }
+    if (!update.ok() || added == 0) break;
+    if (merged) {
+      MergeInto(&*merged, *update);
+    } else {
+      merged = std::move(*update);
+    }
+  }
+  return merged;
 }
 
 void Pipeline::PublishUpdate(const reconstruction::MapUpdate& update, bool final) {

@@ -101,6 +101,37 @@ Expected<MapUpdate> Mapper::Finish() {
   return update;
 }
 
+Expected<MapUpdate> Mapper::AddLateObservations(const std::vector<std::pair<std::uint64_t, TrackObservation>>& late,
+                                                int iterations, int* added) {
+  const auto start = Clock::now();
+  MapUpdate update;
+  if (cameras_.empty()) return Status(StatusCode::kFailedPrecondition, "the map is empty");
+  int count = 0;
+  for (const auto& [frame_id, observation] : late) {
+    // frames_ is in increasing frame-id order.
+    auto it = std::lower_bound(frames_.begin(), frames_.end(), frame_id,
+                               [](const MapperFrame& f, std::uint64_t id) { return f.frame_id < id; });
+    if (it == frames_.end() || it->frame_id != frame_id) continue;
+    const auto index = static_cast<std::size_t>(it - frames_.begin());
+    if (cameras_.count(index) == 0 || points_.count(observation.track) == 0) continue;
+    const bool seen = std::any_of(it->observations.begin(), it->observations.end(),
+                                  [&](const TrackObservation& o) { return o.track == observation.track; });
+    if (seen) continue;
+    it->observations.push_back(observation);
+    ++count;
+  }
+  if (added != nullptr) *added = count;
+  if (count > 0) {
+    const Intrinsics before = intrinsics_;
+    if (Status s = RefineRange(0, true, iterations, &update); !s.ok()) return s;
+    update.intrinsics_changed = before.fx != intrinsics_.fx;
+    SortUnique(&update.points_updated);
+    SortUnique(&update.cameras_updated);
+  }
+  update.seconds = Since(start);
+  return update;
+}
+
 Expected<MapUpdate> Mapper::SolveWindow(std::size_t first, std::size_t last) {
   const auto start = Clock::now();
   MapUpdate update;

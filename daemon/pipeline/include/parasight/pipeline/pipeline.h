@@ -25,6 +25,7 @@
 #include "parasight/pipeline/bounded_queue.h"
 #include "parasight/reconstruction/live_points.h"
 #include "parasight/reconstruction/mapper.h"
+#include "parasight/tracking/reobserver.h"
 #include "parasight/tracking/tracker.h"
 
 namespace parasight::pipeline {
@@ -72,6 +73,20 @@ struct PipelineOptions {
   // the live pose and the re-finding see does not depend on thread timing and a replay gives the
   // same result every time. Live sources never wait.
   bool lockstep_replay = true;
+  // Finite sources (replays, the synthetic camera): after the final map, each map point is looked
+  // for in the keyframes that did not observe it, where the map predicts it, by its window at birth
+  // (tracking::Reobserver); matches become observations and the whole map is refined again, up to
+  // `reobserve_rounds` times. This closes loops the frame-to-frame tracker cannot (a turntable's
+  // last frame beside its first). Only revisits are searched: keyframes at least
+  // `reobserve_min_gap_keyframes` from every keyframe that observed the point (nearer ones saw it
+  // leave a moment ago) that see it within `reobserve_max_angle_deg` of its birth view (beyond, the
+  // window's appearance has changed too much).
+  bool reobserve_after_replay = true;
+  int reobserve_rounds = 1;
+  int reobserve_min_gap_keyframes = 8;
+  int reobserve_iterations = 20;  // of the whole-map refinement after each round (it starts converged)
+  double reobserve_max_angle_deg = 25.0;
+  tracking::ReobserverOptions reobserver;
 
   static reconstruction::MapperOptions DefaultMapperOptions();
 };
@@ -86,6 +101,8 @@ struct PipelineStats {
   int features_alive = 0;
   std::uint64_t poses_tracking = 0, poses_lost = 0, poses_initialising = 0;
   std::uint64_t refinds_proposed = 0;
+  std::uint64_t reobservations = 0;  // observations added after the replay (reobserve_after_replay)
+  double reobserve_seconds = 0;      // the re-observation rounds, refinements included
   std::uint64_t blocks_solved = 0, blocks_accepted = 0;
   std::uint64_t frames_skipped_by_mapper = 0;
   std::uint64_t map_version = 0;
@@ -117,6 +134,8 @@ class Pipeline {
   void TrackingLoop();
   void ReconstructionLoop();
   void PublishUpdate(const reconstruction::MapUpdate& update, bool final);
+  // reobserve_after_replay: re-observation rounds on the final map; returns the last update.
+  std::optional<reconstruction::MapUpdate> Reobserve(reconstruction::Mapper* mapper);
   std::shared_ptr<const reconstruction::MapSnapshot> CurrentMap() const;
 
   std::unique_ptr<capture::FrameSource> source_;
@@ -125,6 +144,10 @@ class Pipeline {
   capture::SourceInfo info_;
   BoundedQueue<capture::Frame> frames_;
   BoundedQueue<reconstruction::MapperFrame> mapper_frames_;
+  // Keyframe images for reobserve_after_replay: filled by the tracking thread, read by the recon
+  // thread after the last keyframe.
+  std::mutex reobserver_mutex_;
+  std::unique_ptr<tracking::Reobserver> reobserver_;
   std::atomic<bool> stop_{false};
   std::atomic<bool> discard_map_{false};
   std::thread capture_thread_, tracking_thread_, recon_thread_;

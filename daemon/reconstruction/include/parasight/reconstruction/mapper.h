@@ -110,6 +110,13 @@ class Mapper {
   // released. kNumerical when no block was ever accepted.
   Expected<MapUpdate> Finish();
 
+  // Observations found after the map was solved (tracking::Reobserver after a replay: old points
+  // seen again in keyframes that had lost them), as (frame id, observation). Each is added to its
+  // frame, skipping frames the map does not hold, tracks the map has no point for, and tracks
+  // already observed in that frame; then the whole map is refined for `iterations` (the focal
+  // length refined as in Finish()). `added` (optional) receives how many were added.
+  Expected<MapUpdate> AddLateObservations(const std::vector<std::pair<std::uint64_t, TrackObservation>>& late,
+                                          int iterations, int* added = nullptr);
   // A live source whose blocks take longer to solve than frames take to arrive: give up the windows
   // not yet solved and make the next one the newest `window` frames (their poses stay live-only).
   // Returns the number of frames skipped.

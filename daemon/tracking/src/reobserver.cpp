@@ -1,0 +1,108 @@
+#include "parasight/tracking/reobserver.h"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <map>
+#include <optional>
+
+#include <Eigen/SVD>
+#include <opencv2/core/utility.hpp>
+
+namespace parasight::tracking {
+
+Reobserver::Reobserver(const ReobserverOptions& options) : options_(options) {}
+
+bool Reobserver::AddKeyframe(std::uint64_t frame_id, const cv::Mat& grey, const std::vector<KeyframePoint>& observed) {
+  CV_Assert(grey.type() == CV_8UC1);
+  if (static_cast<int>(order_.size()) >= options_.max_keyframes || keyframes_.count(frame_id) != 0) return false;
+  Keyframe& keyframe = keyframes_[frame_id];
+  keyframe.grey = grey.clone();
+  order_.push_back(frame_id);
+  cv::Mat image;
+  for (const KeyframePoint& p : observed) {
+    keyframe.observed.insert(p.id.value());
+    if (births_.count(p.id.value()) != 0) continue;
+    if (image.empty()) grey.convertTo(image, CV_32F);
+    auto window = std::make_shared<ReferenceWindow>();
+    if (!window->Extract(image, p.x, p.y, options_.window)) continue;
+    births_[p.id.value()] = {frame_id, std::move(window)};
+  }
+  return true;
+}
+
+bool Reobserver::Observed(std::uint64_t frame_id, FeatureId id) const {
+  auto it = keyframes_.find(frame_id);
+  return it != keyframes_.end() && it->second.observed.count(id.value()) != 0;
+}
+
+void Reobserver::MarkObserved(std::uint64_t frame_id, FeatureId id) {
+  auto it = keyframes_.find(frame_id);
+  if (it != keyframes_.end()) it->second.observed.insert(id.value());
+}
+
+bool Reobserver::BirthFrame(FeatureId id, std::uint64_t* frame_id) const {
+  auto it = births_.find(id.value());
+  if (it == births_.end()) return false;
+  *frame_id = it->second.frame_id;
+  return true;
+}
+
+std::vector<std::uint64_t> Reobserver::Keyframes() const { return order_; }
+
+std::vector<Reobservation> Reobserver::Find(const std::vector<Prediction>& predictions) const {
+  // Grouped by keyframe: each image converted to float once.
+  std::map<std::uint64_t, std::vector<const Prediction*>> by_frame;
+  for (const Prediction& p : predictions) {
+    if (keyframes_.count(p.frame_id) == 0 || births_.count(p.id.value()) == 0 || Observed(p.frame_id, p.id)) continue;
+    by_frame[p.frame_id].push_back(&p);
+  }
+  std::vector<std::pair<std::uint64_t, std::vector<const Prediction*>>> groups(by_frame.begin(), by_frame.end());
+  std::vector<std::vector<Reobservation>> found(groups.size());
+  const double area = static_cast<double>(options_.window) * options_.window;
+  cv::parallel_for_(cv::Range(0, static_cast<int>(groups.size())), [&](const cv::Range& range) {
+    for (int g = range.start; g < range.end; ++g) {
+      const auto& [frame_id, group] = groups[static_cast<std::size_t>(g)];
+      cv::Mat image;
+      keyframes_.at(frame_id).grey.convertTo(image, CV_32F);
+      for (const Prediction* p : group) {
+        const ReferenceWindow& birth = *births_.at(p->id.value()).window;
+        // The best integer offset near the prediction seeds the affine alignment.
+        double best = std::numeric_limits<double>::infinity();
+        std::optional<Eigen::Vector2d> seed;
+        for (int dy = -options_.search_radius; dy <= options_.search_radius; ++dy) {
+          for (int dx = -options_.search_radius; dx <= options_.search_radius; ++dx) {
+            const double e = PatchResidue(birth.patch(), image, p->pixel.x() + dx, p->pixel.y() + dy);
+            if (e >= 0 && e < best) {
+              best = e;
+              seed = Eigen::Vector2d(p->pixel.x() + dx, p->pixel.y() + dy);
+            }
+          }
+        }
+        if (!seed) continue;
+        AffineWarp start;
+        start.centre = *seed;
+        const AffineAlignmentResult a = birth.Align(image, start, options_.affine);
+        if (!a.ok) continue;
+        const Eigen::Vector2d& c = a.warp.centre;
+        if (c.x() < 0 || c.y() < 0 || c.x() > image.cols - 1 || c.y() > image.rows - 1) continue;
+        if ((c - p->pixel).norm() > options_.max_offset) continue;
+        if (std::sqrt(a.residue / area) > options_.max_residue_rms) continue;
+        const Eigen::Vector2d stretch = Eigen::JacobiSVD<Eigen::Matrix2d>(a.warp.a).singularValues();
+        if (stretch(0) > options_.max_distortion || stretch(1) < 1 / options_.max_distortion) continue;
+        StructureTensor tensor;
+        if (!TensorAt(image, c.x(), c.y(), options_.window, &tensor) ||
+            tensor.MinEigenvalue() / area < options_.min_eigenvalue_per_pixel) {
+          continue;
+        }
+        found[static_cast<std::size_t>(g)].push_back(
+            {frame_id, p->id, c.x(), c.y(), Confidence(tensor.MinEigenvalue(), a.residue)});
+      }
+    }
+  });
+  std::vector<Reobservation> out;
+  for (auto& f : found) out.insert(out.end(), f.begin(), f.end());
+  return out;
+}
+
+}  // namespace parasight::tracking
