@@ -2,8 +2,6 @@
 
 #include <algorithm>
 #include <cmath>
-#include <cstdio>
-#include <cstdlib>
 #include <limits>
 #include <optional>
 
@@ -129,7 +127,6 @@ void Tracker::Remember(const Feature& feature, const cv::Mat& previous_level0) {
   if (!memory.patch.Extract(previous_level0, feature.x, feature.y, options_.window)) return;
   memory.lost_frame = frame_index_;
   memory.born_frame = feature.born_frame;
-  memory.birth = feature.birth;
   memory_[feature.id.value()] = std::move(memory);
 }
 
@@ -392,66 +389,16 @@ TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time)
     for (const Feature& f : survivors) positions.emplace_back(f.x, f.y);
     return positions;
   };
-  // A match for a lost feature near its prediction: from its last window (translation), else from
-  // its window at birth (affine).
-  struct Found {
-    double x = 0, y = 0, residue = 0;
-    bool by_birth_window = false;
-    Eigen::Matrix2d shape = Eigen::Matrix2d::Identity();
-  };
-  auto near_prediction = [&](double x, double y, const Eigen::Vector2d& predicted, double residue) {
-    return InsideImage(image, x, y, window) && std::sqrt(residue / area) <= options_.refind_max_residue_rms &&
-           std::hypot(x - predicted.x(), y - predicted.y()) <= options_.refind_max_offset;
-  };
-  auto by_last_window = [&](const Memory& memory, const Eigen::Vector2d& predicted) -> std::optional<Found> {
-    const std::optional<Eigen::Vector2d> seed =
-        BestOffset(memory.patch, image, predicted.x(), predicted.y(), options_.refind_search_radius);
-    if (!seed) return std::nullopt;
-    const LucasKanadeResult r = TrackPatch(memory.patch, image, seed->x(), seed->y(), options_.lk);
-    if (!r.ok || !near_prediction(r.x, r.y, predicted, r.residue)) return std::nullopt;
-    Found found;
-    found.x = r.x;
-    found.y = r.y;
-    found.residue = r.residue;
-    return found;
-  };
-  // When the camera comes back to where a feature was first seen (a turntable's last frames before
-  // its first, a robot revisiting a room), the feature looks more like its window at birth than
-  // like its last window before it was lost.
-  auto by_birth_window = [&](const Memory& memory, const Eigen::Vector2d& predicted) -> std::optional<Found> {
-    if (memory.birth == nullptr) return std::nullopt;
-    const std::optional<Eigen::Vector2d> seed =
-        BestOffset(memory.birth->patch(), image, predicted.x(), predicted.y(), options_.refind_search_radius);
-    if (!seed) return std::nullopt;
-    AffineWarp from_seed;
-    from_seed.centre = *seed;
-    const AffineAlignmentResult a = memory.birth->Align(image, from_seed, options_.affine);
-    if (!a.ok || !near_prediction(a.warp.centre.x(), a.warp.centre.y(), predicted, a.residue)) return std::nullopt;
-    const Eigen::Vector2d stretch = Eigen::JacobiSVD<Eigen::Matrix2d>(a.warp.a).singularValues();
-    if (stretch(0) > options_.max_reference_distortion || stretch(1) < 1 / options_.max_reference_distortion) {
-      return std::nullopt;
-    }
-    Found found;
-    found.x = a.warp.centre.x();
-    found.y = a.warp.centre.y();
-    found.residue = a.residue;
-    found.by_birth_window = true;
-    found.shape = a.warp.a;
-    return found;
-  };
   for (const auto& [id, predicted] : proposals_) {
     auto it = memory_.find(id.value());
     if (it == memory_.end()) continue;
-    if (std::getenv("REFDBG") && it->second.born_frame == 0 && it->second.birth && frame_index_ == 35) {
-      const std::optional<Eigen::Vector2d> seed = BestOffset(it->second.birth->patch(), image, predicted.x(), predicted.y(), 12);
-      AffineWarp w; if (seed) w.centre = *seed;
-      const AffineAlignmentResult a = seed ? it->second.birth->Align(image, w, options_.affine) : AffineAlignmentResult{};
-      std::fprintf(stderr, "  id %llu pred (%.1f %.1f) seed (%.1f %.1f) ok %d at (%.1f %.1f) rms %.1f\n", static_cast<unsigned long long>(id.value()), predicted.x(), predicted.y(), seed ? seed->x() : -1, seed ? seed->y() : -1, a.ok, a.warp.centre.x(), a.warp.centre.y(), std::sqrt(a.residue / area));
-    }
-    std::optional<Found> found = by_last_window(it->second, predicted);
-    if (!found) found = by_birth_window(it->second, predicted);
-    if (!found) continue;
-    const Found& r = *found;
+    const std::optional<Eigen::Vector2d> seed =
+        BestOffset(it->second.patch, image, predicted.x(), predicted.y(), options_.refind_search_radius);
+    if (!seed) continue;
+    const LucasKanadeResult r = TrackPatch(it->second.patch, image, seed->x(), seed->y(), options_.lk);
+    if (!r.ok || !InsideImage(image, r.x, r.y, window)) continue;
+    if (std::sqrt(r.residue / area) > options_.refind_max_residue_rms) continue;
+    if (std::hypot(r.x - predicted.x(), r.y - predicted.y()) > options_.refind_max_offset) continue;
     StructureTensor tensor;
     if (!TensorAt(image, r.x, r.y, window, &tensor) || tensor.MinEigenvalue() / area < options_.min_eigenvalue_per_pixel) {
       continue;
@@ -469,21 +416,13 @@ TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time)
     resumed.x = r.x;
     resumed.y = r.y;
     resumed.born_frame = it->second.born_frame;
-    resumed.birth = it->second.birth;
-    if (r.by_birth_window) {
-      resumed.reference = it->second.birth;
-      resumed.shape = r.shape;
-      ++out.refound_by_birth_window;
-    } else {
-      RenewReference(&resumed, image);
-    }
+    RenewReference(&resumed, image);
     survivors.push_back(std::move(resumed));
     Observation o{id, r.x, r.y, Confidence(tensor.MinEigenvalue(), r.residue), r.residue, tensor.MinEigenvalue()};
     observations.push_back(o);
     out.resumed.push_back(id);
     memory_.erase(it);
   }
-  if (std::getenv("REFDBG")) std::fprintf(stderr, "frame %ld proposals %zu resumed %zu by birth %d\n", static_cast<long>(frame_index_), proposals_.size(), out.resumed.size(), out.refound_by_birth_window);
   proposals_.clear();
   out.timings.refind_ms = MillisecondsSince(stage);
 
@@ -502,7 +441,6 @@ TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time)
       born.y = d.y;
       born.born_frame = frame_index_;
       RenewReference(&born, image);
-      born.birth = born.reference;
       survivors.push_back(std::move(born));
       // A new feature is where it was defined; its confidence uses the residue typical of this
       // sequence's tracks (there is no residue of its own yet).

@@ -119,7 +119,6 @@ struct TrackedFrame {
   int recovered = 0;                      // of which passed every test and kept the feature
   int aligned = 0;                        // positions corrected against the reference window
   int renewed = 0;                        // references renewed (alignment failed or none yet)
-  int refound_by_birth_window = 0;        // of `resumed`: matched by the window at birth, not the last one
   TrackerTimings timings;
   int alive() const { return static_cast<int>(observations.size()); }
 };
@@ -151,12 +150,9 @@ class Tracker {
     // and the affine shape it was last aligned with.
     std::shared_ptr<const ReferenceWindow> reference;
     Eigen::Matrix2d shape = Eigen::Matrix2d::Identity();
-    // The window at birth, kept for re-finding after a revisit (the reference may be renewed).
-    std::shared_ptr<const ReferenceWindow> birth;
   };
   struct Memory {
-    PatchTemplate patch;                           // the window when last seen
-    std::shared_ptr<const ReferenceWindow> birth;  // and at birth (align_to_reference)
+    PatchTemplate patch;
     std::int64_t lost_frame = 0;
     std::int64_t born_frame = 0;
   };
