@@ -58,8 +58,10 @@ def test_the_dinosaur_from_its_images_with_our_tracker(parasight, shared_data, t
     centres = np.array([[float(v) for v in line.split()[1:]] for line in
                         (shared_data / "dinosaur" / "centres.txt").read_text().splitlines() if not line.startswith("#")])
     error = similarity_rms(tum[:, 1:4], centres)
-    # 1.5 % here (COLMAP: 0.358 %); before the strict re-find test 78 %.
-    assert error < 0.04, f"camera centres {100 * error:.2f} % of the radius off"
+    # 0.415 % here with the re-observation that closes the turntable's loop, 0.63 % without, 1.40 %
+    # before the tracker's drift correction (COLMAP: 0.358 %); before the strict re-find test 78 %.
+    assert report["reobservations"] > 0
+    assert error < 0.007, f"camera centres {100 * error:.2f} % of the radius off"
 
 
 def test_reconstruct_refuses_malformed_tracks(parasight, tmp_path):

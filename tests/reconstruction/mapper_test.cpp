@@ -89,6 +89,60 @@ TEST(Mapper, BuildsTheMapBlockByBlockAsFramesArriveAndMatchesTheTruth) {
   EXPECT_NEAR(map->intrinsics.fx / s.intrinsics.fx, 1.0, 0.02);
 }
 
+TEST(Mapper, LateObservationsJoinTheirFramesOnceAndTheMapIsRefinedWithThem) {
+  const Sequence s = MakeSequence(40, 2000, 0.3, 3);
+  Mapper mapper(s.intrinsics, {});
+  // Observations of frames 30-39 held back: what the re-observation would find after the replay.
+  std::vector<std::pair<std::uint64_t, TrackObservation>> held_back;
+  for (int f = 0; f < 40; ++f) {
+    MapperFrame frame = FrameOf(s, f);
+    if (f >= 30) {
+      std::vector<TrackObservation> kept;
+      for (const TrackObservation& o : frame.observations) {
+        if (o.track % 4 == 0) {
+          held_back.push_back({frame.frame_id, o});
+        } else {
+          kept.push_back(o);
+        }
+      }
+      frame.observations = std::move(kept);
+    }
+    ASSERT_TRUE(mapper.AddFrame(std::move(frame)).ok());
+    while (mapper.HasBlockReady()) ASSERT_TRUE(mapper.SolveNextBlock().ok());
+  }
+  ASSERT_TRUE(mapper.Finish().ok());
+  const auto before = mapper.snapshot();
+  std::vector<std::pair<std::uint64_t, TrackObservation>> late;
+  std::size_t expected = 0;
+  for (const auto& [frame_id, o] : held_back) {
+    if (before->points.count(o.track) == 0) continue;
+    late.push_back({frame_id, o});
+    ++expected;
+  }
+  ASSERT_GT(expected, 40u);  // 53: the low-fill sequence sees each point in a few frames
+  late.push_back({999, late.front().second});                                  // a frame the map does not hold
+  late.push_back({late.front().first, {123456789, Eigen::Vector2d(5, 5), 1.0}});  // a track it has no point for
+  int added = 0;
+  Expected<MapUpdate> update = mapper.AddLateObservations(late, 10, &added);
+  ASSERT_TRUE(update.ok()) << update.status().ToString();
+  EXPECT_EQ(added, static_cast<int>(expected));
+  EXPECT_FALSE(update->points_updated.empty());
+  const auto after = mapper.snapshot();
+  EXPECT_GT(after->version, before->version);
+  int more_observed = 0;
+  for (const auto& [track, point] : after->points) {
+    auto it = before->points.find(track);
+    if (it != before->points.end() && point.observations > it->second.observations) ++more_observed;
+  }
+  EXPECT_GT(more_observed, 20);
+  EXPECT_LT(CentreRmsOverRadius(*after, s.truth), 0.005);
+  // The same observations again: already there, nothing added, nothing refined.
+  int again = -1;
+  ASSERT_TRUE(mapper.AddLateObservations(late, 10, &again).ok());
+  EXPECT_EQ(again, 0);
+  EXPECT_EQ(mapper.snapshot()->version, after->version);
+}
+
 TEST(Mapper, LiveResectionOfAFrameAgreesWithTheMapsCamera) {
   const Sequence s = MakeSequence(30, 2000, 0.3, 4);
   const std::shared_ptr<const MapSnapshot> map = StreamAll(s);

@@ -17,6 +17,7 @@
 #include "parasight/tracking/feature_detector.h"
 #include "parasight/tracking/image_pyramid.h"
 #include "parasight/tracking/lucas_kanade.h"
+#include "parasight/tracking/reobserver.h"
 #include "parasight/tracking/sparse_flow.h"
 #include "parasight/tracking/tracker.h"
 #include "support/test_data.h"
@@ -139,6 +140,36 @@ TEST(AffineAlignment, AFlatWindowCannotBeAReference) {
   cv::Mat edge = flat.clone();
   edge.colRange(50, 100).setTo(160);  // a single straight edge: slides along itself
   EXPECT_FALSE(reference.Extract(edge, 50, 50, 13));
+}
+
+TEST(Reobserver, FindsAPointAgainInAStretchedShiftedKeyframeByItsBirthWindowAndNowhereElse) {
+  const cv::Mat first = Texture(240, 200, 7);
+  Eigen::Matrix2d shape;
+  shape << 1.08, 0.04, -0.03, 0.95;
+  const Eigen::Vector2d born(120, 100), later(123.6, 98.2);
+  const cv::Mat revisit = AffineWarped(first, shape, born, later);
+  const cv::Mat elsewhere = Texture(240, 200, 8);  // another scene: the point is not there
+  Reobserver reobserver;
+  ASSERT_TRUE(reobserver.AddKeyframe(10, first, {{FeatureId(5), born.x(), born.y()}, {FeatureId(6), 60, 60}}));
+  ASSERT_TRUE(reobserver.AddKeyframe(20, revisit, {{FeatureId(6), 61, 59}}));
+  ASSERT_TRUE(reobserver.AddKeyframe(30, elsewhere, {}));
+  EXPECT_FALSE(reobserver.AddKeyframe(20, revisit, {}));  // a frame is kept once
+  std::uint64_t birth = 0;
+  ASSERT_TRUE(reobserver.BirthFrame(FeatureId(5), &birth));
+  EXPECT_EQ(birth, 10u);
+  EXPECT_TRUE(reobserver.Observed(20, FeatureId(6)));
+  const Eigen::Vector2d predicted = later + Eigen::Vector2d(1.2, -0.9);  // the map is a pixel or two off
+  const std::vector<Reobservation> found = reobserver.Find({{20, FeatureId(5), predicted},
+                                                            {30, FeatureId(5), predicted},
+                                                            {20, FeatureId(6), Eigen::Vector2d(61, 59)},
+                                                            {20, FeatureId(77), predicted}});
+  ASSERT_EQ(found.size(), 1u);  // not in the other scene, not where already observed, not without a birth window
+  EXPECT_EQ(found[0].frame_id, 20u);
+  EXPECT_EQ(found[0].id, FeatureId(5));
+  EXPECT_LT(std::hypot(found[0].x - later.x(), found[0].y - later.y()), 0.05);
+  EXPECT_GT(found[0].confidence, 0);
+  reobserver.MarkObserved(20, FeatureId(5));
+  EXPECT_TRUE(reobserver.Find({{20, FeatureId(5), predicted}}).empty());
 }
 
 TEST(FeatureDetector, AFlatImageHasNoFeaturesAndATexturedOneIsFilledWithoutOverlap) {
