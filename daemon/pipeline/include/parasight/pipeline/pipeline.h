@@ -84,7 +84,7 @@ struct PipelineOptions {
   bool reobserve_after_replay = true;
   int reobserve_rounds = 1;
   int reobserve_min_gap_keyframes = 8;
-  int reobserve_iterations = 20;  // of the whole-map refinement after each round (it starts converged)
+  int reobserve_iterations = 10;  // of the whole-map refinement after each round (it starts converged)
   double reobserve_max_angle_deg = 25.0;
   tracking::ReobserverOptions reobserver;
 
