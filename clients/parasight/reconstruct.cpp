@@ -382,6 +382,15 @@ Runner RegisterReconstruct(CLI::App& app) {
   sub->add_option("--width", args->width, "image width in pixels (default: from the tracks header or the largest x)");
   sub->add_option("--height", args->height, "image height in pixels");
   sub->add_option("--out,-o", args->out, "output folder (created)")->required();
+  sub->add_option("--merge-rounds", args->options.merge_rounds,
+                  "--tracks: rounds of joining the tracks of one point across a loop after the refinement (each "
+                  "followed by another refinement)")
+      ->check(CLI::Range(0, 20))
+      ->capture_default_str();
+  sub->add_option("--merge-iterations", args->options.merge_refinement_iterations,
+                  "--tracks: Ceres iterations per solve of the refinement after each merge round")
+      ->check(CLI::Range(1, 10000))
+      ->capture_default_str();
   sub->add_option("--window", args->options.window, "frames per factorization block (--tracks default 8, SOURCE 40)")
       ->check(CLI::Range(4, 1000))
       ->each([args](const std::string&) { args->window_given = true; });

@@ -12,6 +12,7 @@ parasight_add_layer_library(reconstruction parasight_reconstruction
     src/reprojection.cpp
     src/refiner.cpp
     src/block_steps.cpp
+    src/track_merging.cpp
     src/windowed.cpp
     src/mapper.cpp
     src/live_points.cpp

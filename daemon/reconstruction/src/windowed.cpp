@@ -4,6 +4,7 @@
 #include <chrono>
 #include <cmath>
 #include <limits>
+#include <unordered_map>
 
 #include <Eigen/Dense>
 
@@ -200,6 +201,24 @@ Expected<Reconstruction> ReconstructWindows(const MeasurementBlock& pixels, cons
   Expected<RefinerSummary> refined = Refine(&problem, refine);
   if (!refined.ok()) return refined.status();
   s.refinement = *refined;
+  // Loop closure by geometry: tracks of one point joined, then refined again.
+  for (int round = 0; round < options.merge_rounds; ++round) {
+    const std::vector<std::pair<int, int>> merged = MergeRevisitedPoints(&problem, options.merging);
+    if (merged.empty()) break;
+    s.tracks_merged += static_cast<int>(merged.size());
+    std::unordered_map<int, int> kept_of;
+    for (const auto& [kept, absorbed] : merged) kept_of[absorbed] = kept;
+    for (int& q : point_of_track) {
+      if (auto it = kept_of.find(q); it != kept_of.end()) q = it->second;
+    }
+    for (BundleObservation& o : problem.observations) o.dropped = false;  // the joined tracks are judged again
+    RefinerOptions refine_again = refine;
+    refine_again.max_iterations = std::min(refine.max_iterations, options.merge_refinement_iterations);
+    refine_again.refine_focal = refine.refine_focal && options.merge_refines_intrinsics;
+    Expected<RefinerSummary> again = Refine(&problem, refine_again);
+    if (!again.ok()) return again.status();
+    s.refinement = *again;
+  }
   s.refine_seconds = Since(refine_start);
   for (int f = 0; f < frames; ++f) {
     const int c = camera_of_frame[static_cast<std::size_t>(f)];

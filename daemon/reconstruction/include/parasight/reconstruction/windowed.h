@@ -13,10 +13,22 @@
 #include "parasight/reconstruction/factorizer.h"
 #include "parasight/reconstruction/measurement_block.h"
 #include "parasight/reconstruction/refiner.h"
+#include "parasight/reconstruction/track_merging.h"
 
 namespace parasight::reconstruction {
 
 struct WindowedOptions {
+  // After the refinement over everything: rounds of joining the tracks of one point across a loop
+  // (track_merging.h), each followed by the refinement again; 0 = none. On the dinosaur's
+  // published tracks: 0.706 % of the radius with none, 0.468 % after one round, 0.332 % after two
+  // (0.1-0.2 s each), 0.33-0.37 % with more.
+  int merge_rounds = 2;
+  int merge_refinement_iterations = 10;  // per solve of the refinement after a round (it starts converged)
+  // Whether the refinements after the rounds release the intrinsics again. They were released in the
+  // refinement before; releasing them again walks the dinosaur's flat focal-depth valley (0.356 %
+  // and 2.1 s against 0.332 % and 1.8 s held).
+  bool merge_refines_intrinsics = false;
+  TrackMergingOptions merging;
   int window = 8;               // frames per block
   int overlap = 4;              // frames shared by neighbouring blocks
   int min_views_in_window = 3;  // a point joins a block when seen this often in it
@@ -48,6 +60,7 @@ struct WindowedSummary {
   int points = 0;
   RefinerSummary refinement;
   double factorize_seconds = 0, paste_seconds = 0, refine_seconds = 0, total_seconds = 0;
+  int tracks_merged = 0;  // merge_rounds: tracks joined to another (their point is the other's)
 };
 
 struct Reconstruction {
