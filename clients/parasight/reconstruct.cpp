@@ -518,7 +518,8 @@ Runner RegisterReconstruct(CLI::App& app) {
     report << "{\n  \"frames\": " << frames << ",\n  \"frames_posed\": " << summary.frames_posed
            << ",\n  \"points\": " << colmap_points.size() << ",\n  \"rms_reprojection_px\": " << Json(summary.refinement.final_rms_px)
            << ",\n  \"observations\": " << summary.refinement.observations << ",\n  \"observations_dropped\": "
-           << summary.refinement.dropped << ",\n  \"intrinsics\": {\"width\": " << r->intrinsics.width
+           << summary.refinement.dropped << ",\n  \"tracks_merged\": " << summary.tracks_merged
+           << ",\n  \"intrinsics\": {\"width\": " << r->intrinsics.width
            << ", \"height\": " << r->intrinsics.height << ", \"fx\": " << Json(r->intrinsics.fx) << ", \"fy\": "
            << Json(r->intrinsics.fy) << ", \"cx\": " << Json(r->intrinsics.cx) << ", \"cy\": " << Json(r->intrinsics.cy)
            << ", \"calibrated\": " << (args->calib.empty() ? "false" : "true") << ", \"start_focal\": " << Json(summary.start_focal)

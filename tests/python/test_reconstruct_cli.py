@@ -43,7 +43,9 @@ def test_the_dinosaur_from_its_tracks(parasight, shared_data, tmp_path):
     centres = np.array([[float(v) for v in line.split()[1:]] for line in
                         (shared_data / "dinosaur" / "centres.txt").read_text().splitlines() if not line.startswith("#")])
     error = similarity_rms(tum[:, 1:4], centres)
-    assert error < 0.02, f"camera centres {100 * error:.2f} % of the radius off"
+    # 0.332 % with the two rounds of track joining across the loop, 0.706 % without (COLMAP: 0.358 %).
+    assert report["tracks_merged"] > 100
+    assert error < 0.0040, f"camera centres {100 * error:.2f} % of the radius off"
 
 
 def test_the_dinosaur_from_its_images_with_our_tracker(parasight, shared_data, tmp_path):

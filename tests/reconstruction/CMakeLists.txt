@@ -6,3 +6,4 @@ parasight_add_test(reconstruction refiner refiner_test.cpp LINK parasight_recons
 parasight_add_test(reconstruction windowed windowed_test.cpp LINK parasight_reconstruction TIMEOUT 900)
 parasight_add_test(reconstruction mapper mapper_test.cpp LINK parasight_reconstruction TIMEOUT 900)
 parasight_add_test(reconstruction live_points live_points_test.cpp LINK parasight_reconstruction)
+parasight_add_test(reconstruction track_merging track_merging_test.cpp LINK parasight_reconstruction)

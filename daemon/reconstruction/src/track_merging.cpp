@@ -97,7 +97,10 @@ std::vector<std::pair<int, int>> MergeRevisitedPoints(BundleProblem* problem, co
   for (const auto& [pair, n] : ranked) {
     const auto [a, b] = pair;
     if (taken.count(a) != 0 || taken.count(b) != 0) continue;
-    if (static_cast<int>(cameras_of[static_cast<std::size_t>(b)].size()) < options.min_observations) continue;
+    if (static_cast<int>(cameras_of[static_cast<std::size_t>(a)].size()) < options.min_observations ||
+        static_cast<int>(cameras_of[static_cast<std::size_t>(b)].size()) < options.min_observations) {
+      continue;
+    }
     if (best[a].first != b || best[b].first != a || !consistent(a, b)) continue;
     for (int i : of_point[static_cast<std::size_t>(b)]) problem->observations[static_cast<std::size_t>(i)].point = a;
     taken.insert(a);
