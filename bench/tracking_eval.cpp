@@ -188,7 +188,10 @@ GroundTruthStats AgainstGroundTruth(const Sequence& s, const TrackLog& log) {
   std::vector<double> errors, confidences;
   std::size_t tracks = 0, drifted = 0;
   std::vector<double> right_lengths;
-  FILE* dump = std::getenv("PARASIGHT_EVAL_DUMP") && log.frames.front().front().min_eigenvalue > 0 ? std::fopen(std::getenv("PARASIGHT_EVAL_DUMP"), "a") : nullptr;
+  // PARASIGHT_EVAL_DUMP: our observations only (the peer's carry no eigenvalue).
+  const char* dump_path = std::getenv("PARASIGHT_EVAL_DUMP");
+  const bool ours = !log.frames.empty() && !log.frames.front().empty() && log.frames.front().front().min_eigenvalue > 0;
+  FILE* dump = dump_path != nullptr && ours ? std::fopen(dump_path, "a") : nullptr;
   for (const auto& [id, obs] : TracksOf(log)) {
     if (obs.size() < 2) continue;
     const capture::GroundTruth& birth = *s.frames[static_cast<std::size_t>(obs.front().frame)].ground_truth;

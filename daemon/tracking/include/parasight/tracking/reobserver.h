@@ -66,7 +66,7 @@ class Reobserver {
   bool Observed(std::uint64_t frame_id, FeatureId id) const;
   // Records an observation found by Find() (so that a later round does not look for it again).
   void MarkObserved(std::uint64_t frame_id, FeatureId id);
-  // The keyframe whose window is the feature's birth window (nullptr-like 0 with false when none).
+  // The keyframe the feature's birth window was taken from; false when it has none.
   bool BirthFrame(FeatureId id, std::uint64_t* frame_id) const;
   std::vector<std::uint64_t> Keyframes() const;  // kept ones, in order
 
