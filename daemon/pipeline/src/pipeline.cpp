@@ -332,7 +332,11 @@ void Pipeline::TrackingLoop() {
         points.reserve(tracked.observations.size());
         for (const tracking::Observation& o : tracked.observations) points.push_back({o.id, o.x, o.y});
         std::lock_guard lock(reobserver_mutex_);
-        if (!reobserver_) reobserver_ = std::make_unique<tracking::Reobserver>(options_.reobserver);
+        if (!reobserver_) {
+          tracking::ReobserverOptions reobserver = options_.reobserver;
+          reobserver.window = options_.tracker.window;  // the windows the tracker matched
+          reobserver_ = std::make_unique<tracking::Reobserver>(reobserver);
+        }
         reobserver_->AddKeyframe(mapped.frame_id, frame->grey, points);
       }
       (void)mapper_frames_.Push(std::move(mapped), Overflow::kBlock);
@@ -486,7 +490,7 @@ std::optional<reconstruction::MapUpdate> Pipeline::Reobserve(reconstruction::Map
     }
   } add_time{start, this};
   const double min_cosine = std::cos(options_.reobserve_max_angle_deg * M_PI / 180.0);
-  const double margin = options_.reobserver.window / 2 + 1;
+  const double margin = options_.tracker.window / 2 + 1;
   std::optional<reconstruction::MapUpdate> merged;
   for (int round = 0; round < options_.reobserve_rounds && !stop_; ++round) {
     const std::shared_ptr<const MapSnapshot> map = mapper->snapshot();
