@@ -5,6 +5,7 @@
 #include <vector>
 
 #include <Eigen/LU>
+#include <Eigen/SVD>
 
 namespace parasight::tracking {
 namespace {
@@ -61,6 +62,11 @@ bool SampleWarped(const cv::Mat& image, const AffineWarp& warp, int window, floa
 }
 
 }  // namespace
+
+bool StretchWithin(const Eigen::Matrix2d& a, double max_distortion) {
+  const Eigen::Vector2d stretch = Eigen::JacobiSVD<Eigen::Matrix2d>(a).singularValues();
+  return stretch(0) <= max_distortion && stretch(1) >= 1 / max_distortion;
+}
 
 bool ReferenceWindow::Extract(const cv::Mat& image, double x, double y, int window) {
   if (!patch_.Extract(image, x, y, window)) return false;

@@ -1,6 +1,7 @@
 #include "parasight/tracking/lucas_kanade.h"
 
 #include <algorithm>
+#include <limits>
 
 namespace parasight::tracking {
 namespace {
@@ -279,6 +280,22 @@ LucasKanadeResult TrackPatch(const PatchTemplate& patch, const cv::Mat& image, d
   result.residue = residue;
   result.confidence = prior != nullptr ? confidence : Confidence(patch.min_eigenvalue(), residue);
   return result;
+}
+
+std::optional<Eigen::Vector2d> BestIntegerOffset(const PatchTemplate& patch, const cv::Mat& image, double x, double y,
+                                                 int radius) {
+  double best = std::numeric_limits<double>::infinity();
+  std::optional<Eigen::Vector2d> where;
+  for (int dy = -radius; dy <= radius; ++dy) {
+    for (int dx = -radius; dx <= radius; ++dx) {
+      const double e = PatchResidue(patch, image, x + dx, y + dy);
+      if (e >= 0 && e < best) {
+        best = e;
+        where = Eigen::Vector2d(x + dx, y + dy);
+      }
+    }
+  }
+  return where;
 }
 
 }  // namespace parasight::tracking

@@ -2,11 +2,9 @@
 
 #include <algorithm>
 #include <cmath>
-#include <limits>
 #include <map>
 #include <optional>
 
-#include <Eigen/SVD>
 #include <opencv2/core/utility.hpp>
 
 namespace parasight::tracking {
@@ -67,18 +65,8 @@ std::vector<Reobservation> Reobserver::Find(const std::vector<Prediction>& predi
       keyframes_.at(frame_id).grey.convertTo(image, CV_32F);
       for (const Prediction* p : group) {
         const ReferenceWindow& birth = *births_.at(p->id.value()).window;
-        // The best integer offset near the prediction seeds the affine alignment.
-        double best = std::numeric_limits<double>::infinity();
-        std::optional<Eigen::Vector2d> seed;
-        for (int dy = -options_.search_radius; dy <= options_.search_radius; ++dy) {
-          for (int dx = -options_.search_radius; dx <= options_.search_radius; ++dx) {
-            const double e = PatchResidue(birth.patch(), image, p->pixel.x() + dx, p->pixel.y() + dy);
-            if (e >= 0 && e < best) {
-              best = e;
-              seed = Eigen::Vector2d(p->pixel.x() + dx, p->pixel.y() + dy);
-            }
-          }
-        }
+        const std::optional<Eigen::Vector2d> seed =
+            BestIntegerOffset(birth.patch(), image, p->pixel.x(), p->pixel.y(), options_.search_radius);
         if (!seed) continue;
         AffineWarp start;
         start.centre = *seed;
@@ -88,8 +76,7 @@ std::vector<Reobservation> Reobserver::Find(const std::vector<Prediction>& predi
         if (c.x() < 0 || c.y() < 0 || c.x() > image.cols - 1 || c.y() > image.rows - 1) continue;
         if ((c - p->pixel).norm() > options_.max_offset) continue;
         if (std::sqrt(a.residue / area) > options_.max_residue_rms) continue;
-        const Eigen::Vector2d stretch = Eigen::JacobiSVD<Eigen::Matrix2d>(a.warp.a).singularValues();
-        if (stretch(0) > options_.max_distortion || stretch(1) < 1 / options_.max_distortion) continue;
+        if (!StretchWithin(a.warp.a, options_.max_distortion)) continue;
         StructureTensor tensor;
         if (!TensorAt(image, c.x(), c.y(), options_.window, &tensor) ||
             tensor.MinEigenvalue() / area < options_.min_eigenvalue_per_pixel) {

@@ -5,7 +5,6 @@
 #include <limits>
 #include <optional>
 
-#include <Eigen/SVD>
 #include <opencv2/core/utility.hpp>
 
 namespace parasight::tracking {
@@ -21,24 +20,6 @@ double MillisecondsSince(Clock::time_point start) {
 // is replicated), as OpenCV's pyramidal tracker does.
 bool InsideImage(const cv::Mat& image, double x, double y, int /*window*/) {
   return x >= 0 && y >= 0 && x <= image.cols - 1 && y <= image.rows - 1;
-}
-
-// Sum of squared differences of the template against the image window at integer offsets around
-// (x, y); the best offset seeds Lucas-Kanade when re-finding (a prediction can be a few pixels off).
-std::optional<Eigen::Vector2d> BestOffset(const PatchTemplate& patch, const cv::Mat& image, double x, double y,
-                                          int radius) {
-  double best = std::numeric_limits<double>::infinity();
-  std::optional<Eigen::Vector2d> where;
-  for (int dy = -radius; dy <= radius; ++dy) {
-    for (int dx = -radius; dx <= radius; ++dx) {
-      const double e = PatchResidue(patch, image, x + dx, y + dy);
-      if (e >= 0 && e < best) {
-        best = e;
-        where = Eigen::Vector2d(x + dx, y + dy);
-      }
-    }
-  }
-  return where;
 }
 
 // Runs body(i) for every i in [0, n) on OpenCV's thread pool (one thread under
@@ -297,8 +278,7 @@ TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time)
         if (a.ok && std::sqrt(a.residue / area) <= options_.max_reference_residue_rms &&
             (a.warp.centre - from_step.centre).norm() <= options_.max_reference_correction &&
             InsideImage(image, a.warp.centre.x(), a.warp.centre.y(), window)) {
-          const Eigen::Vector2d stretch = Eigen::JacobiSVD<Eigen::Matrix2d>(a.warp.a).singularValues();
-          if (stretch(0) <= options_.max_reference_distortion && stretch(1) >= 1 / options_.max_reference_distortion) {
+          if (StretchWithin(a.warp.a, options_.max_reference_distortion)) {
             o.aligned = true;
             m.shape = a.warp.a;
             m.x = r.x = a.warp.centre.x();
@@ -393,7 +373,7 @@ TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time)
     auto it = memory_.find(id.value());
     if (it == memory_.end()) continue;
     const std::optional<Eigen::Vector2d> seed =
-        BestOffset(it->second.patch, image, predicted.x(), predicted.y(), options_.refind_search_radius);
+        BestIntegerOffset(it->second.patch, image, predicted.x(), predicted.y(), options_.refind_search_radius);
     if (!seed) continue;
     const LucasKanadeResult r = TrackPatch(it->second.patch, image, seed->x(), seed->y(), options_.lk);
     if (!r.ok || !InsideImage(image, r.x, r.y, window)) continue;

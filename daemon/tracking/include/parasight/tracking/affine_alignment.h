@@ -32,6 +32,10 @@ struct AffineWarp {
   Eigen::Vector2d centre = Eigen::Vector2d::Zero();
 };
 
+// Whether A stretches the window by at most `max_distortion` in every direction (and shrinks it
+// by at most 1 / max_distortion): its singular values lie in [1 / max_distortion, max_distortion].
+bool StretchWithin(const Eigen::Matrix2d& a, double max_distortion);
+
 struct AffineAlignmentResult {
   bool ok = false;     // converged with the window inside the image and a solvable system
   AffineWarp warp;

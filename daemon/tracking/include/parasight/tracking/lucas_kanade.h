@@ -9,7 +9,10 @@
 
 #include <cmath>
 #include <cstdint>
+#include <optional>
 #include <vector>
+
+#include <Eigen/Core>
 
 #include <opencv2/core.hpp>
 
@@ -89,6 +92,12 @@ LucasKanadeResult TrackPatch(const PatchTemplate& patch, const cv::Mat& image, d
 // Sum of squared differences between the template and the image window centred at (x, y), after
 // gain and bias compensation when `normalise` is set; negative when the window leaves the image.
 double PatchResidue(const PatchTemplate& patch, const cv::Mat& image, double x, double y, bool normalise = true);
+
+// The integer offset around (x, y), within +-radius pixels, where the template's sum of squared
+// differences (after gain and bias) is smallest: a seed for Lucas-Kanade or the affine alignment
+// when a prediction can be a few pixels off. Empty when every window leaves the image.
+std::optional<Eigen::Vector2d> BestIntegerOffset(const PatchTemplate& patch, const cv::Mat& image, double x, double y,
+                                                 int radius);
 
 // The structure tensor of the image window centred at (x, y); false outside the image.
 bool TensorAt(const cv::Mat& image, double x, double y, int window, StructureTensor* tensor);
