@@ -11,27 +11,6 @@ namespace {
 
 using reconstruction::MapSnapshot;
 
-// `later` applied after `update`: the union of what changed, points removed last.
-void MergeInto(reconstruction::MapUpdate* update, const reconstruction::MapUpdate& later) {
-  auto append = [](std::vector<std::uint64_t>* to, const std::vector<std::uint64_t>& from) {
-    to->insert(to->end(), from.begin(), from.end());
-    std::sort(to->begin(), to->end());
-    to->erase(std::unique(to->begin(), to->end()), to->end());
-  };
-  append(&update->points_added, later.points_added);
-  append(&update->points_updated, later.points_updated);
-  append(&update->points_removed, later.points_removed);
-  append(&update->cameras_added, later.cameras_added);
-  append(&update->cameras_updated, later.cameras_updated);
-  const std::set<std::uint64_t> removed(update->points_removed.begin(), update->points_removed.end());
-  std::erase_if(update->points_added, [&](std::uint64_t id) { return removed.count(id) != 0; });
-  std::erase_if(update->points_updated, [&](std::uint64_t id) { return removed.count(id) != 0; });
-  update->intrinsics_changed = update->intrinsics_changed || later.intrinsics_changed;
-  update->seconds += later.seconds;
-  update->refine_seconds += later.refine_seconds;
-}
-
-
 double Percentile(std::vector<double> values, double q) {
   if (values.empty()) return 0;
   const auto k = static_cast<std::size_t>(q * static_cast<double>(values.size() - 1));
@@ -448,7 +427,7 @@ void Pipeline::ReconstructionLoop() {
       Expected<reconstruction::MapUpdate> final_update = mapper.Finish();
       if (final_update.ok()) {
         if (std::optional<reconstruction::MapUpdate> again = Reobserve(&mapper)) {
-          MergeInto(&*final_update, *again);
+          reconstruction::MergeUpdates(&*final_update, *again);
         }
         {
           std::lock_guard lock(map_mutex_);
@@ -550,7 +529,7 @@ std::optional<reconstruction::MapUpdate> Pipeline::Reobserve(reconstruction::Map
     }
     if (!update.ok() || added == 0) break;
     if (merged) {
-      MergeInto(&*merged, *update);
+      reconstruction::MergeUpdates(&*merged, *update);
     } else {
       merged = std::move(*update);
     }

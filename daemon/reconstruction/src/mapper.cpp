@@ -24,6 +24,13 @@ void SortUnique(std::vector<std::uint64_t>* ids) {
   ids->erase(std::unique(ids->begin(), ids->end()), ids->end());
 }
 
+// Removed points are not also added or updated.
+void DropRemovedPoints(MapUpdate* update) {
+  const std::set<std::uint64_t> removed(update->points_removed.begin(), update->points_removed.end());
+  std::erase_if(update->points_added, [&](std::uint64_t id) { return removed.count(id) != 0; });
+  std::erase_if(update->points_updated, [&](std::uint64_t id) { return removed.count(id) != 0; });
+}
+
 }  // namespace
 
 Mapper::Mapper(const Intrinsics& initial, MapperOptions options)
@@ -99,6 +106,22 @@ Expected<MapUpdate> Mapper::Finish() {
   SortUnique(&update.cameras_updated);
   update.seconds = Since(start);
   return update;
+}
+
+void MergeUpdates(MapUpdate* update, const MapUpdate& later) {
+  auto append = [](std::vector<std::uint64_t>* to, const std::vector<std::uint64_t>& from) {
+    to->insert(to->end(), from.begin(), from.end());
+    SortUnique(to);
+  };
+  append(&update->points_added, later.points_added);
+  append(&update->points_updated, later.points_updated);
+  append(&update->points_removed, later.points_removed);
+  append(&update->cameras_added, later.cameras_added);
+  append(&update->cameras_updated, later.cameras_updated);
+  DropRemovedPoints(update);
+  update->intrinsics_changed = update->intrinsics_changed || later.intrinsics_changed;
+  update->seconds += later.seconds;
+  update->refine_seconds += later.refine_seconds;
 }
 
 Expected<MapUpdate> Mapper::AddLateObservations(const std::vector<std::pair<std::uint64_t, TrackObservation>>& late,
@@ -434,10 +457,7 @@ Status Mapper::RefineRange(std::size_t free_first, bool whole, int iterations, M
     update->points_updated.push_back(track);
   }
   if (whole) intrinsics_ = problem.intrinsics.front();
-  // Removed points are not also added or updated.
-  const std::set<std::uint64_t> removed(update->points_removed.begin(), update->points_removed.end());
-  std::erase_if(update->points_added, [&](std::uint64_t id) { return removed.count(id) != 0; });
-  std::erase_if(update->points_updated, [&](std::uint64_t id) { return removed.count(id) != 0; });
+  DropRemovedPoints(update);
   Publish(summary->final_rms_px);
   return Status::Ok();
 }

@@ -95,6 +95,10 @@ struct MapUpdate {
   double refine_seconds = 0;  // of which the local (and any whole-map) refinement
 };
 
+// `later` applied after `update`: the union of what each changed, points removed by either not
+// listed as added or updated, times added up.
+void MergeUpdates(MapUpdate* update, const MapUpdate& later);
+
 class Mapper {
  public:
   Mapper(const Intrinsics& initial, MapperOptions options);
