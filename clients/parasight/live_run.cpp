@@ -17,6 +17,7 @@ class CollectingPublisher final : public pipeline::Publisher {
   void Pose(v1::FramePose pose) override {
     std::lock_guard lock(mutex_);
     poses_.push_back(std::move(pose));
+    last_pose_ = std::chrono::steady_clock::now();
   }
   void Tracks(v1::TrackBatch tracks) override {
     if (!collect_tracks_) return;
@@ -47,8 +48,9 @@ class CollectingPublisher final : public pipeline::Publisher {
     std::lock_guard lock(mutex_);
     return poses_.size();
   }
-  void MoveInto(LiveRunResult* r) {
+  void MoveInto(LiveRunResult* r, std::chrono::steady_clock::time_point start) {
     std::lock_guard lock(mutex_);
+    if (!poses_.empty()) r->seconds_to_last_pose = std::chrono::duration<double>(last_pose_ - start).count();
     r->poses = std::move(poses_);
     r->tracks = std::move(tracks_);
     r->blocks = std::move(blocks_);
@@ -64,6 +66,7 @@ class CollectingPublisher final : public pipeline::Publisher {
   std::vector<v1::BlockSummary> blocks_;
   std::vector<std::string> warnings_;
   std::shared_ptr<const v1::MapSnapshot> map_;
+  std::chrono::steady_clock::time_point last_pose_;
 };
 
 }  // namespace
@@ -90,7 +93,7 @@ Expected<LiveRunResult> RunLive(const std::string& uri, const LiveRunOptions& op
   result.stats = pipeline.Stats();
   result.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   progress.Finish(static_cast<std::int64_t>(result.stats.frames_tracked), "done");
-  publisher.MoveInto(&result);
+  publisher.MoveInto(&result, start);
   if (!result.stats.last_error.empty()) result.warnings.push_back(result.stats.last_error);
   return result;
 }

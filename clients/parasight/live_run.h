@@ -22,7 +22,8 @@ struct LiveRunResult {
   std::vector<std::string> warnings;
   pipeline::PipelineStats stats;
   capture::SourceInfo source;
-  double seconds = 0;
+  double seconds = 0;             // from the start to the final map
+  double seconds_to_last_pose = 0;  // from the start to the live pose of the last frame
 };
 
 struct LiveRunOptions {

@@ -295,8 +295,10 @@ int ReconstructSource(const SourceArgs& args) {
          << ",\n  \"live_pose\": {\"tracking\": " << tracking << ", \"lost\": " << lost
          << ", \"initialising\": " << initialising << ", \"latency_p50_ms\": " << Json(PercentileOf(latency, 0.5))
          << ", \"latency_p99_ms\": " << Json(PercentileOf(latency, 0.99)) << "},\n  \"frames_per_second\": "
-         << Json(frames / run->seconds) << ",\n  \"seconds\": {\"blocks\": " << Json(solve_ms / 1e3) << ", \"reobserve\": " << Json(run->stats.reobserve_seconds) << ", \"total\": "
-         << Json(run->seconds) << "},\n  \"ground_truth\": " << EvaluateSynthetic(args.source, map, live_tracking) << "\n}\n";
+         << Json(frames / run->seconds) << ",\n  \"live_frames_per_second\": "
+         << Json(run->seconds_to_last_pose > 0 ? frames / run->seconds_to_last_pose : 0.0)
+         << ",\n  \"seconds\": {\"blocks\": " << Json(solve_ms / 1e3) << ", \"reobserve\": " << Json(run->stats.reobserve_seconds)
+         << ", \"to_last_pose\": " << Json(run->seconds_to_last_pose) << ", \"total\": " << Json(run->seconds) << "},\n  \"ground_truth\": " << EvaluateSynthetic(args.source, map, live_tracking) << "\n}\n";
   files.push_back({"report.json", report.str()});
   if (Status s = io::WriteNamedFiles(args.out, files); !s.ok()) {
     std::fprintf(stderr, "parasight reconstruct: %s\n", s.ToString().c_str());

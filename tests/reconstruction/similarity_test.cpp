@@ -1,5 +1,6 @@
 #include <gtest/gtest.h>
 
+#include <limits>
 #include <random>
 
 #include <Eigen/Geometry>
@@ -56,6 +57,28 @@ TEST(AlignSimilarity, IsRobustToGrossOutliersWithHuberWeights) {
   ASSERT_TRUE(plain.ok() && robust.ok());
   EXPECT_LT(Error(*robust, c.truth), 0.02);
   EXPECT_LT(Error(*robust, c.truth), 0.2 * Error(*plain, c.truth));
+}
+
+// A block whose refinement put two tracks at a huge depth (nearly parallel rays): in the block's
+// coordinates they lie a thousand times farther out than the rest, in the map's where they belong.
+// The least-squares start then fits little but those two, with a scale near zero, and the Huber
+// passes cannot climb out of it; leaving far-out points out of the start keeps the fit.
+TEST(AlignSimilarity, TwoPointsAThousandTimesFartherOutDoNotCollapseTheRobustFit) {
+  Case c = MakeCase(100, 0.001, 0, 4);
+  for (int i = 0; i < 2; ++i) {
+    const Eigen::Vector3d far = Eigen::Vector3d(0.3, -0.2, 1.0 - 2.0 * i) * 1000.0;
+    c.from.push_back(far);
+    c.to.push_back(c.truth(Eigen::Vector3d(0.1 * i, 0.2, -0.3)));
+  }
+  SimilarityOptions options;
+  options.huber = 2.5;
+  Expected<Similarity> robust = AlignSimilarity(c.from, c.to, {}, options);
+  ASSERT_TRUE(robust.ok());
+  EXPECT_LT(Error(*robust, c.truth), 0.01);
+  options.far_out_factor = std::numeric_limits<double>::infinity();  // none left out
+  Expected<Similarity> collapsed = AlignSimilarity(c.from, c.to, {}, options);
+  ASSERT_TRUE(collapsed.ok());
+  EXPECT_LT(collapsed->scale, 0.1 * c.truth.scale);
 }
 
 TEST(AlignSimilarity, ZeroWeightsRemovePointsAndWeightsMatter) {

@@ -191,12 +191,19 @@ Expected<RefinerSummary> Refine(BundleProblem* problem, const RefinerOptions& op
     }
     int variable_cameras = 0;
     for (std::size_t i = 0; i < problem->cameras.size(); ++i) variable_cameras += camera_used[i] && !problem->cameras[i].fixed;
+    const int points_used = ceres_problem.NumParameterBlocks() - static_cast<int>(std::count(camera_used.begin(), camera_used.end(), true)) -
+                            static_cast<int>(std::count(intrinsics_used.begin(), intrinsics_used.end(), true));
+    const double views_per_point = points_used > 0 ? ceres_problem.NumResidualBlocks() / static_cast<double>(points_used) : 0.0;
     ceres::Solver::Options solver;
     // A block's few dozen cameras make a reduced camera system of a few hundred unknowns, which a
     // dense Cholesky solves faster than the sparse Schur machinery is assembled (whose per-cell
     // locks and block-structure maps cost a fifth of a replay's time).
     solver.linear_solver_type =
         variable_cameras <= options.dense_schur_max_cameras ? ceres::DENSE_SCHUR : ceres::SPARSE_SCHUR;
+    if (variable_cameras >= options.iterative_schur_min_cameras && views_per_point >= options.iterative_schur_min_observations_per_point) {
+      solver.linear_solver_type = ceres::ITERATIVE_SCHUR;
+      solver.preconditioner_type = ceres::SCHUR_JACOBI;
+    }
     solver.max_num_iterations = options.max_iterations;
     solver.num_threads = options.threads;
     solver.logging_type = ceres::SILENT;

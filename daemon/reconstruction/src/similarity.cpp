@@ -74,6 +74,35 @@ Expected<Similarity> AlignSimilarity(const std::vector<Eigen::Vector3d>& from, c
   }
   Similarity transform;
   std::vector<double> w = base;
+  // Huber weights do not bound a point's leverage: one a thousand times farther out than the rest
+  // (a track nearly parallel to its rays, placed at a huge depth) still outweighs them all in the
+  // scale (its weight falls as 1 / residual, its pull grows as its distance squared), and the
+  // least-squares start collapses the scale towards zero. A robust fit leaves out points far from
+  // the others, in either set, measured from the coordinate-wise median.
+  if (options.huber > 0) {
+    auto far_out = [&](const std::vector<Eigen::Vector3d>& points) {
+      std::vector<bool> out(points.size(), false);
+      std::vector<double> coordinate(points.size());
+      Eigen::Vector3d median;
+      for (int k = 0; k < 3; ++k) {
+        for (std::size_t i = 0; i < points.size(); ++i) coordinate[i] = points[i](k);
+        median(k) = Median(coordinate);
+      }
+      std::vector<double> distance(points.size());
+      for (std::size_t i = 0; i < points.size(); ++i) distance[i] = (points[i] - median).norm();
+      const double typical = Median(distance);
+      for (std::size_t i = 0; i < points.size(); ++i) out[i] = distance[i] > options.far_out_factor * typical;
+      return out;
+    };
+    const std::vector<bool> far_from = far_out(from), far_to = far_out(to);
+    std::vector<double> kept = base;
+    for (std::size_t i = 0; i < from.size(); ++i) {
+      if (far_from[i] || far_to[i]) kept[i] = 0;
+    }
+    // Unless that leaves too few to fit.
+    if (std::count_if(kept.begin(), kept.end(), [](double v) { return v > 0; }) >= 3) base = kept;
+    w = base;
+  }
   if (!Umeyama(from, to, w, &transform)) {
     return Status(StatusCode::kNumerical, "similarity: fewer than three weighted points, or all on one line");
   }

@@ -63,6 +63,15 @@ struct RefinerOptions {
   // Up to this many cameras being refined the reduced camera system is solved densely
   // (DENSE_SCHUR), beyond sparsely (SPARSE_SCHUR).
   int dense_schur_max_cameras = 200;
+  // A problem with at least `iterative_schur_min_cameras` free cameras whose points are seen in
+  // `iterative_schur_min_observations_per_point` or more cameras on average is solved by conjugate
+  // gradients on the implicit Schur complement (ITERATIVE_SCHUR, SCHUR_JACOBI): forming the
+  // explicit one costs a 6x6 block product per pair of cameras sharing a point, k^2 per point, and
+  // that is most of the final refinement of a replay. Measured on 300-frame synthetic replays
+  // (149 keyframes): object (55 views per point) 89 -> 30 ms of linear solve per iteration,
+  // terrain (56) 100 -> 35 ms; the room (28) is as fast either way, so it stays dense.
+  int iterative_schur_min_cameras = 50;
+  double iterative_schur_min_observations_per_point = 40.0;
 };
 
 struct RefinerSummary {

@@ -27,6 +27,9 @@ struct SimilarityOptions {
   double huber = 0.0;
   bool relative_huber = true;
   int max_iterations = 20;
+  // With a Huber loss, points farther than this many times the median distance from the median
+  // point, in either set, are left out of the fit (Huber weights do not bound their leverage).
+  double far_out_factor = 10.0;
 };
 
 struct SimilaritySummary {
