@@ -53,11 +53,6 @@ reconstruction::MapperOptions PipelineOptions::DefaultMapperOptions() {
   o.windows.min_views_in_window = 10;
   o.windows.factorizer.solver = reconstruction::DecompositionSolver::kWarmVarPro;
   o.windows.factorizer.robust_rounds = 2;
-  // The block is refined by bundle adjustment right after: its decomposition need not be converged
-  // to 1e-12 (VarPro's default, for comparing with published optima). On synthetic:terrain the
-  // windows took 100-220 iterations to gain their last 1 % of cost at the default; at 1e-6 the
-  // replay ran 26 -> 36 fps with the same final map (0.0013 %, 0.004 deg).
-  o.windows.factorizer.varpro.function_tolerance = 1e-6;
   o.windows.factorizer.normalization.approximate_when_degenerate = true;
   o.local_blocks = 1;
   o.windows.block_refinement_iterations = 30;

@@ -35,7 +35,16 @@ struct WindowedOptions {
   int min_points_in_window = 20;
   int block_refinement_iterations = 10;  // Ceres iterations per block before its quality check
   double max_block_rms_px = 6.0;  // reprojection RMS of a refined block above which it is not pasted (at the start focal)
-  FactorizerOptions factorizer;
+  // Each block is refined by bundle adjustment right after its decomposition, which therefore
+  // need not converge to VarPro's default 1e-12 (kept there for comparing with published optima):
+  // 1e-6 here. The same maps to the last digit on the dinosaur's tracks (factorization 0.19 ->
+  // 0.15 s); on synthetic:terrain the live windows had taken 100-220 iterations for their last 1 %
+  // of cost, and the replay ran 26 -> 36 fps.
+  FactorizerOptions factorizer = [] {
+    FactorizerOptions f;
+    f.varpro.function_tolerance = 1e-6;
+    return f;
+  }();
   RefinerOptions refiner;       // the final refinement
   bool refine_focal = true;     // release the focal length in the final refinement
   int min_views_to_triangulate = 2;
