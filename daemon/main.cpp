@@ -46,6 +46,7 @@ struct Config {
   int window = 0, overlap = 0;  // 0: the pipeline's defaults
   int keyframe_interval = 0;
   double min_track_survival = -1;
+  int bootstrap_window = -1;  // -1: the pipeline's default
   // refinement: 0 (or -1 for release_focal_after_blocks) keeps the pipeline's default.
   int block_iterations = 0, local_blocks = 0, local_iterations = 0, final_iterations = 0;
   int release_focal_after_blocks = -1;
@@ -133,14 +134,15 @@ Status LoadConfig(const std::string& path, Config* config) {
     if (root["calibration"]) config->calibration = root["calibration"].as<std::string>();
     if (root["start_session"]) config->start_session = root["start_session"].as<bool>();
     if (const YAML::Node m = root["map"]) {
-      if (Status s = CheckKeys(m, "map", {"enabled", "window", "overlap", "keyframe_interval", "min_track_survival"}); !s.ok()) {
+      if (Status s = CheckKeys(m, "map", {"enabled", "window", "overlap", "keyframe_interval", "min_track_survival", "bootstrap_window"}); !s.ok()) {
         return InvalidArgument(path + ": " + s.message());
       }
       if (m["enabled"]) config->map = m["enabled"].as<bool>();
       if (m["window"]) config->window = m["window"].as<int>();
       if (m["overlap"]) config->overlap = m["overlap"].as<int>();
       for (Status s : {ReadInRange(m, "map", "keyframe_interval", 1, 30, &config->keyframe_interval),
-                       ReadInRange(m, "map", "min_track_survival", 0.0, 1.0, &config->min_track_survival)}) {
+                       ReadInRange(m, "map", "min_track_survival", 0.0, 1.0, &config->min_track_survival),
+                       ReadInRange(m, "map", "bootstrap_window", 0, 1000, &config->bootstrap_window)}) {
         if (!s.ok()) return InvalidArgument(path + ": " + s.message());
       }
     }
@@ -215,6 +217,7 @@ Status SessionSettings(const Config& config, daemon::SessionsOptions* out) {
   if (config.overlap != 0) p.mapper.windows.overlap = config.overlap;
   if (config.keyframe_interval != 0) p.keyframe_interval = config.keyframe_interval;
   if (config.min_track_survival >= 0) p.mapper.min_track_survival = config.min_track_survival;
+  if (config.bootstrap_window >= 0) p.mapper.bootstrap_window = config.bootstrap_window;
   if (config.block_iterations != 0) p.mapper.windows.block_refinement_iterations = config.block_iterations;
   if (config.local_blocks != 0) p.mapper.local_blocks = config.local_blocks;
   if (config.local_iterations != 0) p.mapper.local_iterations = config.local_iterations;

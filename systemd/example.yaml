@@ -20,6 +20,7 @@ map:
   overlap: 10
   keyframe_interval: 2      # every 2nd frame is a keyframe
   min_track_survival: 0.5   # a window closes early once half its first keyframe's tracks are gone
+  bootstrap_window: 12      # the first block is tried after 12 keyframes (then every 4 more), not a full window
 refinement:
   block_iterations: 30      # Ceres iterations per block
   local_blocks: 1           # newest blocks refined together after each paste

@@ -162,6 +162,7 @@ struct SourceArgs {
   int window = 0, overlap = 0;
   int keyframe_interval = pipeline::PipelineOptions().keyframe_interval;
   double min_track_survival = reconstruction::MapperOptions().min_track_survival;
+  int bootstrap_window = reconstruction::MapperOptions().bootstrap_window;
   int final_iterations = pipeline::PipelineOptions().mapper.final_iterations;
   int block_iterations = pipeline::PipelineOptions().mapper.windows.block_refinement_iterations;
   bool free_running = false;
@@ -190,6 +191,7 @@ int ReconstructSource(const SourceArgs& args) {
   options.pipeline.keyframe_interval = args.keyframe_interval;
   options.pipeline.lockstep_replay = !args.free_running;
   options.pipeline.mapper.min_track_survival = args.min_track_survival;
+  options.pipeline.mapper.bootstrap_window = args.bootstrap_window;
   options.pipeline.mapper.final_iterations = args.final_iterations;
   options.pipeline.refind_map_points = !args.no_refind;
   options.pipeline.tracker.align_to_reference = !args.no_align;
@@ -339,6 +341,11 @@ Runner RegisterReconstruct(CLI::App& app) {
   sub->add_option("--min-track-survival", source_args->min_track_survival,
                   "SOURCE: close a window early when fewer than this share of its first keyframe's tracks remain (0: never)")
       ->check(CLI::Range(0.0, 1.0))
+      ->capture_default_str();
+  sub->add_option("--bootstrap-window", source_args->bootstrap_window,
+                  "SOURCE: try the first block after this many keyframes, and every 4 more until one turns 5 deg "
+                  "(0: wait for a full window)")
+      ->check(CLI::Range(0, 1000))
       ->capture_default_str();
   sub->add_option("--final-iterations", source_args->final_iterations,
                   "SOURCE: Ceres iterations of the whole-map refinement at the end")

@@ -89,6 +89,45 @@ TEST(Mapper, BuildsTheMapBlockByBlockAsFramesArriveAndMatchesTheTruth) {
   EXPECT_NEAR(map->intrinsics.fx / s.intrinsics.fx, 1.0, 0.02);
 }
 
+// Long windows (40 frames) would leave a live camera without a pose for 40 frames: the first block
+// is tried at 12 frames, and while it has not turned enough, again every 4 frames from the same
+// first frame. The sequence turns 6.9 deg per frame: 12 frames span 76 deg, 16 span 103 deg.
+TEST(Mapper, TheFirstBlockIsTriedEarlyAndAgainWithMoreFramesUntilItHasTurnedEnough) {
+  const Sequence s = MakeSequence(40, 2000, 0.3, 3);
+  MapperOptions options;
+  options.windows.window = 40;
+  options.windows.overlap = 10;
+  options.bootstrap_window = 12;
+  options.bootstrap_step = 4;
+  options.bootstrap_min_rotation_deg = 90;
+  Mapper mapper(s.intrinsics, options);
+  std::vector<std::pair<int, BlockReport>> tried;  // frames added when solved, the block
+  std::size_t first_map_cameras = 0;
+  double first_map_error = 1e9;
+  for (int f = 0; f < 24; ++f) {
+    ASSERT_TRUE(mapper.AddFrame(FrameOf(s, f)).ok());
+    while (mapper.HasBlockReady()) {
+      Expected<MapUpdate> update = mapper.SolveNextBlock();
+      ASSERT_TRUE(update.ok()) << update.status().ToString();
+      tried.push_back({f + 1, update->block});
+      if (update->block.accepted && first_map_cameras == 0) {
+        first_map_cameras = mapper.snapshot()->cameras.size();
+        first_map_error = CentreRmsOverRadius(*mapper.snapshot(), s.truth);
+      }
+    }
+  }
+  ASSERT_GE(tried.size(), 2u);
+  EXPECT_EQ(tried[0].first, 12);
+  EXPECT_FALSE(tried[0].second.accepted);
+  EXPECT_NE(tried[0].second.message.find("turns"), std::string::npos) << tried[0].second.message;
+  EXPECT_EQ(tried[1].first, 16);
+  EXPECT_TRUE(tried[1].second.accepted) << tried[1].second.message;
+  EXPECT_EQ(tried[1].second.first_frame, 100);  // the frames of the refused try were kept
+  EXPECT_EQ(tried[1].second.last_frame, 115);
+  EXPECT_EQ(first_map_cameras, 16u);
+  EXPECT_LT(first_map_error, 0.02);
+}
+
 TEST(Mapper, LateObservationsJoinTheirFramesOnceAndTheMapIsRefinedWithThem) {
   const Sequence s = MakeSequence(40, 2000, 0.3, 3);
   Mapper mapper(s.intrinsics, {});

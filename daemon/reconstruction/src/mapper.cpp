@@ -53,6 +53,12 @@ std::size_t Mapper::ReadyWindowLength() const {
   const std::size_t window = static_cast<std::size_t>(options_.windows.window);
   if (frames_.size() >= next_first_ + window) return window;
   const std::size_t available = frames_.size() - std::min(frames_.size(), next_first_);
+  if (cameras_.empty() && options_.bootstrap_window > 0) {
+    // No map yet: the first block is tried early, then again after every bootstrap_step frames.
+    const std::size_t next_try = bootstrap_tried_ == 0 ? static_cast<std::size_t>(std::max(4, options_.bootstrap_window))
+                                                       : bootstrap_tried_ + static_cast<std::size_t>(std::max(1, options_.bootstrap_step));
+    return available >= next_try ? available : 0;
+  }
   if (available < static_cast<std::size_t>(std::max(4, options_.min_window))) return 0;
   const std::vector<TrackObservation>& start = frames_[next_first_].observations;
   if (start.empty()) return 0;
@@ -81,8 +87,19 @@ Expected<MapUpdate> Mapper::SolveNextBlock() {
   // The overlap in proportion to the window's length (at least 2 frames shared).
   const std::size_t overlap = std::max<std::size_t>(
       2, length * static_cast<std::size_t>(options_.windows.overlap) / static_cast<std::size_t>(options_.windows.window));
-  next_first_ += length - std::min(overlap, length - 1);
-  return SolveWindow(first, last);
+  const bool bootstrap = cameras_.empty() && length < static_cast<std::size_t>(options_.windows.window);
+  const Intrinsics before = intrinsics_;
+  Expected<MapUpdate> update = SolveWindow(first, last);
+  if (bootstrap && cameras_.empty()) {
+    // Keep the frames (the next, longer, window starts here again) and the focal guess (the
+    // search starts from it again).
+    bootstrap_tried_ = length;
+    intrinsics_ = before;
+    if (update.ok()) update->intrinsics_changed = false;
+  } else {
+    next_first_ = first + length - std::min(overlap, length - 1);
+  }
+  return update;
 }
 
 Expected<MapUpdate> Mapper::Finish() {
@@ -237,6 +254,19 @@ Expected<MapUpdate> Mapper::SolveWindow(std::size_t first, std::size_t last) {
     return update;
   };
   if (!solved.usable) return extend_instead(solved.message);
+  if (cameras_.empty() && n < options_.windows.window && solved.cam_from_world.size() > 1) {
+    // A bootstrap block (mapper.h): it fixes the map's shape and nothing checks it, so it must
+    // have turned enough for its metric constraints to hold.
+    const double span_deg = solved.cam_from_world.front().rotation().angularDistance(solved.cam_from_world.back().rotation()) * 180.0 / 3.14159265358979;
+    if (span_deg < options_.bootstrap_min_rotation_deg) {
+      char why[128];
+      std::snprintf(why, sizeof why, "a first block of %d frames turns %.1f deg, below %.1f: waiting for more", n, span_deg,
+                    options_.bootstrap_min_rotation_deg);
+      report.message = why;
+      update.seconds = Since(start);
+      return update;
+    }
+  }
 
   Similarity to_map;  // identity for the first block: its world is the map's
   if (!cameras_.empty()) {

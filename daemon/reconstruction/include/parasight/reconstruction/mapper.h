@@ -69,6 +69,15 @@ struct MapperOptions {
   // The overlap then shrinks in proportion.
   int min_window = 12;
   double min_track_survival = 0.5;
+  // Until the first block is accepted there is no live pose. So that it comes sooner than a full
+  // window, the first block is tried with `bootstrap_window` frames and, while it fails its check,
+  // again every `bootstrap_step` frames more (the frames are kept), up to the full window.
+  // 0 = only full (or early-closed) windows. Such a shorter first block must also turn by at least
+  // `bootstrap_min_rotation_deg` between its ends: the map's shape is fixed by it and no other
+  // block checks it (synthetic:object's 12 keyframes turn 2.9 deg, fit to 1.3 px, and are wrong).
+  int bootstrap_window = 12;
+  int bootstrap_step = 4;
+  double bootstrap_min_rotation_deg = 5.0;
   int local_blocks = 3;         // the newest blocks refined together after each paste
   int local_iterations = 15;
   // The frames before the local blocks whose cameras anchor the local refinement (held fixed).
@@ -155,6 +164,7 @@ class Mapper {
   std::map<std::size_t, Pose> cameras_;  // by frame index
   std::unordered_map<std::uint64_t, PointState> points_;
   std::size_t next_first_ = 0;      // first frame index of the next window
+  std::size_t bootstrap_tried_ = 0;  // length of the last bootstrap window tried (map still empty)
   std::size_t solved_until_ = 0;    // frames [0, solved_until_) have been in a window
   std::vector<std::size_t> accepted_firsts_;
   bool focal_released_ = false;
