@@ -76,6 +76,7 @@ std::size_t Mapper::SkipToNewest() {
   const std::size_t newest = frames_.size() - window;
   const std::size_t skipped = newest - next_first_;
   next_first_ = newest;
+  bootstrap_tried_ = 0;  // a first block from the new frames is tried from the start again
   return skipped;
 }
 
@@ -87,9 +88,10 @@ Expected<MapUpdate> Mapper::SolveNextBlock() {
   // The overlap in proportion to the window's length (at least 2 frames shared).
   const std::size_t overlap = std::max<std::size_t>(
       2, length * static_cast<std::size_t>(options_.windows.overlap) / static_cast<std::size_t>(options_.windows.window));
-  const bool bootstrap = cameras_.empty() && length < static_cast<std::size_t>(options_.windows.window);
+  const bool bootstrap =
+      options_.bootstrap_window > 0 && cameras_.empty() && length < static_cast<std::size_t>(options_.windows.window);
   const Intrinsics before = intrinsics_;
-  Expected<MapUpdate> update = SolveWindow(first, last);
+  Expected<MapUpdate> update = SolveWindow(first, last, bootstrap);
   if (bootstrap && cameras_.empty()) {
     // Keep the frames (the next, longer, window starts here again) and the focal guess (the
     // search starts from it again).
@@ -172,7 +174,7 @@ Expected<MapUpdate> Mapper::AddLateObservations(const std::vector<std::pair<std:
   return update;
 }
 
-Expected<MapUpdate> Mapper::SolveWindow(std::size_t first, std::size_t last) {
+Expected<MapUpdate> Mapper::SolveWindow(std::size_t first, std::size_t last, bool bootstrap) {
   const auto start = Clock::now();
   MapUpdate update;
   update.solved_window = true;
@@ -254,9 +256,10 @@ Expected<MapUpdate> Mapper::SolveWindow(std::size_t first, std::size_t last) {
     return update;
   };
   if (!solved.usable) return extend_instead(solved.message);
-  if (cameras_.empty() && n < options_.windows.window && solved.cam_from_world.size() > 1) {
-    // A bootstrap block (mapper.h): it fixes the map's shape and nothing checks it, so it must
-    // have turned enough for its metric constraints to hold.
+  if (bootstrap && solved.cam_from_world.size() > 1) {
+    // A bootstrap try (mapper.h): it fixes the map's shape and nothing checks it, so it must have
+    // turned enough for its metric constraints to hold. (Finish()'s tail of a short sequence is
+    // not held to this: there are no more frames to wait for.)
     const double span_deg = solved.cam_from_world.front().rotation().angularDistance(solved.cam_from_world.back().rotation()) * 180.0 / 3.14159265358979;
     if (span_deg < options_.bootstrap_min_rotation_deg) {
       char why[128];

@@ -145,7 +145,8 @@ class Mapper {
     int observations = 0;
     double rms_px = 0;
   };
-  Expected<MapUpdate> SolveWindow(std::size_t first, std::size_t last);
+  // `bootstrap`: a try of the first block shorter than a window (MapperOptions::bootstrap_window).
+  Expected<MapUpdate> SolveWindow(std::size_t first, std::size_t last, bool bootstrap = false);
   // The length of the window starting at next_first_ when it is ready, else 0.
   std::size_t ReadyWindowLength() const;
   // When a window's factorization fails its check but the map reaches into the window: pose its

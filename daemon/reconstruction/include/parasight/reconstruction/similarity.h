@@ -29,7 +29,10 @@ struct SimilarityOptions {
   int max_iterations = 20;
   // With a Huber loss, points farther than this many times the median distance from the median
   // point, in either set, are left out of the fit (Huber weights do not bound their leverage).
-  double far_out_factor = 10.0;
+  // 50: beyond the camera centres of a long-focus sequence, which a paste aligns together with the
+  // points (the dinosaur's lie 22 times the median distance out), below the wild points of the
+  // blocks refused on synthetic:terrain (120-250 times, up to 25000).
+  double far_out_factor = 50.0;
 };
 
 struct SimilaritySummary {
