@@ -6,6 +6,8 @@
 #include <set>
 #include <unordered_map>
 
+#include "parasight/reconstruction/track_merging.h"
+
 namespace parasight::pipeline {
 namespace {
 
@@ -496,9 +498,7 @@ std::optional<reconstruction::MapUpdate> Pipeline::Reobserve(reconstruction::Map
         const FeatureId id(track);
         std::uint64_t birth_frame = 0;
         if (reobserver->Observed(frame_id, id) || !reobserver->BirthFrame(id, &birth_frame)) continue;
-        const std::vector<int>& seen = seen_at[track];
-        const auto next = std::lower_bound(seen.begin(), seen.end(), i);
-        if ((next != seen.end() && *next - i < gap) || (next != seen.begin() && i - *(next - 1) < gap)) continue;
+        if (!reconstruction::IsRevisit(seen_at[track], i, gap)) continue;
         auto birth_camera = map->cameras.find(birth_frame);
         if (birth_camera == map->cameras.end()) continue;
         const Eigen::Vector3d in_camera = cam_from_world * point.position;

@@ -9,6 +9,12 @@
 
 namespace parasight::reconstruction {
 
+bool IsRevisit(const std::vector<int>& sorted_observed, int index, int min_gap) {
+  const auto next = std::lower_bound(sorted_observed.begin(), sorted_observed.end(), index);
+  return !((next != sorted_observed.end() && *next - index < min_gap) ||
+           (next != sorted_observed.begin() && index - *(next - 1) < min_gap));
+}
+
 std::vector<std::pair<int, int>> MergeRevisitedPoints(BundleProblem* problem, const TrackMergingOptions& options) {
   const double cell = std::max(options.search_radius_px, 0.5);
   auto key = [&](const Eigen::Vector2d& p) {
@@ -45,11 +51,7 @@ std::vector<std::pair<int, int>> MergeRevisitedPoints(BundleProblem* problem, co
     if (static_cast<int>(own.size()) < options.min_observations) continue;
     const Eigen::Vector3d& x = problem->points[static_cast<std::size_t>(p)].position;
     for (int c = 0; c < static_cast<int>(cameras); ++c) {
-      const auto next = std::lower_bound(own.begin(), own.end(), c);
-      if ((next != own.end() && *next - c < options.min_gap_cameras) ||
-          (next != own.begin() && c - *(next - 1) < options.min_gap_cameras)) {
-        continue;
-      }
+      if (!IsRevisit(own, c, options.min_gap_cameras)) continue;
       Eigen::Vector2d q;
       if (!project(c, x, &q)) continue;
       const auto cx = static_cast<std::int64_t>(std::floor(q.x() / cell));

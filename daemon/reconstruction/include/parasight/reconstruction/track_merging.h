@@ -22,6 +22,11 @@ struct TrackMergingOptions {
   int min_observations = 2;       // tracks with fewer are not merged
 };
 
+// Whether `index` (of a camera or keyframe in sequence order) is at least `min_gap` from every one
+// in `sorted_observed` (increasing): a revisit of the point those observed, not the frames where
+// it was just lost. Shared with the pipeline's re-observation, which searches revisits only too.
+bool IsRevisit(const std::vector<int>& sorted_observed, int index, int min_gap);
+
 // Returns the merged pairs (kept point, absorbed point), indices into problem->points; the absorbed
 // points are left without observations. Uses problem->intrinsics[camera.intrinsics].
 std::vector<std::pair<int, int>> MergeRevisitedPoints(BundleProblem* problem, const TrackMergingOptions& options = {});
