@@ -6,6 +6,10 @@
 //   dinosaur   mean track length, Sampson distance to the epipolar geometry of cameras.txt
 //   speed      per-frame cost at 640x480 with 300 features, as a ratio to the peer
 // Usage: bench_tracking_eval [--quick] [--only NAME] [--frames N]
+// Environment: PARASIGHT_EVAL_SET / PARASIGHT_EVAL_PEER="name=value,..." override a few options
+// (experiments), PARASIGHT_EVAL_SEED the synthetic sequences' seed (default 3), PARASIGHT_EVAL_VERBOSE
+// adds loss reasons and timings, PARASIGHT_EVAL_DUMP and PARASIGHT_EVAL_TRACKS write observations
+// and tracks for analysis.
 
 #include <cstdio>
 #include <cstring>
@@ -83,6 +87,8 @@ tracking::TrackerOptions WithOverrides(tracking::TrackerOptions options) {
     else if (key == "ref_correction") options.max_reference_correction = v;
     else if (key == "ref_distortion") options.max_reference_distortion = v;
     else if (key == "retry") options.retry_with_pyramidal_lk = v != 0;
+    else if (key == "grid") options.detector.grid = static_cast<int>(v);
+    else if (key == "cell_share") options.detector.cell_share = v;
     else if (key == "score_window") options.detector.score_window = static_cast<int>(v);
     else if (key == "normalise") options.lk.normalise_brightness = options.flow.lk.normalise_brightness = v != 0;
     else if (key == "pyramidal") options.initialisation = v != 0 ? tracking::MotionInitialisation::kPyramidalLk : options.initialisation;
@@ -135,6 +141,32 @@ TrackLog RunOurs(const Sequence& s, const tracking::TrackerOptions& base) {
       if (o.frame + 1 >= static_cast<int>(s.frames.size())) continue;
       border_of[reason_of.count(id) ? reason_of[id] : "?"].push_back(std::min(std::min(o.x, w - 1 - o.x), std::min(o.y, h - 1 - o.y)));
     }
+    if (s.frames.front().ground_truth) {
+      // Why inside losses happened: was the feature's ground-truth point still visible next frame?
+      std::map<std::string, std::pair<int, int>> visible;  // reason -> (visible, hidden or gone)
+      std::vector<double> last_errors;
+      for (const auto& [id, obs] : TracksOf(log)) {
+        const TrackObservation& o = obs.back();
+        if (o.frame + 1 >= static_cast<int>(s.frames.size()) || o.x <= 20 || o.y <= 20 || o.x >= w - 20 || o.y >= h - 20) continue;
+        const capture::GroundTruth& birth = *s.frames[static_cast<std::size_t>(obs.front().frame)].ground_truth;
+        const std::optional<Eigen::Vector3d> point = birth.LiftByRay({obs.front().x, obs.front().y});
+        if (!point) continue;
+        const capture::GroundTruth& at = *s.frames[static_cast<std::size_t>(o.frame)].ground_truth;
+        const capture::GroundTruth& next = *s.frames[static_cast<std::size_t>(o.frame + 1)].ground_truth;
+        auto seen = [&](const capture::GroundTruth& gt) {
+          const std::optional<Eigen::Vector2d> q = gt.Project(*point);
+          if (!q || q->x() < 0 || q->y() < 0 || q->x() > gt.depth.cols - 1 || q->y() > gt.depth.rows - 1) return false;
+          const float d = gt.depth.at<float>(static_cast<int>(std::lround(q->y())), static_cast<int>(std::lround(q->x())));
+          return !(std::isfinite(d) && d < (gt.cam_from_world * *point).z() * 0.98);
+        };
+        auto& counts = visible[reason_of.count(id) ? reason_of[id] : "?"];
+        if (seen(next)) ++counts.first; else ++counts.second;
+        if (const std::optional<Eigen::Vector2d> q = at.Project(*point)) last_errors.push_back(std::hypot(q->x() - o.x, q->y() - o.y));
+      }
+      std::printf(" | inside, point visible/hidden next frame:");
+      for (const auto& [why, c] : visible) std::printf(" %s %d/%d", why.c_str(), c.first, c.second);
+      std::printf(" (last error median %.2f px)", Quantile(last_errors, 0.5));
+    }
     std::printf(" | border distance median/p90:");
     for (auto& [why, d] : border_of) std::printf(" %s %.1f/%.1f", why.c_str(), Quantile(d, 0.5), Quantile(d, 0.9));
     const double n = static_cast<double>(s.frames.size());
@@ -178,6 +210,9 @@ struct GroundTruthStats {
   // Mean number of frames a track follows its ground-truth point before it is first more than
   // 2 px off (all its frames when never): the length of the part of a track that is right.
   double mean_length_within_2px = 0;
+  // The same, but a track also stops being right at the first frame its point is hidden (a track
+  // that carries on there follows the occluder; the measure above skips hidden frames).
+  double mean_length_on_point = 0;
   std::size_t measured = 0;
 };
 
@@ -187,7 +222,7 @@ GroundTruthStats AgainstGroundTruth(const Sequence& s, const TrackLog& log) {
   GroundTruthStats stats;
   std::vector<double> errors, confidences;
   std::size_t tracks = 0, drifted = 0;
-  std::vector<double> right_lengths;
+  std::vector<double> right_lengths, on_point_lengths;
   // PARASIGHT_EVAL_DUMP: our observations only (the peer's carry no eigenvalue).
   const char* dump_path = std::getenv("PARASIGHT_EVAL_DUMP");
   const bool ours = !log.frames.empty() && !log.frames.front().empty() && log.frames.front().front().min_eigenvalue > 0;
@@ -200,6 +235,8 @@ GroundTruthStats AgainstGroundTruth(const Sequence& s, const TrackLog& log) {
     bool drift = false;
     bool any = false;
     std::size_t right = obs.size();
+    std::size_t on_point = obs.size();
+    auto off_point = [&](std::size_t k) { on_point = std::min(on_point, k); };
     for (std::size_t k = 1; k < obs.size(); ++k) {
       const capture::GroundTruth& gt = *s.frames[static_cast<std::size_t>(obs[k].frame)].ground_truth;
       const std::optional<Eigen::Vector2d> projected = gt.Project(*point);
@@ -209,19 +246,24 @@ GroundTruthStats AgainstGroundTruth(const Sequence& s, const TrackLog& log) {
       if (c < 0 || r < 0 || c >= gt.depth.cols || r >= gt.depth.rows) continue;
       const double depth = (gt.cam_from_world * *point).z();
       const float seen = gt.depth.at<float>(r, c);
-      if (std::isfinite(seen) && seen < depth * 0.98) continue;  // hidden behind something
+      if (std::isfinite(seen) && seen < depth * 0.98) {  // hidden behind something
+        off_point(k);
+        continue;
+      }
       const double e = std::hypot(obs[k].x - projected->x(), obs[k].y - projected->y());
       errors.push_back(e);
       confidences.push_back(obs[k].confidence);
       if (dump != nullptr) std::fprintf(dump, "%llu,%d,%d,%.3f,%.3f,%.6g,%.6g,%.6g,%.5f\n", static_cast<unsigned long long>(id), obs[k].frame, static_cast<int>(k), obs[k].x, obs[k].y, obs[k].confidence, obs[k].residue, obs[k].min_eigenvalue, e);
       any = true;
       if (e > 2.0 && !drift) right = k;
+      if (e > 2.0) off_point(k);
       if (e > 2.0) drift = true;
     }
     if (any) {
       ++tracks;
       drifted += drift;
       right_lengths.push_back(static_cast<double>(right));
+      on_point_lengths.push_back(static_cast<double>(on_point));
     }
   }
   if (dump != nullptr) std::fclose(dump);
@@ -231,6 +273,7 @@ GroundTruthStats AgainstGroundTruth(const Sequence& s, const TrackLog& log) {
   stats.measured = errors.size();
   stats.spearman = Spearman(confidences, errors);
   stats.mean_length_within_2px = Mean(right_lengths);
+  stats.mean_length_on_point = Mean(on_point_lengths);
   return stats;
 }
 
@@ -348,19 +391,49 @@ void PrintLengths(const char* who, const TrackLog& log, int width = 640, int hei
   }
 }
 
+// PARASIGHT_EVAL_TRACKS=PREFIX: each run's tracks as PREFIX-SCENE-WHO.txt, one line per track
+// with its frame, x, y triples (for analysis outside the benchmark).
+void WriteTrackLog(const TrackLog& log, const std::string& scene, const std::string& who) {
+  const char* prefix = std::getenv("PARASIGHT_EVAL_TRACKS");
+  if (prefix == nullptr) return;
+  std::ofstream out(std::string(prefix) + "-" + scene + "-" + who + ".txt");
+  for (const auto& [id, obs] : TracksOf(log)) {
+    out << id;
+    for (const TrackObservation& o : obs) out << ' ' << o.frame << ' ' << o.x << ' ' << o.y;
+    out << '\n';
+  }
+}
+
 void Synthetic(int frames) {
   std::printf("synthetic (noise 0.5, shake 2, %d frames)\n", frames);
   for (const char* scene : {"object", "terrain"}) {
-    const Sequence s = Load(std::string("synthetic:") + scene + "?noise=0.5&shake=2&seed=3&frames=" + std::to_string(frames), frames);
+    const char* seed = std::getenv("PARASIGHT_EVAL_SEED");
+    const Sequence s = Load(std::string("synthetic:") + scene + "?noise=0.5&shake=2&seed=" + (seed ? seed : "3") +
+                                "&frames=" + std::to_string(frames),
+                            frames);
     const TrackLog ours = RunOurs(s, {});
     const TrackLog peer = RunPeer(s, {});
+    // Ours with the peer's ranking (3x3 windows, no grid): the same first features as the peer, so
+    // that the difference in length is the tracking's, not the placement's.
+    tracking::TrackerOptions peer_ranking;
+    peer_ranking.detector.score_window = 3;
+    peer_ranking.detector.grid = 0;
+    const TrackLog ours_peer_ranking = RunOurs(s, peer_ranking);
+    tracking::TrackerOptions spread;
+    spread.detector.grid = 4;
+    const TrackLog ours_spread = RunOurs(s, spread);
+    WriteTrackLog(ours, scene, "ours");
+    WriteTrackLog(peer, scene, "peer");
     std::printf("  %s: median image motion %.1f px/frame\n", scene, MedianMotion(s));
-    for (auto [who, log] : {std::pair<const char*, const TrackLog*>{"ours", &ours}, {"peer 21x21 L3", &peer}}) {
+    for (auto [who, log] : {std::pair<const char*, const TrackLog*>{"ours", &ours},
+                            {"ours, peer's ranking", &ours_peer_ranking}, {"ours, 4x4 spread", &ours_spread},
+                            {"peer 21x21 L3", &peer}}) {
       const GroundTruthStats g = AgainstGroundTruth(s, *log);
       PrintLengths(who, *log);
-      std::printf("    %-22s error median %.3f px  p90 %.3f px  drift>2px %.1f%% of tracks  (%zu obs)  length within 2 px %.2f",
-                  "", g.median, g.p90, 100 * g.drift_share, g.measured, g.mean_length_within_2px);
-      if (log == &ours) std::printf("  spearman(gamma, error) %.3f", g.spearman);
+      std::printf("    %-22s error median %.3f px  p90 %.3f px  drift>2px %.1f%% of tracks  (%zu obs)  length within 2 px %.2f"
+                  "  on its visible point %.2f",
+                  "", g.median, g.p90, 100 * g.drift_share, g.measured, g.mean_length_within_2px, g.mean_length_on_point);
+      if (log != &peer) std::printf("  spearman(gamma, error) %.3f", g.spearman);
       std::printf("\n");
     }
   }

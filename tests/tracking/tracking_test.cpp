@@ -177,6 +177,7 @@ TEST(FeatureDetector, AFlatImageHasNoFeaturesAndATexturedOneIsFilledWithoutOverl
   const cv::Mat texture = Texture(320, 240, 3);
   FeatureDetectorOptions options;
   options.min_distance = 12;
+  options.grid = 0;  // plain ranking: best first throughout
   const std::vector<Eigen::Vector2d> occupied = {{160, 120}};
   const std::vector<DetectedFeature> features = DetectFeatures(texture, occupied, 200, options);
   EXPECT_GT(features.size(), 150u);
@@ -189,6 +190,26 @@ TEST(FeatureDetector, AFlatImageHasNoFeaturesAndATexturedOneIsFilledWithoutOverl
       EXPECT_LE(features[i].score, features[i - 1].score);  // best first
     }
   }
+}
+
+TEST(FeatureDetector, AStronglyTexturedHalfDoesNotTakeEveryFeatureFromAFainterOne) {
+  // Left half at full contrast, right half at a third of it: ranked alone, the left half's windows
+  // win every slot; with the grid, each cell first gets up to its share.
+  cv::Mat texture = Texture(320, 240, 5);
+  cv::Mat right = texture(cv::Rect(160, 0, 160, 240));
+  right.convertTo(right, CV_8U, 1.0 / 3, 128 * (1 - 1.0 / 3));
+  auto right_count = [&](int grid) {
+    FeatureDetectorOptions options;
+    options.grid = grid;
+    int n = 0;
+    for (const DetectedFeature& f : DetectFeatures(texture, {}, 60, options)) n += f.x >= 160;
+    return n;
+  };
+  EXPECT_LE(right_count(0), 3);
+  // 16 cells, 60 features: a cell takes up to 1.5 * 60 / 16 = 5.6, i.e. 6, in the first pass, so
+  // the left half's 8 cells take at most 48 there and the right half the other 12 (fewer only
+  // where a faint cell has too few windows).
+  EXPECT_GE(right_count(4), 10);
 }
 
 TEST(HierarchicalFlow, FollowsAFortyPixelShiftThatSingleLevelTrackingCannot) {

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 
 #include <opencv2/imgproc.hpp>
 
@@ -79,11 +80,35 @@ std::vector<DetectedFeature> DetectFeatures(const cv::Mat& grey, const std::vect
   });
   OccupancyGrid grid(grey.cols, grey.rows, options.min_distance);
   for (const Eigen::Vector2d& p : occupied) grid.Add(p.x(), p.y());
+  const int cells = std::max(options.grid, 1);
+  std::vector<int> per_cell(static_cast<std::size_t>(cells) * cells, 0);
+  auto cell_of = [&](double x, double y) {
+    const int i = std::clamp(static_cast<int>(x * cells / grey.cols), 0, cells - 1);
+    const int j = std::clamp(static_cast<int>(y * cells / grey.rows), 0, cells - 1);
+    return static_cast<std::size_t>(j) * cells + i;
+  };
+  for (const Eigen::Vector2d& p : occupied) ++per_cell[cell_of(p.x(), p.y())];
+  const double cap = options.grid > 0 ? options.cell_share * (static_cast<double>(occupied.size()) + max_count) /
+                                            (static_cast<double>(cells) * cells)
+                                      : std::numeric_limits<double>::infinity();
+  std::vector<const Candidate*> deferred;  // over their cell's share, best first
   for (const Candidate& c : candidates) {
     if (static_cast<int>(out.size()) >= max_count) break;
     if (!grid.Free(c.x, c.y, options.min_distance)) continue;
+    int& in_cell = per_cell[cell_of(c.x, c.y)];
+    if (in_cell >= cap) {
+      deferred.push_back(&c);
+      continue;
+    }
+    ++in_cell;
     grid.Add(c.x, c.y);
     out.push_back({static_cast<double>(c.x), static_cast<double>(c.y), c.value});
+  }
+  for (const Candidate* c : deferred) {
+    if (static_cast<int>(out.size()) >= max_count) break;
+    if (!grid.Free(c->x, c->y, options.min_distance)) continue;
+    grid.Add(c->x, c->y);
+    out.push_back({static_cast<double>(c->x), static_cast<double>(c->y), c->value});
   }
   return out;
 }

@@ -19,6 +19,14 @@ struct FeatureDetectorOptions {
   // dinosaur gives longer tracks at a lower epipolar error (docs/tracking.md).
   double min_distance = 10;
   double relative_threshold = 0.01;  // lambda_min must reach this fraction of the image's best
+  // Even spread: the image is cut into grid x grid cells and, in a first pass, no cell takes more
+  // than cell_share times its even share of the features (live plus new); the best of the rest
+  // fill what is left. Without it one strongly textured region takes most slots and its features
+  // leave the view together: with grid 4 the synthetic object's tracks are 91.4 frames long on
+  // average instead of 82.6 (docs/tracking.md). Off by default (0) for now: with it the
+  // reconstruction of that sequence fails (docs/tracking.md, "Choosing features").
+  int grid = 0;
+  double cell_share = 1.5;
   int border = 2;             // pixels kept free at the image edges (windows may cross the border:
                               // features entering the view are caught early, as they live longest)
 };
@@ -28,8 +36,9 @@ struct DetectedFeature {
   double score = 0;  // lambda_min in cv::cornerMinEigenVal's normalisation (only compared)
 };
 
-// Up to `max_count` new features in `grey` (CV_8UC1), best first, none within `min_distance` of
-// another or of any position in `occupied`.
+// Up to `max_count` new features in `grey` (CV_8UC1), none within `min_distance` of another or of
+// any position in `occupied`: best first within each cell's share (options.grid), then the best
+// of the rest.
 std::vector<DetectedFeature> DetectFeatures(const cv::Mat& grey, const std::vector<Eigen::Vector2d>& occupied,
                                             int max_count, const FeatureDetectorOptions& options);
 
