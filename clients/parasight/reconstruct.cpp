@@ -466,8 +466,9 @@ Runner RegisterReconstruct(CLI::App& app) {
     reconstruction::WindowedSummary summary;
     Expected<reconstruction::Reconstruction> r = reconstruction::ReconstructWindows(block, intrinsics, args->options, &summary);
     for (const reconstruction::BlockReport& b : summary.blocks) {
-      std::fprintf(stderr, "  block frames %d-%d: %d points, %s (%.2f px)%s%s\n", b.first_frame, b.last_frame, b.points,
-                   b.accepted ? "pasted" : "not used", b.rms_px, b.message.empty() ? "" : ": ", b.message.c_str());
+      std::fprintf(stderr, "  block frames %d-%d: %d points, %s (%.2f px%s)%s%s\n", b.first_frame, b.last_frame, b.points,
+                   b.accepted ? "pasted" : "not used", b.rms_px, b.refined_both_mirrors ? ", both mirror solutions refined" : "",
+                   b.message.empty() ? "" : ": ", b.message.c_str());
     }
     if (!r.ok()) {
       std::fprintf(stderr, "parasight reconstruct: %s\n", r.status().ToString().c_str());

@@ -41,6 +41,27 @@ TEST(ReconstructWindows, PosesEveryFrameOfALowFillSequenceAndMatchesTheTruth) {
   EXPECT_NEAR(r->intrinsics.fx / s.intrinsics.fx, 1.0, 0.02);  // focal released, stays put
 }
 
+TEST(ReconstructWindows, AFirstBlockWhoseDepthReversalTestChoseWrongIsRefinedBothWaysAndTheRightOneKept) {
+  // take_rejected_mirror makes the depth-reversal test (2.3.8) choose the wrong one of the two
+  // mirror solutions; one window of 8 frames, so the first block is the whole map.
+  const Sequence s = MakeSequence(8, 300, 1.0, 1);
+  auto centre_error = [&](double ambiguity_ratio, bool* refined_both) {
+    WindowedOptions options;
+    options.factorizer.normalization.take_rejected_mirror = true;
+    options.mirror_ambiguity_ratio = ambiguity_ratio;  // 1e9: the first block is always "ambiguous"
+    WindowedSummary summary;
+    Expected<Reconstruction> r = ReconstructWindows(s.pixels, s.intrinsics, options, &summary);
+    EXPECT_TRUE(r.ok()) << r.status().ToString();
+    *refined_both = !summary.blocks.empty() && summary.blocks.front().refined_both_mirrors;
+    return r.ok() ? CentreRmsOverRadius(*r, s.truth) : 1.0;
+  };
+  bool refined_both = false;
+  EXPECT_LT(centre_error(1e9, &refined_both), 0.005);
+  EXPECT_TRUE(refined_both);
+  EXPECT_GT(centre_error(0, &refined_both), 0.02);  // without: the mirrored first block stays
+  EXPECT_FALSE(refined_both);
+}
+
 TEST(ReconstructWindows, FindsAPlausibleFocalLengthFromABadGuess) {
   const Sequence s = MakeSequence(30, 1500, 0.3, 2);
   Intrinsics guess = s.intrinsics;

@@ -67,28 +67,23 @@ Intrinsics SearchFocal(const MeasurementBlock& window_pixels, const Intrinsics& 
   return best;
 }
 
-SolvedBlock SolveBlock(const WindowObservations& window, const Intrinsics& intrinsics, const WindowedOptions& options) {
-  SolvedBlock out;
+namespace {
+
+// A factorized block refined with the intrinsics fixed: its cameras, points and RMS in `out`.
+Status RefineFactorizedBlock(const EuclideanReconstruction& recon, const WindowObservations& window,
+                             const Intrinsics& intrinsics, const WindowedOptions& options, SolvedBlock* out) {
   const int n = window.normalized.frames();
   const int points = window.normalized.points();
-  const auto start = std::chrono::steady_clock::now();
-  FactorizationSummary fs;
-  Expected<EuclideanReconstruction> recon = FactorizeBlock(window.normalized, options.factorizer, &fs);
-  out.factorize_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
-  if (!recon.ok() || !fs.IsSolutionUsable()) {
-    out.message = recon.ok() ? fs.BriefReport() : recon.status().ToString();
-    return out;
-  }
   BundleProblem problem;
   problem.intrinsics = {intrinsics};
-  for (int f = 0; f < n; ++f) problem.cameras.push_back({recon->cam_from_world[static_cast<std::size_t>(f)], 0, f == 0});
+  for (int f = 0; f < n; ++f) problem.cameras.push_back({recon.cam_from_world[static_cast<std::size_t>(f)], 0, f == 0});
   // Tracks the factorization dropped as outliers have NaN points: they stay out of the block.
   for (int c = 0; c < points; ++c) {
-    const bool usable = recon->points.col(c).allFinite();
-    problem.points.push_back({usable ? Eigen::Vector3d(recon->points.col(c)) : Eigen::Vector3d::Zero(), !usable});
+    const bool usable = recon.points.col(c).allFinite();
+    problem.points.push_back({usable ? Eigen::Vector3d(recon.points.col(c)) : Eigen::Vector3d::Zero(), !usable});
   }
   for (int c = 0; c < points; ++c) {
-    if (!recon->points.col(c).allFinite()) continue;
+    if (!recon.points.col(c).allFinite()) continue;
     for (int f = 0; f < n; ++f) {
       const double w = window.pixels.confidence(f, c);
       if (w <= 0) continue;
@@ -100,16 +95,54 @@ SolvedBlock SolveBlock(const WindowObservations& window, const Intrinsics& intri
   quick.outlier_factor = 0;
   quick.threads = options.refiner.threads;
   Expected<RefinerSummary> refined = Refine(&problem, quick);
-  if (!refined.ok()) {
-    out.message = "block refinement failed: " + refined.status().message();
+  if (!refined.ok()) return Status(refined.status().code(), "block refinement failed: " + refined.status().message());
+  out->rms_px = refined->final_rms_px;
+  out->cam_from_world.clear();
+  for (int f = 0; f < n; ++f) out->cam_from_world.push_back(problem.cameras[static_cast<std::size_t>(f)].cam_from_world);
+  out->points.resize(3, points);
+  for (int c = 0; c < points; ++c) {
+    out->points.col(c) = recon.points.col(c).allFinite() ? problem.points[static_cast<std::size_t>(c)].position
+                                                         : Eigen::Vector3d::Constant(std::numeric_limits<double>::quiet_NaN());
+  }
+  return Status::Ok();
+}
+
+}  // namespace
+
+SolvedBlock SolveBlock(const WindowObservations& window, const Intrinsics& intrinsics, const WindowedOptions& options,
+                       bool starts_map) {
+  SolvedBlock out;
+  const auto start = std::chrono::steady_clock::now();
+  FactorizationSummary fs;
+  Expected<EuclideanReconstruction> recon = FactorizeBlock(window.normalized, options.factorizer, &fs);
+  out.factorize_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  if (!recon.ok() || !fs.IsSolutionUsable()) {
+    out.message = recon.ok() ? fs.BriefReport() : recon.status().ToString();
     return out;
   }
-  out.rms_px = refined->final_rms_px;
-  out.points.resize(3, points);
-  for (int f = 0; f < n; ++f) out.cam_from_world.push_back(problem.cameras[static_cast<std::size_t>(f)].cam_from_world);
-  for (int c = 0; c < points; ++c) {
-    out.points.col(c) = recon->points.col(c).allFinite() ? problem.points[static_cast<std::size_t>(c)].position
-                                                         : Eigen::Vector3d::Constant(std::numeric_limits<double>::quiet_NaN());
+  if (const Status refined = RefineFactorizedBlock(*recon, window, intrinsics, options, &out); !refined.ok()) {
+    out.message = refined.message();
+    return out;
+  }
+  const NormalizationSummary& ns = fs.normalization;
+  if (starts_map && options.mirror_ambiguity_ratio > 0 && ns.reprojection_rms > 0 &&
+      ns.mirrored_reprojection_rms < options.mirror_ambiguity_ratio * ns.reprojection_rms) {
+    // The depth-reversal test could not tell the mirror solutions apart: refine the other as well
+    // (the factorization is deterministic, so this is the same decomposition mirrored).
+    FactorizerOptions mirrored = options.factorizer;
+    mirrored.normalization.take_rejected_mirror = !options.factorizer.normalization.take_rejected_mirror;
+    FactorizationSummary other_summary;
+    const auto again = std::chrono::steady_clock::now();
+    Expected<EuclideanReconstruction> other = FactorizeBlock(window.normalized, mirrored, &other_summary);
+    const double factorized_twice =
+        out.factorize_seconds + std::chrono::duration<double>(std::chrono::steady_clock::now() - again).count();
+    SolvedBlock other_block;
+    if (other.ok() && other_summary.IsSolutionUsable() &&
+        RefineFactorizedBlock(*other, window, intrinsics, options, &other_block).ok() && other_block.rms_px < out.rms_px) {
+      out = std::move(other_block);
+    }
+    out.factorize_seconds = factorized_twice;
+    out.refined_both_mirrors = true;
   }
   if (!(out.rms_px <= options.max_block_rms_px)) {
     out.message = "reprojection RMS too high";

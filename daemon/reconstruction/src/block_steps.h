@@ -31,12 +31,15 @@ struct SolvedBlock {
   Eigen::Matrix3Xd points;           // per column; NaN for tracks dropped as outliers
   double rms_px = 0;                 // perspective reprojection RMS after the block's own refinement
   double factorize_seconds = 0;
+  bool refined_both_mirrors = false;  // WindowedOptions::mirror_ambiguity_ratio
 };
 
 // Factorization, a few Ceres iterations with the intrinsics fixed (the paraperspective solution is
 // an approximation whose perspective error can be pixels, and both the check and the paste want the
-// perspective block), then the RMS check against options.max_block_rms_px.
-SolvedBlock SolveBlock(const WindowObservations& window, const Intrinsics& intrinsics, const WindowedOptions& options);
+// perspective block), then the RMS check against options.max_block_rms_px. `starts_map`: no map to
+// paste onto yet, so nothing later would catch a block mirrored in depth (options.mirror_ambiguity_ratio).
+SolvedBlock SolveBlock(const WindowObservations& window, const Intrinsics& intrinsics, const WindowedOptions& options,
+                       bool starts_map);
 
 // Unknown focal length: factorizes one window (in pixels) at the guess times 1/2, 1, 2, 4 and 8
 // and returns the intrinsics whose block reprojects best (the guess when none factorizes).

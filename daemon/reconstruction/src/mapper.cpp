@@ -232,8 +232,9 @@ Expected<MapUpdate> Mapper::SolveWindow(std::size_t first, std::size_t last, boo
     return update;
   }
   window.normalized = std::move(*normalized);
-  const detail::SolvedBlock solved = detail::SolveBlock(window, intrinsics_, options_.windows);
+  const detail::SolvedBlock solved = detail::SolveBlock(window, intrinsics_, options_.windows, cameras_.empty());
   report.factorize_seconds = solved.factorize_seconds;
+  report.refined_both_mirrors = solved.refined_both_mirrors;
   report.rms_px = solved.rms_px;
   auto extend_instead = [&](const std::string& why) -> Expected<MapUpdate> {
     report.message = why;

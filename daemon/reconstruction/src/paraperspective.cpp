@@ -362,7 +362,7 @@ Expected<EuclideanReconstruction> Normalize(const AffineFactorization& input, co
     EuclideanReconstruction other = RecoverMotion(f, mirror, options.model);
     s.reprojection_rms = PerspectiveRms(best, *block);
     s.mirrored_reprojection_rms = PerspectiveRms(other, *block);
-    if (s.mirrored_reprojection_rms < s.reprojection_rms) {
+    if ((s.mirrored_reprojection_rms < s.reprojection_rms) != options.take_rejected_mirror) {
       std::swap(best, other);
       std::swap(s.reprojection_rms, s.mirrored_reprojection_rms);
       s.depth_reversed = true;

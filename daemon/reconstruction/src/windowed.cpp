@@ -105,8 +105,10 @@ Expected<Reconstruction> ReconstructWindows(const MeasurementBlock& pixels, cons
       s.blocks.push_back(report);
       continue;
     }
-    const detail::SolvedBlock solved = detail::SolveBlock(window.observations, start_intrinsics, options);
+    const bool empty_map = std::none_of(map.cam_from_world.begin(), map.cam_from_world.end(), [](const auto& p) { return p.has_value(); });
+    const detail::SolvedBlock solved = detail::SolveBlock(window.observations, start_intrinsics, options, empty_map);
     report.factorize_seconds = solved.factorize_seconds;
+    report.refined_both_mirrors = solved.refined_both_mirrors;
     s.factorize_seconds += solved.factorize_seconds;
     report.rms_px = solved.rms_px;
     if (!solved.usable) {
@@ -130,7 +132,6 @@ Expected<Reconstruction> ReconstructWindows(const MeasurementBlock& pixels, cons
       map_centres.push_back(known->Center());
     }
     Similarity to_map;  // identity for the first block
-    const bool empty_map = std::none_of(map.cam_from_world.begin(), map.cam_from_world.end(), [](const auto& p) { return p.has_value(); });
     if (!empty_map) {
       Expected<Similarity> aligned = detail::PasteSimilarity(block_points, map_points, block_centres, map_centres, report.points);
       if (!aligned.ok()) {

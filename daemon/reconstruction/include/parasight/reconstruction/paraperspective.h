@@ -58,6 +58,9 @@ struct NormalizationOptions {
   // Resolve the paraperspective depth-reversal ambiguity by perspective reprojection (2.3.8);
   // needs the measurement block. Default true.
   bool resolve_depth_reversal = true;
+  // Return the solution the depth-reversal test rejected (a caller that refines both when the test
+  // cannot tell them apart). Default false.
+  bool take_rejected_mirror = false;
   // When Q is not positive definite and the A that best satisfies the metric constraints is
   // singular (strong perspective in a deep scene breaks the affine model's constraints as much as a
   // truly planar scene does), return the motion from Q with its eigenvalues clamped instead of an
@@ -75,7 +78,7 @@ struct NormalizationSummary {
   Eigen::Vector4d singular_values = Eigen::Vector4d::Zero();  // of M^ S^ (4th: 0), largest first
   Eigen::Vector3d q_eigenvalues = Eigen::Vector3d::Zero();
   double metric_residual = 0.0;       // RMS of the metric constraints at the solution
-  bool depth_reversed = false;        // the mirrored solution had the lower reprojection error
+  bool depth_reversed = false;        // the solution returned is the mirrored one, A diag(1, 1, -1)
   double reprojection_rms = 0.0;      // perspective reprojection RMS of the chosen solution (normalized units)
   double mirrored_reprojection_rms = 0.0;
   bool IsSolutionUsable() const {

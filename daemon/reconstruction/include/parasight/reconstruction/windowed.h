@@ -34,6 +34,13 @@ struct WindowedOptions {
   int min_views_in_window = 3;  // a point joins a block when seen this often in it
   int min_points_in_window = 20;
   int block_refinement_iterations = 10;  // Ceres iterations per block before its quality check
+  // The depth-reversal test (2.3.8) decides between a block's two mirror solutions by their
+  // perspective error, which differs at second order: when the rejected one is within this factor
+  // of the chosen one, both are refined and the lower reprojection error wins. Only for the block
+  // that starts the map: a later block mirrored in depth disagrees with the map and is not pasted,
+  // but a mirrored first block would be the map (a short first block with a few degrees of turn
+  // can be that close: 0.02058 against 0.02043 on the synthetic object). 0 turns it off.
+  double mirror_ambiguity_ratio = 1.1;
   double max_block_rms_px = 6.0;  // reprojection RMS of a refined block above which it is not pasted (at the start focal)
   // Each block is refined by bundle adjustment right after its decomposition, which therefore
   // need not converge to VarPro's default 1e-12 (kept there for comparing with published optima):
@@ -59,6 +66,7 @@ struct BlockReport {
   bool accepted = false;
   double rms_px = 0;
   double factorize_seconds = 0;
+  bool refined_both_mirrors = false;  // the depth-reversal test was ambiguous (mirror_ambiguity_ratio)
   std::string message;
 };
 

@@ -22,10 +22,9 @@ struct FeatureDetectorOptions {
   // Even spread: the image is cut into grid x grid cells and, in a first pass, no cell takes more
   // than cell_share times its even share of the features (live plus new); the best of the rest
   // fill what is left. Without it one strongly textured region takes most slots and its features
-  // leave the view together: with grid 4 the synthetic object's tracks are 91.4 frames long on
-  // average instead of 82.6 (docs/tracking.md). Off by default (0) for now: with it the
-  // reconstruction of that sequence fails (docs/tracking.md, "Choosing features").
-  int grid = 0;
+  // leave the view together: with it the synthetic object's tracks are 91.4 frames long on
+  // average instead of 82.6 (docs/tracking.md). 0 turns it off.
+  int grid = 4;
   double cell_share = 1.5;
   int border = 2;             // pixels kept free at the image edges (windows may cross the border:
                               // features entering the view are caught early, as they live longest)
