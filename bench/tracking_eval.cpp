@@ -419,14 +419,14 @@ void Synthetic(int frames) {
     peer_ranking.detector.score_window = 3;
     peer_ranking.detector.grid = 0;
     const TrackLog ours_peer_ranking = RunOurs(s, peer_ranking);
-    tracking::TrackerOptions spread;
-    spread.detector.grid = 4;
-    const TrackLog ours_spread = RunOurs(s, spread);
+    tracking::TrackerOptions no_spread;
+    no_spread.detector.grid = 0;
+    const TrackLog ours_no_spread = RunOurs(s, no_spread);
     WriteTrackLog(ours, scene, "ours");
     WriteTrackLog(peer, scene, "peer");
     std::printf("  %s: median image motion %.1f px/frame\n", scene, MedianMotion(s));
     for (auto [who, log] : {std::pair<const char*, const TrackLog*>{"ours", &ours},
-                            {"ours, peer's ranking", &ours_peer_ranking}, {"ours, 4x4 spread", &ours_spread},
+                            {"ours, peer's ranking", &ours_peer_ranking}, {"ours without the spread", &ours_no_spread},
                             {"peer 21x21 L3", &peer}}) {
       const GroundTruthStats g = AgainstGroundTruth(s, *log);
       PrintLengths(who, *log);
