@@ -89,6 +89,7 @@ tracking::TrackerOptions WithOverrides(tracking::TrackerOptions options) {
     else if (key == "retry") options.retry_with_pyramidal_lk = v != 0;
     else if (key == "grid") options.detector.grid = static_cast<int>(v);
     else if (key == "cell_share") options.detector.cell_share = v;
+    else if (key == "lifetime") options.detector.lifetime_horizon = v;
     else if (key == "score_window") options.detector.score_window = static_cast<int>(v);
     else if (key == "normalise") options.lk.normalise_brightness = options.flow.lk.normalise_brightness = v != 0;
     else if (key == "pyramidal") options.initialisation = v != 0 ? tracking::MotionInitialisation::kPyramidalLk : options.initialisation;
@@ -145,6 +146,7 @@ TrackLog RunOurs(const Sequence& s, const tracking::TrackerOptions& base) {
       // Why inside losses happened: was the feature's ground-truth point still visible next frame?
       std::map<std::string, std::pair<int, int>> visible;  // reason -> (visible, hidden or gone)
       std::vector<double> last_errors;
+      std::vector<int> reappear;
       for (const auto& [id, obs] : TracksOf(log)) {
         const TrackObservation& o = obs.back();
         if (o.frame + 1 >= static_cast<int>(s.frames.size()) || o.x <= 20 || o.y <= 20 || o.x >= w - 20 || o.y >= h - 20) continue;
@@ -161,11 +163,19 @@ TrackLog RunOurs(const Sequence& s, const tracking::TrackerOptions& base) {
         };
         auto& counts = visible[reason_of.count(id) ? reason_of[id] : "?"];
         if (seen(next)) ++counts.first; else ++counts.second;
+        if (!seen(next)) {
+          int back = -1;
+          for (std::size_t k = static_cast<std::size_t>(o.frame) + 2; k < s.frames.size(); ++k) {
+            if (seen(*s.frames[k].ground_truth)) { back = static_cast<int>(k) - o.frame; break; }
+          }
+          reappear.push_back(back);
+        }
         if (const std::optional<Eigen::Vector2d> q = at.Project(*point)) last_errors.push_back(std::hypot(q->x() - o.x, q->y() - o.y));
       }
       std::printf(" | inside, point visible/hidden next frame:");
       for (const auto& [why, c] : visible) std::printf(" %s %d/%d", why.c_str(), c.first, c.second);
-      std::printf(" (last error median %.2f px)", Quantile(last_errors, 0.5));
+      std::printf(" (last error median %.2f px) reappear after:", Quantile(last_errors, 0.5));
+      for (int r : reappear) std::printf(" %d", r);
     }
     std::printf(" | border distance median/p90:");
     for (auto& [why, d] : border_of) std::printf(" %s %.1f/%.1f", why.c_str(), Quantile(d, 0.5), Quantile(d, 0.9));

@@ -212,6 +212,35 @@ TEST(FeatureDetector, AStronglyTexturedHalfDoesNotTakeEveryFeatureFromAFainterOn
   EXPECT_GE(right_count(4), 10);
 }
 
+TEST(FeatureDetector, ACandidateTheImageMotionCarriesOutOfViewSoonLosesToOneThatStays) {
+  // Two copies of one textured patch, the right one at a little more contrast: ranked by
+  // lambda_min alone the right one wins. Live features all moving right at 4 px per frame give
+  // the right patch (about 60 px from the edge) some 15 frames in view and the left one 140.
+  cv::Mat image(240, 640, CV_8UC1, cv::Scalar(128));
+  const cv::Mat patch = Texture(200, 200, 3)(cv::Rect(80, 80, 24, 24));
+  patch.copyTo(image(cv::Rect(120, 108, 24, 24)));
+  cv::Mat brighter;
+  patch.convertTo(brighter, CV_8U, 1.2, -0.2 * 128);
+  brighter.copyTo(image(cv::Rect(568, 108, 24, 24)));
+  std::vector<FeatureMotion> motion;
+  for (int x = 40; x < 640; x += 80) {
+    for (int y : {20, 220}) motion.push_back({Eigen::Vector2d(x, y), Eigen::Vector2d(4, 0)});
+  }
+  FeatureDetectorOptions options;
+  options.grid = 0;
+  options.relative_threshold = 0.5;  // only the two patches' windows
+  const std::vector<DetectedFeature> still = DetectFeatures(image, {}, 1, options);
+  const std::vector<DetectedFeature> moving = DetectFeatures(image, {}, 1, options, motion);
+  ASSERT_EQ(still.size(), 1u);
+  ASSERT_EQ(moving.size(), 1u);
+  EXPECT_GT(still[0].x, 400);
+  EXPECT_LT(moving[0].x, 200);
+  options.lifetime_horizon = 0;  // off: the motion is ignored
+  const std::vector<DetectedFeature> off = DetectFeatures(image, {}, 1, options, motion);
+  ASSERT_EQ(off.size(), 1u);
+  EXPECT_GT(off[0].x, 400);
+}
+
 TEST(HierarchicalFlow, FollowsAFortyPixelShiftThatSingleLevelTrackingCannot) {
   const cv::Mat a = Texture(640, 480, 4);
   const cv::Mat b = Shifted(a, 40, -25);

@@ -1,6 +1,7 @@
 #include "parasight/tracking/feature_detector.h"
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <limits>
 
@@ -47,7 +48,8 @@ class OccupancyGrid {
 }  // namespace
 
 std::vector<DetectedFeature> DetectFeatures(const cv::Mat& grey, const std::vector<Eigen::Vector2d>& occupied,
-                                            int max_count, const FeatureDetectorOptions& options) {
+                                            int max_count, const FeatureDetectorOptions& options,
+                                            const std::vector<FeatureMotion>& motion) {
   CV_Assert(grey.type() == CV_8UC1 && options.window % 2 == 1);
   std::vector<DetectedFeature> out;
   if (max_count <= 0) return out;
@@ -73,6 +75,47 @@ std::vector<DetectedFeature> DetectFeatures(const cv::Mat& grey, const std::vect
     const float* d = dilated.ptr<float>(y);
     for (int x = margin; x < grey.cols - margin; ++x) {
       if (e[x] >= threshold && e[x] >= d[x]) candidates.push_back({e[x], x, y});
+    }
+  }
+  if (options.lifetime_horizon > 0 && motion.size() >= 3) {
+    // The local motion on a grid of 16 px cells: the mean of the nearest live features' motion
+    // (inverse-distance weighted over the 4 nearest), then each candidate's frames until it
+    // leaves the image at that velocity.
+    const int step = 16;
+    const int gx = grey.cols / step + 1, gy = grey.rows / step + 1;
+    std::vector<double> weight(static_cast<std::size_t>(gx) * gy, 1.0);
+    for (int j = 0; j < gy; ++j) {
+      for (int i = 0; i < gx; ++i) {
+        const Eigen::Vector2d c((i + 0.5) * step, (j + 0.5) * step);
+        std::array<std::pair<double, std::size_t>, 4> nearest;
+        nearest.fill({std::numeric_limits<double>::infinity(), 0});
+        for (std::size_t k = 0; k < motion.size(); ++k) {
+          const double d2 = (motion[k].position - c).squaredNorm();
+          if (d2 < nearest.back().first) {
+            nearest.back() = {d2, k};
+            std::sort(nearest.begin(), nearest.end());
+          }
+        }
+        Eigen::Vector2d v = Eigen::Vector2d::Zero();
+        double total = 0;
+        for (const auto& [d2, k] : nearest) {
+          if (!std::isfinite(d2)) continue;
+          const double w = 1.0 / (std::sqrt(d2) + step);
+          v += w * motion[k].velocity;
+          total += w;
+        }
+        if (total <= 0) continue;
+        v /= total;
+        double frames = std::numeric_limits<double>::infinity();
+        if (v.x() > 1e-6) frames = std::min(frames, (grey.cols - 1 - c.x()) / v.x());
+        if (v.x() < -1e-6) frames = std::min(frames, c.x() / -v.x());
+        if (v.y() > 1e-6) frames = std::min(frames, (grey.rows - 1 - c.y()) / v.y());
+        if (v.y() < -1e-6) frames = std::min(frames, c.y() / -v.y());
+        weight[static_cast<std::size_t>(j) * gx + i] = std::min(1.0, frames / options.lifetime_horizon);
+      }
+    }
+    for (Candidate& c : candidates) {
+      c.value *= static_cast<float>(weight[static_cast<std::size_t>(c.y / step) * gx + c.x / step]);
     }
   }
   std::sort(candidates.begin(), candidates.end(), [](const Candidate& a, const Candidate& b) {

@@ -62,6 +62,7 @@ void Tracker::Reset() {
   features_.clear();
   memory_.clear();
   proposals_.clear();
+  lifetimes_.clear();
 }
 
 bool Tracker::ProposeRefind(FeatureId id, const Eigen::Vector2d& predicted) {
@@ -103,6 +104,17 @@ void Tracker::RenewReference(Feature* feature, const cv::Mat& image) const {
   if (reference->Extract(image, feature->x, feature->y, options_.window)) feature->reference = std::move(reference);
 }
 
+void Tracker::NoteLifetime(const Feature& feature, const cv::Size& size) {
+  // Only losses inside the image: at the edge, the time in view is what ended the track.
+  const double margin = options_.window;
+  if (feature.x < margin || feature.y < margin || feature.x > size.width - 1 - margin ||
+      feature.y > size.height - 1 - margin) {
+    return;
+  }
+  lifetimes_.push_back(static_cast<int>(frame_index_ - feature.born_frame));
+  if (lifetimes_.size() > 64) lifetimes_.pop_front();
+}
+
 void Tracker::Remember(const Feature& feature, const cv::Mat& previous_level0) {
   Memory memory;
   if (!memory.patch.Extract(previous_level0, feature.x, feature.y, options_.window)) return;
@@ -129,6 +141,7 @@ TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time)
     for (const Feature& f : features_) out.lost.push_back({f.id, LossReason::kLeftImage});
     features_.clear();
     memory_.clear();
+    lifetimes_.clear();
     previous_ = ImagePyramid();
   }
 
@@ -306,6 +319,7 @@ TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time)
         continue;
       }
       out.lost.push_back({features_[i].id, o.reason});
+      NoteLifetime(features_[i], image.size());
       if (o.remember) Remember(features_[i], before);
     }
 
@@ -337,10 +351,17 @@ TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time)
       }
       if (merged) {
         out.lost.push_back({f.id, LossReason::kMerged});
+        NoteLifetime(f, image.size());
         continue;
       }
       cells[cell_key(r.x, r.y)].push_back(kept_positions.size());
       kept_positions.emplace_back(r.x, r.y);
+      {
+        Feature& moved = candidate.moved;
+        const Eigen::Vector2d step(r.x - f.x, r.y - f.y);
+        moved.velocity = moved.moves == 0 ? step : 0.8 * moved.velocity + 0.2 * step;
+        ++moved.moves;
+      }
       survivors.push_back(std::move(candidate.moved));
       Observation o;
       o.id = f.id;
@@ -368,6 +389,13 @@ TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time)
     positions.reserve(survivors.size());
     for (const Feature& f : survivors) positions.emplace_back(f.x, f.y);
     return positions;
+  };
+  auto motions = [&] {
+    std::vector<FeatureMotion> m;
+    for (const Feature& f : survivors) {
+      if (f.moves >= 3) m.push_back({Eigen::Vector2d(f.x, f.y), f.velocity});
+    }
+    return m;
   };
   for (const auto& [id, predicted] : proposals_) {
     auto it = memory_.find(id.value());
@@ -409,8 +437,17 @@ TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time)
   // 6. Replenish below min_features, up to max_features.
   stage = Clock::now();
   if (static_cast<int>(survivors.size()) < options_.min_features) {
+    // The expected time in view only matters up to how long tracks last before something other
+    // than the image edge ends them (on a turntable self-occlusion ends them within a few frames
+    // wherever they start).
+    FeatureDetectorOptions detector = options_.detector;
+    if (lifetimes_.size() >= 16) {
+      std::vector<int> ages(lifetimes_.begin(), lifetimes_.end());
+      std::nth_element(ages.begin(), ages.begin() + ages.size() / 2, ages.end());
+      detector.lifetime_horizon = std::min(detector.lifetime_horizon, static_cast<double>(ages[ages.size() / 2]));
+    }
     const std::vector<DetectedFeature> detected = DetectFeatures(
-        grey, occupied_positions(), options_.max_features - static_cast<int>(survivors.size()), options_.detector);
+        grey, occupied_positions(), options_.max_features - static_cast<int>(survivors.size()), detector, motions());
     PatchTemplate patch;
     for (const DetectedFeature& d : detected) {
       if (!patch.Extract(image, d.x, d.y, window)) continue;

@@ -26,6 +26,15 @@ struct FeatureDetectorOptions {
   // average instead of 82.6 (docs/tracking.md). 0 turns it off.
   int grid = 4;
   double cell_share = 1.5;
+  // Expected time in view: when the image motion of live features is known (FeatureMotion), a
+  // candidate's score is scaled by min(1, T / lifetime_horizon), T the frames until the local
+  // motion (the 4 nearest live features', inverse-distance weighted, on 16 px cells) carries it
+  // out of the image at its present rate. A feature born where the view is leaving dies within a
+  // few frames and its replacement starts another short track: on the synthetic terrain, whose
+  // lower half leaves the view first, replenished tracks last 77 frames on average instead of 60
+  // (docs/tracking.md). Without motion (the first frame) the ranking is lambda_min alone.
+  // 0 turns it off.
+  double lifetime_horizon = 150;
   int border = 2;             // pixels kept free at the image edges (windows may cross the border:
                               // features entering the view are caught early, as they live longest)
 };
@@ -35,10 +44,17 @@ struct DetectedFeature {
   double score = 0;  // lambda_min in cv::cornerMinEigenVal's normalisation (only compared)
 };
 
+// A live feature's position and its image motion per frame.
+struct FeatureMotion {
+  Eigen::Vector2d position;
+  Eigen::Vector2d velocity;
+};
+
 // Up to `max_count` new features in `grey` (CV_8UC1), none within `min_distance` of another or of
 // any position in `occupied`: best first within each cell's share (options.grid), then the best
 // of the rest.
 std::vector<DetectedFeature> DetectFeatures(const cv::Mat& grey, const std::vector<Eigen::Vector2d>& occupied,
-                                            int max_count, const FeatureDetectorOptions& options);
+                                            int max_count, const FeatureDetectorOptions& options,
+                                            const std::vector<FeatureMotion>& motion = {});
 
 }  // namespace parasight::tracking

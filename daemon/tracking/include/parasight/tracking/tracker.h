@@ -17,6 +17,7 @@
 #include <memory>
 #include <string>
 #include <unordered_map>
+#include <deque>
 #include <vector>
 
 #include <Eigen/Core>
@@ -146,6 +147,9 @@ class Tracker {
     FeatureId id;
     double x = 0, y = 0;
     std::int64_t born_frame = 0;
+    // Image motion per frame, smoothed over the last few frames (births' expected time in view).
+    Eigen::Vector2d velocity = Eigen::Vector2d::Zero();
+    int moves = 0;
     // align_to_reference: the reference window (shared by the per-frame copies of the feature)
     // and the affine shape it was last aligned with.
     std::shared_ptr<const ReferenceWindow> reference;
@@ -158,6 +162,8 @@ class Tracker {
   };
 
   void Remember(const Feature& feature, const cv::Mat& previous_level0);
+  // How many frames a feature lost inside the image had been tracked (the last 64 such losses).
+  void NoteLifetime(const Feature& feature, const cv::Size& size);
   // A fresh reference window for `feature` at its current position in `image` (identity shape).
   void RenewReference(Feature* feature, const cv::Mat& image) const;
   // A feature's initial motion in two parts: the sparse flow's estimate (memoising: one thread),
@@ -173,6 +179,7 @@ class Tracker {
   std::vector<std::pair<FeatureId, Eigen::Vector2d>> proposals_;
   std::uint64_t next_id_ = 0;
   std::int64_t frame_index_ = 0;
+  std::deque<int> lifetimes_;
   double typical_residue_ = 0;  // median residue of the last frame's tracks (births' confidence)
 };
 
