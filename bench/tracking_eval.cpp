@@ -5,6 +5,7 @@
 //   hotel      features alive in every frame (target: at least 250)
 //   dinosaur   mean track length, Sampson distance to the epipolar geometry of cameras.txt
 //   speed      per-frame cost at 640x480 with 300 features, as a ratio to the peer
+//   seeds      the synthetic comparison over seeds 1-5 at twice the frames: means and ranges
 // Usage: bench_tracking_eval [--quick] [--only NAME] [--frames N]
 // Environment: PARASIGHT_EVAL_SET / PARASIGHT_EVAL_PEER="name=value,..." override a few options
 // (experiments), PARASIGHT_EVAL_SEED the synthetic sequences' seed (default 3), PARASIGHT_EVAL_VERBOSE
@@ -90,6 +91,7 @@ tracking::TrackerOptions WithOverrides(tracking::TrackerOptions options) {
     else if (key == "grid") options.detector.grid = static_cast<int>(v);
     else if (key == "cell_share") options.detector.cell_share = v;
     else if (key == "lifetime") options.detector.lifetime_horizon = v;
+    else if (key == "edge_margin") options.detector.edge_margin_without_motion = v;
     else if (key == "score_window") options.detector.score_window = static_cast<int>(v);
     else if (key == "normalise") options.lk.normalise_brightness = options.flow.lk.normalise_brightness = v != 0;
     else if (key == "pyramidal") options.initialisation = v != 0 ? tracking::MotionInitialisation::kPyramidalLk : options.initialisation;
@@ -223,6 +225,9 @@ struct GroundTruthStats {
   // The same, but a track also stops being right at the first frame its point is hidden (a track
   // that carries on there follows the occluder; the measure above skips hidden frames).
   double mean_length_on_point = 0;
+  // Share of the observations after a track's first (inside the image) whose point is hidden
+  // there: the track is on whatever hides it.
+  double hidden_share = 0;
   std::size_t measured = 0;
 };
 
@@ -233,6 +238,7 @@ GroundTruthStats AgainstGroundTruth(const Sequence& s, const TrackLog& log) {
   std::vector<double> errors, confidences;
   std::size_t tracks = 0, drifted = 0;
   std::vector<double> right_lengths, on_point_lengths;
+  std::size_t hidden = 0, in_image = 0;
   // PARASIGHT_EVAL_DUMP: our observations only (the peer's carry no eigenvalue).
   const char* dump_path = std::getenv("PARASIGHT_EVAL_DUMP");
   const bool ours = !log.frames.empty() && !log.frames.front().empty() && log.frames.front().front().min_eigenvalue > 0;
@@ -256,7 +262,9 @@ GroundTruthStats AgainstGroundTruth(const Sequence& s, const TrackLog& log) {
       if (c < 0 || r < 0 || c >= gt.depth.cols || r >= gt.depth.rows) continue;
       const double depth = (gt.cam_from_world * *point).z();
       const float seen = gt.depth.at<float>(r, c);
+      ++in_image;
       if (std::isfinite(seen) && seen < depth * 0.98) {  // hidden behind something
+        ++hidden;
         off_point(k);
         continue;
       }
@@ -284,6 +292,7 @@ GroundTruthStats AgainstGroundTruth(const Sequence& s, const TrackLog& log) {
   stats.spearman = Spearman(confidences, errors);
   stats.mean_length_within_2px = Mean(right_lengths);
   stats.mean_length_on_point = Mean(on_point_lengths);
+  stats.hidden_share = in_image ? static_cast<double>(hidden) / static_cast<double>(in_image) : 0;
   return stats;
 }
 
@@ -441,9 +450,59 @@ void Synthetic(int frames) {
       const GroundTruthStats g = AgainstGroundTruth(s, *log);
       PrintLengths(who, *log);
       std::printf("    %-22s error median %.3f px  p90 %.3f px  drift>2px %.1f%% of tracks  (%zu obs)  length within 2 px %.2f"
-                  "  on its visible point %.2f",
-                  "", g.median, g.p90, 100 * g.drift_share, g.measured, g.mean_length_within_2px, g.mean_length_on_point);
+                  "  on its visible point %.2f  on hidden points %.1f%% of obs",
+                  "", g.median, g.p90, 100 * g.drift_share, g.measured, g.mean_length_within_2px, g.mean_length_on_point,
+                  100 * g.hidden_share);
       if (log != &peer) std::printf("  spearman(gamma, error) %.3f", g.spearman);
+      std::printf("\n");
+    }
+  }
+}
+
+// The synthetic comparison over several seeds (paths, shakes and noise) and longer sequences:
+// a track's length over a short sequence moves in steps (each replenishment adds about 50
+// tracks), so one seed of 150 frames says little about a difference of a few frames.
+void SyntheticSeeds(int frames, int seeds) {
+  std::printf("synthetic over seeds 1-%d (noise 0.5, shake 2, %d frames): mean over the seeds [range]\n", seeds, frames);
+  struct Row {
+    std::vector<double> tracks, length, on_point, error, drift, hidden, spearman;
+  };
+  for (const char* scene : {"object", "terrain"}) {
+    Row ours_row, peer_row;
+    for (int seed = 1; seed <= seeds; ++seed) {
+      const Sequence s = Load(std::string("synthetic:") + scene + "?noise=0.5&shake=2&seed=" + std::to_string(seed) +
+                                  "&frames=" + std::to_string(frames),
+                              frames);
+      if (s.frames.empty()) return;
+      const TrackLog ours = RunOurs(s, {});
+      const TrackLog peer = RunPeer(s, {});
+      for (auto [log, row] : {std::pair<const TrackLog*, Row*>{&ours, &ours_row}, {&peer, &peer_row}}) {
+        const LengthStats l = Lengths(*log);
+        const GroundTruthStats g = AgainstGroundTruth(s, *log);
+        row->tracks.push_back(static_cast<double>(l.tracks));
+        row->length.push_back(l.mean);
+        row->on_point.push_back(g.mean_length_on_point);
+        row->error.push_back(g.median);
+        row->drift.push_back(100 * g.drift_share);
+        row->hidden.push_back(100 * g.hidden_share);
+        row->spearman.push_back(g.spearman);
+      }
+    }
+    auto range = [](const std::vector<double>& v, const char* format) {
+      char buffer[96];
+      const auto [lo, hi] = std::minmax_element(v.begin(), v.end());
+      std::string f = std::string(format) + " [" + format + "-" + format + "]";
+      std::snprintf(buffer, sizeof buffer, f.c_str(), Mean(v), *lo, *hi);
+      return std::string(buffer);
+    };
+    std::printf("  %s\n", scene);
+    for (auto [who, row] : {std::pair<const char*, const Row*>{"ours", &ours_row}, {"peer 21x21 L3", &peer_row}}) {
+      std::printf("    %-14s tracks %s  length %s  on its visible point %s  error median %s px  drift>2px %s%%"
+                  "  on hidden points %s%%",
+                  who, range(row->tracks, "%.0f").c_str(), range(row->length, "%.1f").c_str(),
+                  range(row->on_point, "%.1f").c_str(), range(row->error, "%.3f").c_str(),
+                  range(row->drift, "%.1f").c_str(), range(row->hidden, "%.1f").c_str());
+      if (row == &ours_row) std::printf("  spearman %s", range(row->spearman, "%.3f").c_str());
       std::printf("\n");
     }
   }
@@ -619,13 +678,15 @@ int main(int argc, char** argv) {
     else if (std::strcmp(argv[i], "--only") == 0 && i + 1 < argc) only = argv[++i];
     else if (std::strcmp(argv[i], "--frames") == 0 && i + 1 < argc) frames = std::atoi(argv[++i]);
     else {
-      std::fprintf(stderr, "usage: %s [--quick] [--only synthetic|large|hotel|dinosaur|speed] [--frames N]\n", argv[0]);
+      std::fprintf(stderr, "usage: %s [--quick] [--only synthetic|seeds|large|hotel|dinosaur|speed] [--frames N]\n",
+                   argv[0]);
       return 2;
     }
   }
   if (quick) frames = 12;
   auto want = [&](const char* name) { return only.empty() || only == name; };
   if (want("synthetic")) Synthetic(frames);
+  if (!quick && want("seeds")) SyntheticSeeds(2 * frames, 5);
   if (want("large")) LargeMotion(frames);
   if (!quick && want("hotel")) Hotel();
   if (!quick && want("dinosaur")) Dinosaur();

@@ -228,7 +228,8 @@ TEST(FeatureDetector, ACandidateTheImageMotionCarriesOutOfViewSoonLosesToOneThat
   }
   FeatureDetectorOptions options;
   options.grid = 0;
-  options.relative_threshold = 0.5;  // only the two patches' windows
+  options.edge_margin_without_motion = 0;  // ranked by lambda_min alone while nothing moves
+  options.relative_threshold = 0.5;        // only the two patches' windows
   const std::vector<DetectedFeature> still = DetectFeatures(image, {}, 1, options);
   const std::vector<DetectedFeature> moving = DetectFeatures(image, {}, 1, options, motion);
   ASSERT_EQ(still.size(), 1u);
@@ -239,6 +240,26 @@ TEST(FeatureDetector, ACandidateTheImageMotionCarriesOutOfViewSoonLosesToOneThat
   const std::vector<DetectedFeature> off = DetectFeatures(image, {}, 1, options, motion);
   ASSERT_EQ(off.size(), 1u);
   EXPECT_GT(off[0].x, 400);
+}
+
+TEST(FeatureDetector, BeforeAnyMotionIsKnownAFeatureNearAnEdgeLosesToOneFartherIn) {
+  // The same two patches, the brighter one 20-40 px from the bottom edge, the other 100 px in.
+  cv::Mat image(480, 640, CV_8UC1, cv::Scalar(128));
+  const cv::Mat patch = Texture(200, 200, 3)(cv::Rect(80, 80, 24, 24));
+  patch.copyTo(image(cv::Rect(300, 100, 24, 24)));
+  cv::Mat brighter;
+  patch.convertTo(brighter, CV_8U, 1.2, -0.2 * 128);
+  brighter.copyTo(image(cv::Rect(300, 436, 24, 24)));
+  FeatureDetectorOptions options;
+  options.grid = 0;
+  options.relative_threshold = 0.5;
+  const std::vector<DetectedFeature> margin = DetectFeatures(image, {}, 1, options);
+  ASSERT_EQ(margin.size(), 1u);
+  EXPECT_LT(margin[0].y, 240);
+  options.edge_margin_without_motion = 0;
+  const std::vector<DetectedFeature> plain = DetectFeatures(image, {}, 1, options);
+  ASSERT_EQ(plain.size(), 1u);
+  EXPECT_GT(plain[0].y, 400);
 }
 
 TEST(HierarchicalFlow, FollowsAFortyPixelShiftThatSingleLevelTrackingCannot) {

@@ -118,6 +118,14 @@ std::vector<DetectedFeature> DetectFeatures(const cv::Mat& grey, const std::vect
       c.value *= static_cast<float>(weight[static_cast<std::size_t>(c.y / step) * gx + c.x / step]);
     }
   }
+  if (options.lifetime_horizon > 0 && motion.size() < 3 && options.edge_margin_without_motion > 0) {
+    // No motion known yet: whichever way the camera moves, the features nearest an edge are the
+    // first to leave.
+    for (Candidate& c : candidates) {
+      const double d = std::min(std::min(c.x, grey.cols - 1 - c.x), std::min(c.y, grey.rows - 1 - c.y));
+      c.value *= static_cast<float>(std::min(1.0, std::max(d, 1.0) / options.edge_margin_without_motion));
+    }
+  }
   std::sort(candidates.begin(), candidates.end(), [](const Candidate& a, const Candidate& b) {
     return a.value != b.value ? a.value > b.value : (a.y != b.y ? a.y < b.y : a.x < b.x);
   });

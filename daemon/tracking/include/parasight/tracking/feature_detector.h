@@ -32,9 +32,12 @@ struct FeatureDetectorOptions {
   // out of the image at its present rate. A feature born where the view is leaving dies within a
   // few frames and its replacement starts another short track: on the synthetic terrain, whose
   // lower half leaves the view first, replenished tracks last 77 frames on average instead of 60
-  // (docs/tracking.md). Without motion (the first frame) the ranking is lambda_min alone.
-  // 0 turns it off.
+  // (docs/tracking.md). 0 turns it off (and the edge margin below with it).
   double lifetime_horizon = 150;
+  // Before any motion is known (the first frame, after a reset) a candidate's score is scaled by
+  // min(1, d / edge_margin_without_motion), d its distance to the nearest image edge: whichever
+  // way the camera moves, features near an edge leave first. 0 turns it off.
+  double edge_margin_without_motion = 100;
   int border = 2;             // pixels kept free at the image edges (windows may cross the border:
                               // features entering the view are caught early, as they live longest)
 };
