@@ -48,6 +48,30 @@ Sequence Load(const std::string& uri, int max_frames) {
   return s;
 }
 
+// Where a ground-truth point projects in a frame, and whether it is seen there: on a pixel of the
+// image (and at least `border` pixels in, when given) and not behind the frame's depth map (a 2 %
+// margin).
+struct Projection {
+  Eigen::Vector2d at = Eigen::Vector2d::Zero();
+  bool in_image = false;
+  bool visible = false;
+};
+Projection Project(const capture::GroundTruth& gt, const Eigen::Vector3d& point, double border = 0) {
+  Projection p;
+  const std::optional<Eigen::Vector2d> q = gt.Project(point);
+  if (!q) return p;
+  p.at = *q;
+  const int c = static_cast<int>(std::lround(q->x()));
+  const int r = static_cast<int>(std::lround(q->y()));
+  p.in_image = c >= 0 && r >= 0 && c < gt.depth.cols && r < gt.depth.rows &&
+               (border <= 0 || (q->x() >= border && q->y() >= border && q->x() <= gt.depth.cols - 1 - border &&
+                                q->y() <= gt.depth.rows - 1 - border));
+  if (!p.in_image) return p;
+  const float seen = gt.depth.at<float>(r, c);
+  p.visible = !(std::isfinite(seen) && seen < (gt.cam_from_world * point).z() * 0.98);
+  return p;
+}
+
 // Calls `apply(name, value)` for each "name=value" of a comma-separated environment variable.
 template <typename Apply>
 void ForEachOverride(const char* variable, Apply apply) {
@@ -157,12 +181,7 @@ TrackLog RunOurs(const Sequence& s, const tracking::TrackerOptions& base) {
         if (!point) continue;
         const capture::GroundTruth& at = *s.frames[static_cast<std::size_t>(o.frame)].ground_truth;
         const capture::GroundTruth& next = *s.frames[static_cast<std::size_t>(o.frame + 1)].ground_truth;
-        auto seen = [&](const capture::GroundTruth& gt) {
-          const std::optional<Eigen::Vector2d> q = gt.Project(*point);
-          if (!q || q->x() < 0 || q->y() < 0 || q->x() > gt.depth.cols - 1 || q->y() > gt.depth.rows - 1) return false;
-          const float d = gt.depth.at<float>(static_cast<int>(std::lround(q->y())), static_cast<int>(std::lround(q->x())));
-          return !(std::isfinite(d) && d < (gt.cam_from_world * *point).z() * 0.98);
-        };
+        auto seen = [&](const capture::GroundTruth& gt) { return Project(gt, *point).visible; };
         auto& counts = visible[reason_of.count(id) ? reason_of[id] : "?"];
         if (seen(next)) ++counts.first; else ++counts.second;
         if (!seen(next)) {
@@ -254,21 +273,15 @@ GroundTruthStats AgainstGroundTruth(const Sequence& s, const TrackLog& log) {
     std::size_t on_point = obs.size();
     auto off_point = [&](std::size_t k) { on_point = std::min(on_point, k); };
     for (std::size_t k = 1; k < obs.size(); ++k) {
-      const capture::GroundTruth& gt = *s.frames[static_cast<std::size_t>(obs[k].frame)].ground_truth;
-      const std::optional<Eigen::Vector2d> projected = gt.Project(*point);
-      if (!projected) continue;
-      const int c = static_cast<int>(std::lround(projected->x()));
-      const int r = static_cast<int>(std::lround(projected->y()));
-      if (c < 0 || r < 0 || c >= gt.depth.cols || r >= gt.depth.rows) continue;
-      const double depth = (gt.cam_from_world * *point).z();
-      const float seen = gt.depth.at<float>(r, c);
+      const Projection projected = Project(*s.frames[static_cast<std::size_t>(obs[k].frame)].ground_truth, *point);
+      if (!projected.in_image) continue;
       ++in_image;
-      if (std::isfinite(seen) && seen < depth * 0.98) {  // hidden behind something
+      if (!projected.visible) {  // hidden behind something
         ++hidden;
         off_point(k);
         continue;
       }
-      const double e = std::hypot(obs[k].x - projected->x(), obs[k].y - projected->y());
+      const double e = std::hypot(obs[k].x - projected.at.x(), obs[k].y - projected.at.y());
       errors.push_back(e);
       confidences.push_back(obs[k].confidence);
       if (dump != nullptr) std::fprintf(dump, "%llu,%d,%d,%.3f,%.3f,%.6g,%.6g,%.6g,%.5f\n", static_cast<unsigned long long>(id), obs[k].frame, static_cast<int>(k), obs[k].x, obs[k].y, obs[k].confidence, obs[k].residue, obs[k].min_eigenvalue, e);
@@ -326,10 +339,7 @@ KeptStats KeptTrackable(const Sequence& s, const TrackLog& log) {
     for (const TrackPoint& p : log.frames[f - 1]) {
       const std::optional<Eigen::Vector3d> point = before.LiftByRay({p.x, p.y});
       if (!point) continue;
-      const std::optional<Eigen::Vector2d> q = after.Project(*point);
-      if (!q || q->x() < 8 || q->y() < 8 || q->x() > after.depth.cols - 9 || q->y() > after.depth.rows - 9) continue;
-      const float seen = after.depth.at<float>(static_cast<int>(std::lround(q->y())), static_cast<int>(std::lround(q->x())));
-      if (std::isfinite(seen) && seen < (after.cam_from_world * *point).z() * 0.98) continue;
+      if (!Project(after, *point, 8).visible) continue;
       ++trackable;
       kept += now.count(p.id) != 0;
     }
