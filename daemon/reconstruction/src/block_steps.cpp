@@ -137,12 +137,11 @@ SolvedBlock SolveBlock(const WindowObservations& window, const Intrinsics& intri
     const double factorized_twice =
         out.factorize_seconds + std::chrono::duration<double>(std::chrono::steady_clock::now() - again).count();
     SolvedBlock other_block;
-    if (other.ok() && other_summary.IsSolutionUsable() &&
-        RefineFactorizedBlock(*other, window, intrinsics, options, &other_block).ok() && other_block.rms_px < out.rms_px) {
-      out = std::move(other_block);
-    }
+    const bool both = other.ok() && other_summary.IsSolutionUsable() &&
+                      RefineFactorizedBlock(*other, window, intrinsics, options, &other_block).ok();
+    if (both && other_block.rms_px < out.rms_px) out = std::move(other_block);
     out.factorize_seconds = factorized_twice;
-    out.refined_both_mirrors = true;
+    out.refined_both_mirrors = both;  // not when the mirror could not be factorized or refined
   }
   if (!(out.rms_px <= options.max_block_rms_px)) {
     out.message = "reprojection RMS too high";

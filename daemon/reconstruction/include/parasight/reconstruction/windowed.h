@@ -66,7 +66,9 @@ struct BlockReport {
   bool accepted = false;
   double rms_px = 0;
   double factorize_seconds = 0;
-  bool refined_both_mirrors = false;  // the depth-reversal test was ambiguous (mirror_ambiguity_ratio)
+  // The depth-reversal test was ambiguous (mirror_ambiguity_ratio) and the other mirror solution
+  // was factorized and refined too (the lower reprojection error kept).
+  bool refined_both_mirrors = false;
   std::string message;
 };
 
