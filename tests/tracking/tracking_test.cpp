@@ -392,6 +392,37 @@ TEST(Tracker, ASecondAttemptFromPyramidalLucasKanadeKeepsMoreFeaturesThroughLarg
   EXPECT_GT(kept_share(with), kept_share(without)) << "with " << kept_share(with) << ", without " << kept_share(without);
 }
 
+TEST(Tracker, OnTheTerrainNewFeaturesAvoidTheLowerThirdWhichTheForwardMotionEmptiesFirst) {
+  // The camera moves forward over the ground: the image's lower third leaves the view within
+  // 15-45 frames. Features born after the first frame, once the live features' motion is known,
+  // are weighted by their expected time in view (FeatureDetectorOptions::lifetime_horizon).
+  const std::string uri = "synthetic:terrain?frames=80&noise=0.5&shake=2&seed=3";
+  auto lower_third_share_of_births = [](const SyntheticRun& run) {
+    int born = 0, low = 0;
+    for (std::size_t f = 1; f < run.tracked.size(); ++f) {
+      const TrackedFrame& t = run.tracked[f];
+      const std::set<std::uint64_t> ids = [&] {
+        std::set<std::uint64_t> v;
+        for (FeatureId id : t.born) v.insert(id.value());
+        return v;
+      }();
+      for (const Observation& o : t.observations) {
+        if (ids.count(o.id.value()) == 0) continue;
+        ++born;
+        low += o.y > 320;
+      }
+    }
+    return born > 0 ? static_cast<double>(low) / born : 1.0;
+  };
+  TrackerOptions plain;
+  plain.detector.lifetime_horizon = 0;
+  const double without = lower_third_share_of_births(RunOnSynthetic(uri, plain));
+  const double with = lower_third_share_of_births(RunOnSynthetic(uri));
+  std::printf("births in the lower third: %.3f without the time in view, %.3f with it\n", without, with);
+  EXPECT_GT(without, 0.15);
+  EXPECT_LT(with, 0.05);
+}
+
 TEST(Tracker, TracksMatchGroundTruthAndConfidenceFallsWithError) {
   const SyntheticRun run = RunOnSynthetic("synthetic:terrain?frames=30&noise=0.5&shake=2");
   // Each feature's 3D point from its first observation; later errors against its projection.
