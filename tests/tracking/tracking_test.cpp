@@ -212,16 +212,23 @@ TEST(FeatureDetector, AStronglyTexturedHalfDoesNotTakeEveryFeatureFromAFainterOn
   EXPECT_GE(right_count(4), 10);
 }
 
+// A flat grey image with two 24x24 copies of one textured patch, their top-left corners at
+// `plain` and `brighter`; the second at 1.2 times the contrast (a 1.44 times larger lambda_min).
+cv::Mat TwoPatches(cv::Size size, cv::Point plain, cv::Point brighter) {
+  cv::Mat image(size, CV_8UC1, cv::Scalar(128));
+  const cv::Mat patch = Texture(200, 200, 3)(cv::Rect(80, 80, 24, 24));
+  patch.copyTo(image(cv::Rect(plain, cv::Size(24, 24))));
+  cv::Mat stronger;
+  patch.convertTo(stronger, CV_8U, 1.2, -0.2 * 128);
+  stronger.copyTo(image(cv::Rect(brighter, cv::Size(24, 24))));
+  return image;
+}
+
 TEST(FeatureDetector, ACandidateTheImageMotionCarriesOutOfViewSoonLosesToOneThatStays) {
   // Two copies of one textured patch, the right one at a little more contrast: ranked by
   // lambda_min alone the right one wins. Live features all moving right at 4 px per frame give
   // the right patch (about 60 px from the edge) some 15 frames in view and the left one 140.
-  cv::Mat image(240, 640, CV_8UC1, cv::Scalar(128));
-  const cv::Mat patch = Texture(200, 200, 3)(cv::Rect(80, 80, 24, 24));
-  patch.copyTo(image(cv::Rect(120, 108, 24, 24)));
-  cv::Mat brighter;
-  patch.convertTo(brighter, CV_8U, 1.2, -0.2 * 128);
-  brighter.copyTo(image(cv::Rect(568, 108, 24, 24)));
+  const cv::Mat image = TwoPatches(cv::Size(640, 240), {120, 108}, {568, 108});
   std::vector<FeatureMotion> motion;
   for (int x = 40; x < 640; x += 80) {
     for (int y : {20, 220}) motion.push_back({Eigen::Vector2d(x, y), Eigen::Vector2d(4, 0)});
@@ -244,12 +251,7 @@ TEST(FeatureDetector, ACandidateTheImageMotionCarriesOutOfViewSoonLosesToOneThat
 
 TEST(FeatureDetector, BeforeAnyMotionIsKnownAFeatureNearAnEdgeLosesToOneFartherIn) {
   // The same two patches, the brighter one 20-40 px from the bottom edge, the other 100 px in.
-  cv::Mat image(480, 640, CV_8UC1, cv::Scalar(128));
-  const cv::Mat patch = Texture(200, 200, 3)(cv::Rect(80, 80, 24, 24));
-  patch.copyTo(image(cv::Rect(300, 100, 24, 24)));
-  cv::Mat brighter;
-  patch.convertTo(brighter, CV_8U, 1.2, -0.2 * 128);
-  brighter.copyTo(image(cv::Rect(300, 436, 24, 24)));
+  const cv::Mat image = TwoPatches(cv::Size(640, 480), {300, 100}, {300, 436});
   FeatureDetectorOptions options;
   options.grid = 0;
   options.relative_threshold = 0.5;
