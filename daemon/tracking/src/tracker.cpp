@@ -444,7 +444,7 @@ TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time)
     if (lifetimes_.size() >= 16) {
       std::vector<int> ages(lifetimes_.begin(), lifetimes_.end());
       std::nth_element(ages.begin(), ages.begin() + ages.size() / 2, ages.end());
-      detector.lifetime_horizon = std::min(detector.lifetime_horizon, static_cast<double>(ages[ages.size() / 2]));
+      detector.lifetime_horizon = std::min(detector.lifetime_horizon, std::max(1.0, static_cast<double>(ages[ages.size() / 2])));
     }
     const std::vector<DetectedFeature> detected = DetectFeatures(
         grey, occupied_positions(), options_.max_features - static_cast<int>(survivors.size()), detector, motions());

@@ -31,7 +31,7 @@ struct FeatureDetectorOptions {
   // motion (the 4 nearest live features', inverse-distance weighted, on 16 px cells) carries it
   // out of the image at its present rate. A feature born where the view is leaving dies within a
   // few frames and its replacement starts another short track: on the synthetic terrain, whose
-  // lower half leaves the view first, replenished tracks last 77 frames on average instead of 60
+  // lower third leaves the view first, replenished tracks last 77 frames on average instead of 60
   // (docs/tracking.md). 0 turns it off (and the edge margin below with it).
   double lifetime_horizon = 150;
   // Before any motion is known (the first frame, after a reset) a candidate's score is scaled by

@@ -14,10 +14,10 @@
 
 #include <chrono>
 #include <cstdint>
+#include <deque>
 #include <memory>
 #include <string>
 #include <unordered_map>
-#include <deque>
 #include <vector>
 
 #include <Eigen/Core>
@@ -78,6 +78,9 @@ struct TrackerOptions {
   // Replenishment.
   int min_features = 250;
   int max_features = 300;
+  // Its lifetime_horizon is capped, once 16 tracks have ended inside the image, at the median
+  // age of the last 64 of them: a longer expected time in view buys nothing where occlusion ends
+  // tracks sooner.
   FeatureDetectorOptions detector;
   // Re-finding.
   int refind_memory_frames = 150;  // how long a lost feature's template is kept
