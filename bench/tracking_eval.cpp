@@ -183,8 +183,9 @@ TrackLog RunOurs(const Sequence& s, const tracking::TrackerOptions& base) {
         const capture::GroundTruth& next = *s.frames[static_cast<std::size_t>(o.frame + 1)].ground_truth;
         auto seen = [&](const capture::GroundTruth& gt) { return Project(gt, *point).visible; };
         auto& counts = visible[reason_of.count(id) ? reason_of[id] : "?"];
-        if (seen(next)) ++counts.first; else ++counts.second;
-        if (!seen(next)) {
+        const bool visible_next = seen(next);
+        if (visible_next) ++counts.first; else ++counts.second;
+        if (!visible_next) {
           int back = -1;
           for (std::size_t k = static_cast<std::size_t>(o.frame) + 2; k < s.frames.size(); ++k) {
             if (seen(*s.frames[k].ground_truth)) { back = static_cast<int>(k) - o.frame; break; }
@@ -433,13 +434,16 @@ void WriteTrackLog(const TrackLog& log, const std::string& scene, const std::str
   }
 }
 
+// The synthetic comparison's sequences: handheld shake 2, 0.5 grey levels of noise.
+std::string SyntheticUri(const std::string& scene, const std::string& seed, int frames) {
+  return "synthetic:" + scene + "?noise=0.5&shake=2&seed=" + seed + "&frames=" + std::to_string(frames);
+}
+
 void Synthetic(int frames) {
   std::printf("synthetic (noise 0.5, shake 2, %d frames)\n", frames);
   for (const char* scene : {"object", "terrain"}) {
     const char* seed = std::getenv("PARASIGHT_EVAL_SEED");
-    const Sequence s = Load(std::string("synthetic:") + scene + "?noise=0.5&shake=2&seed=" + (seed ? seed : "3") +
-                                "&frames=" + std::to_string(frames),
-                            frames);
+    const Sequence s = Load(SyntheticUri(scene, seed ? seed : "3", frames), frames);
     const TrackLog ours = RunOurs(s, {});
     const TrackLog peer = RunPeer(s, {});
     // Ours with the peer's ranking (3x3 windows, no grid): the same first features as the peer, so
@@ -480,9 +484,7 @@ void SyntheticSeeds(int frames, int seeds) {
   for (const char* scene : {"object", "terrain"}) {
     Row ours_row, peer_row;
     for (int seed = 1; seed <= seeds; ++seed) {
-      const Sequence s = Load(std::string("synthetic:") + scene + "?noise=0.5&shake=2&seed=" + std::to_string(seed) +
-                                  "&frames=" + std::to_string(frames),
-                              frames);
+      const Sequence s = Load(SyntheticUri(scene, std::to_string(seed), frames), frames);
       if (s.frames.empty()) return;
       const TrackLog ours = RunOurs(s, {});
       const TrackLog peer = RunPeer(s, {});

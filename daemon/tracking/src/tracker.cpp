@@ -390,13 +390,6 @@ TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time)
     for (const Feature& f : survivors) positions.emplace_back(f.x, f.y);
     return positions;
   };
-  auto motions = [&] {
-    std::vector<FeatureMotion> m;
-    for (const Feature& f : survivors) {
-      if (f.moves >= 3) m.push_back({Eigen::Vector2d(f.x, f.y), f.velocity});
-    }
-    return m;
-  };
   for (const auto& [id, predicted] : proposals_) {
     auto it = memory_.find(id.value());
     if (it == memory_.end()) continue;
@@ -446,8 +439,12 @@ TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time)
       std::nth_element(ages.begin(), ages.begin() + ages.size() / 2, ages.end());
       detector.lifetime_horizon = std::min(detector.lifetime_horizon, std::max(1.0, static_cast<double>(ages[ages.size() / 2])));
     }
+    std::vector<FeatureMotion> motions;  // features tracked for a few frames: their motion is known
+    for (const Feature& f : survivors) {
+      if (f.moves >= 3) motions.push_back({Eigen::Vector2d(f.x, f.y), f.velocity});
+    }
     const std::vector<DetectedFeature> detected = DetectFeatures(
-        grey, occupied_positions(), options_.max_features - static_cast<int>(survivors.size()), detector, motions());
+        grey, occupied_positions(), options_.max_features - static_cast<int>(survivors.size()), detector, motions);
     PatchTemplate patch;
     for (const DetectedFeature& d : detected) {
       if (!patch.Extract(image, d.x, d.y, window)) continue;
