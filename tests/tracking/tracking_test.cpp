@@ -249,6 +249,28 @@ TEST(FeatureDetector, ACandidateTheImageMotionCarriesOutOfViewSoonLosesToOneThat
   EXPECT_GT(off[0].x, 400);
 }
 
+TEST(FeatureDetector, WhereTracksEndInsideTheImageWithinAFewFramesTheTimeInViewHardlyMatters) {
+  // The scene of the test above, on a turntable: a fifth of the features are lost inside the
+  // image every frame, so the right patch's 15 frames in view are as good as the left one's 140
+  // (both outlast the typical track) and the brighter patch wins again.
+  const cv::Mat image = TwoPatches(cv::Size(640, 240), {120, 108}, {568, 108});
+  std::vector<FeatureMotion> motion;
+  for (int x = 40; x < 640; x += 80) {
+    for (int y : {20, 220}) motion.push_back({Eigen::Vector2d(x, y), Eigen::Vector2d(4, 0)});
+  }
+  FeatureDetectorOptions options;
+  options.grid = 0;
+  options.relative_threshold = 0.5;
+  options.loss_hazard = 0.2;
+  const std::vector<DetectedFeature> turntable = DetectFeatures(image, {}, 1, options, motion);
+  ASSERT_EQ(turntable.size(), 1u);
+  EXPECT_GT(turntable[0].x, 400);
+  options.loss_hazard = 0.001;  // tracks end inside the image only every thousand frames
+  const std::vector<DetectedFeature> rare = DetectFeatures(image, {}, 1, options, motion);
+  ASSERT_EQ(rare.size(), 1u);
+  EXPECT_LT(rare[0].x, 200);
+}
+
 TEST(FeatureDetector, BeforeAnyMotionIsKnownAFeatureNearAnEdgeLosesToOneFartherIn) {
   // The same two patches, the brighter one 20-40 px from the bottom edge, the other 100 px in.
   const cv::Mat image = TwoPatches(cv::Size(640, 480), {300, 100}, {300, 436});

@@ -45,6 +45,17 @@ class OccupancyGrid {
   std::vector<std::vector<Eigen::Vector2f>> cells_;
 };
 
+// A candidate's weight for `frames` until it leaves the image: the expected frames it stays
+// (losses inside the image at options.loss_hazard per frame) relative to a feature that stays at
+// least lifetime_horizon frames.
+double ExpectedTimeInView(double frames, const FeatureDetectorOptions& options) {
+  const double horizon = options.lifetime_horizon;
+  const double t = std::min(frames, horizon);
+  const double h = options.loss_hazard;
+  if (h * horizon < 1e-6) return t / horizon;
+  return std::expm1(-h * t) / std::expm1(-h * horizon);
+}
+
 }  // namespace
 
 std::vector<DetectedFeature> DetectFeatures(const cv::Mat& grey, const std::vector<Eigen::Vector2d>& occupied,
@@ -111,7 +122,7 @@ std::vector<DetectedFeature> DetectFeatures(const cv::Mat& grey, const std::vect
         if (v.x() < -1e-6) frames = std::min(frames, c.x() / -v.x());
         if (v.y() > 1e-6) frames = std::min(frames, (grey.rows - 1 - c.y()) / v.y());
         if (v.y() < -1e-6) frames = std::min(frames, c.y() / -v.y());
-        weight[static_cast<std::size_t>(j) * gx + i] = std::min(1.0, frames / options.lifetime_horizon);
+        weight[static_cast<std::size_t>(j) * gx + i] = ExpectedTimeInView(frames, options);
       }
     }
     for (Candidate& c : candidates) {

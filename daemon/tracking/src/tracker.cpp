@@ -62,7 +62,7 @@ void Tracker::Reset() {
   features_.clear();
   memory_.clear();
   proposals_.clear();
-  lifetimes_.clear();
+  inside_losses_.clear();
 }
 
 bool Tracker::ProposeRefind(FeatureId id, const Eigen::Vector2d& predicted) {
@@ -104,15 +104,20 @@ void Tracker::RenewReference(Feature* feature, const cv::Mat& image) const {
   if (reference->Extract(image, feature->x, feature->y, options_.window)) feature->reference = std::move(reference);
 }
 
-void Tracker::NoteLifetime(const Feature& feature, const cv::Size& size) {
-  // Only losses inside the image: at the edge, the time in view is what ended the track.
+bool Tracker::LostInsideImage(const Feature& feature, const cv::Size& size) const {
+  // At the edge, the time in view is what ended the track.
   const double margin = options_.window;
-  if (feature.x < margin || feature.y < margin || feature.x > size.width - 1 - margin ||
-      feature.y > size.height - 1 - margin) {
-    return;
+  return feature.x >= margin && feature.y >= margin && feature.x <= size.width - 1 - margin &&
+         feature.y <= size.height - 1 - margin;
+}
+
+double Tracker::InsideLossHazard() const {
+  double lost = 0, tracked = 0;
+  for (const auto& [l, t] : inside_losses_) {
+    lost += l;
+    tracked += t;
   }
-  lifetimes_.push_back(static_cast<int>(frame_index_ - feature.born_frame));
-  if (lifetimes_.size() > 64) lifetimes_.pop_front();
+  return tracked > 0 ? lost / tracked : 0.0;
 }
 
 void Tracker::Remember(const Feature& feature, const cv::Mat& previous_level0) {
@@ -141,7 +146,7 @@ TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time)
     for (const Feature& f : features_) out.lost.push_back({f.id, LossReason::kLeftImage});
     features_.clear();
     memory_.clear();
-    lifetimes_.clear();
+    inside_losses_.clear();
     previous_ = ImagePyramid();
   }
 
@@ -151,6 +156,7 @@ TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time)
   if (!previous_.empty() && !features_.empty()) {
     const cv::Mat& before = previous_.level(0);
     const std::size_t count = features_.size();
+    int lost_inside = 0;  // losses away from the image edge (the hazard that caps time in view)
     // 1. Initial motion of every feature: the sparse flow's grid is evaluated lazily and memoised,
     // so it is queried on this thread; each feature's own-window refinement then runs in parallel.
     stage = Clock::now();
@@ -319,7 +325,7 @@ TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time)
         continue;
       }
       out.lost.push_back({features_[i].id, o.reason});
-      NoteLifetime(features_[i], image.size());
+      lost_inside += LostInsideImage(features_[i], image.size());
       if (o.remember) Remember(features_[i], before);
     }
 
@@ -351,7 +357,7 @@ TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time)
       }
       if (merged) {
         out.lost.push_back({f.id, LossReason::kMerged});
-        NoteLifetime(f, image.size());
+        lost_inside += LostInsideImage(f, image.size());
         continue;
       }
       cells[cell_key(r.x, r.y)].push_back(kept_positions.size());
@@ -374,6 +380,8 @@ TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time)
       residues.push_back(r.residue);
     }
     out.tracked = static_cast<int>(survivors.size());
+    inside_losses_.push_back({lost_inside, static_cast<int>(count)});
+    if (static_cast<int>(inside_losses_.size()) > options_.loss_hazard_frames) inside_losses_.pop_front();
   } else {
     for (const Feature& f : features_) out.lost.push_back({f.id, LossReason::kLeftImage});
   }
@@ -430,15 +438,11 @@ TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time)
   // 6. Replenish below min_features, up to max_features.
   stage = Clock::now();
   if (static_cast<int>(survivors.size()) < options_.min_features) {
-    // The expected time in view only matters up to how long tracks last before something other
-    // than the image edge ends them (on a turntable self-occlusion ends them within a few frames
+    // The expected time in view only matters as far as tracks last before something other than
+    // the image edge ends them (on a turntable self-occlusion ends them within a few frames
     // wherever they start).
     FeatureDetectorOptions detector = options_.detector;
-    if (lifetimes_.size() >= 16) {
-      std::vector<int> ages(lifetimes_.begin(), lifetimes_.end());
-      std::nth_element(ages.begin(), ages.begin() + ages.size() / 2, ages.end());
-      detector.lifetime_horizon = std::min(detector.lifetime_horizon, std::max(1.0, static_cast<double>(ages[ages.size() / 2])));
-    }
+    detector.loss_hazard = InsideLossHazard();
     std::vector<FeatureMotion> motions;  // features tracked for a few frames: their motion is known
     for (const Feature& f : survivors) {
       if (f.moves >= 3) motions.push_back({Eigen::Vector2d(f.x, f.y), f.velocity});

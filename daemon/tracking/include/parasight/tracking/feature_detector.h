@@ -34,6 +34,11 @@ struct FeatureDetectorOptions {
   // lower third leaves the view first, replenished tracks last 77 frames on average instead of 60
   // (docs/tracking.md). 0 turns it off (and the edge margin below with it).
   double lifetime_horizon = 150;
+  // Losses other than by leaving the image, per feature per frame (occlusion, appearance
+  // changes): with such a hazard h a feature that would leave the image after T frames is
+  // expected to stay (1 - exp(-h T)) / h frames, and that, relative to its value at the horizon,
+  // is the weight. 0: the weight is T / lifetime_horizon. The tracker sets it from its own losses.
+  double loss_hazard = 0;
   // Before any motion is known (the first frame, after a reset) a candidate's score is scaled by
   // min(1, d / edge_margin_without_motion), d its distance to the nearest image edge: whichever
   // way the camera moves, features near an edge leave first. 0 turns it off.

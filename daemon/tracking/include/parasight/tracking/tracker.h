@@ -78,10 +78,10 @@ struct TrackerOptions {
   // Replenishment.
   int min_features = 250;
   int max_features = 300;
-  // Its lifetime_horizon is capped, once 16 tracks have ended inside the image, at the median
-  // age of the last 64 of them: a longer expected time in view buys nothing where occlusion ends
-  // tracks sooner.
+  // Its loss_hazard is set at each replenishment to the share of tracked features lost inside
+  // the image per frame over the last loss_hazard_frames frames.
   FeatureDetectorOptions detector;
+  int loss_hazard_frames = 64;
   // Re-finding.
   int refind_memory_frames = 150;  // how long a lost feature's template is kept
   int refind_search_radius = 6;    // pixels searched around a predicted position
@@ -165,8 +165,10 @@ class Tracker {
   };
 
   void Remember(const Feature& feature, const cv::Mat& previous_level0);
-  // How many frames a feature lost inside the image had been tracked (the last 64 such losses).
-  void NoteLifetime(const Feature& feature, const cv::Size& size);
+  // Whether a lost feature was away from the image edge (something other than leaving ended it).
+  bool LostInsideImage(const Feature& feature, const cv::Size& size) const;
+  // Losses inside the image per tracked feature per frame, over inside_losses_.
+  double InsideLossHazard() const;
   // A fresh reference window for `feature` at its current position in `image` (identity shape).
   void RenewReference(Feature* feature, const cv::Mat& image) const;
   // A feature's initial motion in two parts: the sparse flow's estimate (memoising: one thread),
@@ -182,7 +184,8 @@ class Tracker {
   std::vector<std::pair<FeatureId, Eigen::Vector2d>> proposals_;
   std::uint64_t next_id_ = 0;
   std::int64_t frame_index_ = 0;
-  std::deque<int> lifetimes_;
+  // Per frame of the last options_.loss_hazard_frames: features lost inside the image, features tracked.
+  std::deque<std::pair<int, int>> inside_losses_;
   double typical_residue_ = 0;  // median residue of the last frame's tracks (births' confidence)
 };
 
