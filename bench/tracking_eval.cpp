@@ -116,6 +116,7 @@ tracking::TrackerOptions WithOverrides(tracking::TrackerOptions options) {
     else if (key == "cell_share") options.detector.cell_share = v;
     else if (key == "lifetime") options.detector.lifetime_horizon = v;
     else if (key == "edge_margin") options.detector.edge_margin_without_motion = v;
+    else if (key == "hazard_frames") options.loss_hazard_frames = static_cast<int>(v);
     else if (key == "score_window") options.detector.score_window = static_cast<int>(v);
     else if (key == "normalise") options.lk.normalise_brightness = options.flow.lk.normalise_brightness = v != 0;
     else if (key == "pyramidal") options.initialisation = v != 0 ? tracking::MotionInitialisation::kPyramidalLk : options.initialisation;
