@@ -224,15 +224,21 @@ cv::Mat TwoPatches(cv::Size size, cv::Point plain, cv::Point brighter) {
   return image;
 }
 
+// Live features along the top and bottom of a 640x240 image, all moving right at 4 px per frame.
+std::vector<FeatureMotion> LiveFeaturesMovingRight() {
+  std::vector<FeatureMotion> motion;
+  for (int x = 40; x < 640; x += 80) {
+    for (int y : {20, 220}) motion.push_back({Eigen::Vector2d(x, y), Eigen::Vector2d(4, 0)});
+  }
+  return motion;
+}
+
 TEST(FeatureDetector, ACandidateTheImageMotionCarriesOutOfViewSoonLosesToOneThatStays) {
   // Two copies of one textured patch, the right one at a little more contrast: ranked by
   // lambda_min alone the right one wins. Live features all moving right at 4 px per frame give
   // the right patch (about 60 px from the edge) some 15 frames in view and the left one 140.
   const cv::Mat image = TwoPatches(cv::Size(640, 240), {120, 108}, {568, 108});
-  std::vector<FeatureMotion> motion;
-  for (int x = 40; x < 640; x += 80) {
-    for (int y : {20, 220}) motion.push_back({Eigen::Vector2d(x, y), Eigen::Vector2d(4, 0)});
-  }
+  const std::vector<FeatureMotion> motion = LiveFeaturesMovingRight();
   FeatureDetectorOptions options;
   options.grid = 0;
   options.edge_margin_without_motion = 0;  // ranked by lambda_min alone while nothing moves
@@ -254,10 +260,7 @@ TEST(FeatureDetector, WhereTracksEndInsideTheImageWithinAFewFramesTheTimeInViewH
   // image every frame, so the right patch's 15 frames in view are as good as the left one's 140
   // (both outlast the typical track) and the brighter patch wins again.
   const cv::Mat image = TwoPatches(cv::Size(640, 240), {120, 108}, {568, 108});
-  std::vector<FeatureMotion> motion;
-  for (int x = 40; x < 640; x += 80) {
-    for (int y : {20, 220}) motion.push_back({Eigen::Vector2d(x, y), Eigen::Vector2d(4, 0)});
-  }
+  const std::vector<FeatureMotion> motion = LiveFeaturesMovingRight();
   FeatureDetectorOptions options;
   options.grid = 0;
   options.relative_threshold = 0.5;
