@@ -156,7 +156,7 @@ TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time)
   if (!previous_.empty() && !features_.empty()) {
     const cv::Mat& before = previous_.level(0);
     const std::size_t count = features_.size();
-    int lost_inside = 0;  // losses away from the image edge (the hazard that caps time in view)
+    int lost_inside = 0;  // losses away from the image edge (the hazard that weighs time in view)
     // 1. Initial motion of every feature: the sparse flow's grid is evaluated lazily and memoised,
     // so it is queried on this thread; each feature's own-window refinement then runs in parallel.
     stage = Clock::now();
