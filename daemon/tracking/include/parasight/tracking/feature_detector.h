@@ -33,7 +33,7 @@ struct FeatureDetectorOptions {
   // few frames and its replacement starts another short track: on the synthetic terrain, whose
   // lower third leaves the view first, replenished tracks last 77 frames on average instead of 60
   // (docs/tracking.md). 0 turns it off (and the edge margin below with it).
-  double lifetime_horizon = 150;
+  double lifetime_horizon = 400;
   // Losses other than by leaving the image, per feature per frame (occlusion, appearance
   // changes): with such a hazard h a feature that would leave the image after T frames is
   // expected to stay (1 - exp(-h T)) / h frames, and that, relative to its value at the horizon,
