@@ -29,10 +29,11 @@ struct FeatureDetectorOptions {
   // Expected time in view: when the image motion of live features is known (FeatureMotion), a
   // candidate's score is scaled by min(1, T / lifetime_horizon) (or by the expected stay, see
   // loss_hazard), T the frames until the local motion (the 4 nearest live features',
-  // inverse-distance weighted, on 16 px cells) carries it out of the image at its present rate. A feature born where the view is leaving dies within a
-  // few frames and its replacement starts another short track: on the synthetic terrain, whose
-  // lower third leaves the view first, replenished tracks last 77 frames on average instead of 60
-  // (docs/tracking.md). 0 turns it off (and the edge margin below with it).
+  // inverse-distance weighted, on 16 px cells) carries it out of the image at its present rate.
+  // A feature born where the view is leaving dies within a few frames and its replacement starts
+  // another short track: on the synthetic terrain, whose lower third leaves the view first,
+  // replenished tracks last 77 frames on average instead of 60 (session 9, horizon 150;
+  // docs/tracking.md). 0 turns it off (and the edge margin below with it).
   double lifetime_horizon = 400;
   // Losses other than by leaving the image, per feature per frame (occlusion, appearance
   // changes): with such a hazard h a feature that would leave the image after T frames is
