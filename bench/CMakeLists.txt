@@ -27,8 +27,6 @@ target_link_libraries(bench_factorization_protocol PRIVATE parasight_reconstruct
 target_include_directories(bench_factorization_protocol PRIVATE ${PROJECT_SOURCE_DIR}/tests/reconstruction)
 parasight_warnings(bench_factorization_protocol)
 add_test(NAME bench/factorization_protocol COMMAND bench_factorization_protocol --quick)
-# Under ASan the quick protocol takes minutes and covers nothing the reconstruction tests do not.
-set_tests_properties(bench/factorization_protocol PROPERTIES LABELS no-sanitize)
 
 # The tracker against OpenCV's goodFeaturesToTrack + calcOpticalFlowPyrLK on the same frames.
 add_executable(bench_tracking_eval tracking_eval.cpp)
@@ -36,15 +34,13 @@ target_link_libraries(bench_tracking_eval PRIVATE parasight_tracking parasight_c
 target_include_directories(bench_tracking_eval PRIVATE ${PROJECT_SOURCE_DIR}/tests)
 parasight_warnings(bench_tracking_eval)
 add_test(NAME bench/tracking_eval COMMAND bench_tracking_eval --quick)
-set_tests_properties(bench/tracking_eval PROPERTIES LABELS no-sanitize
-                     ENVIRONMENT "PARASIGHT_SOURCE_DIR=${PROJECT_SOURCE_DIR}")
+set_tests_properties(bench/tracking_eval PROPERTIES ENVIRONMENT "PARASIGHT_SOURCE_DIR=${PROJECT_SOURCE_DIR}")
 
 # The server under load: 64 subscribers (one never reads) against 1, same run.
 add_executable(bench_daemon_load daemon_load.cpp)
 target_link_libraries(bench_daemon_load PRIVATE parasight_pipeline parasight_server parasight_capture)
 parasight_warnings(bench_daemon_load)
 add_test(NAME bench/daemon_load COMMAND bench_daemon_load --frames 20 --rounds 1 --subscribers 8)
-set_tests_properties(bench/daemon_load PROPERTIES LABELS no-sanitize)
 
 # Live pose: through-the-lens resection against solvePnP on the same points.
 add_executable(bench_resection_eval resection_eval.cpp)
@@ -57,3 +53,11 @@ add_executable(bench_reconstruct_eval reconstruct_eval.cpp)
 target_link_libraries(bench_reconstruct_eval PRIVATE parasight_reconstruction)
 target_include_directories(bench_reconstruct_eval PRIVATE ${PROJECT_SOURCE_DIR}/tests)
 parasight_warnings(bench_reconstruct_eval)
+
+# Every benchmark's smoke run is an end-to-end test (label e2e; the sanitizer pass does not build
+# them). Timeouts are about three times the measured time (cmake/Parasight.cmake).
+get_property(_bench_tests DIRECTORY PROPERTY TESTS)
+foreach(_t IN LISTS _bench_tests)
+  parasight_test_properties(${_t} e2e 15)
+endforeach()
+parasight_test_properties(bench/factorization_protocol e2e 60)

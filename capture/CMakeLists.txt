@@ -25,6 +25,8 @@ parasight_add_layer_library(capture parasight_capture
   LINK parasight_common opencv_core opencv_imgproc opencv_imgcodecs opencv_videoio Threads::Threads
        PkgConfig::libcamera PkgConfig::libusb PkgConfig::libjpeg)
 # The rasterizer's inner loops are written to vectorize; -O3 lets GCC do it (about 1.5x).
-set_source_files_properties(src/synthetic/rasterizer.cpp PROPERTIES COMPILE_OPTIONS "-O3")
+# (Its own -O3 would not match the target's precompiled header, so it parses its headers itself.)
+set_source_files_properties(src/synthetic/rasterizer.cpp PROPERTIES COMPILE_OPTIONS "-O3" SKIP_PRECOMPILE_HEADERS ON)
 # libcamera's headers are not clean under our warning set (old-style casts, shadowing).
 set_source_files_properties(src/libcamera_source.cpp PROPERTIES COMPILE_OPTIONS "-Wno-old-style-cast;-Wno-shadow=local;-Wno-pedantic")
+parasight_precompile(parasight_capture <opencv2/core.hpp> <opencv2/imgproc.hpp> <Eigen/Core> <Eigen/Geometry> <string> <vector>)

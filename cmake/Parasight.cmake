@@ -22,11 +22,28 @@ function(parasight_warnings target)
                                            -Wimplicit-fallthrough)
   if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
     target_compile_options(${target} PRIVATE -Wshadow=local)
+    if(PARASIGHT_PCH)
+      # GCC 12's middle-end bounds warnings fire inside libstdc++'s std::string once its headers come
+      # from a precompiled header, where the system-header suppression no longer applies (GCC bug
+      # 105651); ASan checks the real bounds.
+      target_compile_options(${target} PRIVATE -Wno-array-bounds -Wno-stringop-overflow -Wno-restrict)
+    endif()
   else()  # clang (the fuzzing build) has no -Wshadow=local
     target_compile_options(${target} PRIVATE -Wshadow-uncaptured-local)
   endif()
   if(PARASIGHT_WERROR)
     target_compile_options(${target} PRIVATE -Werror)
+  endif()
+endfunction()
+
+# ---- precompiled headers ---------------------------------------------------------------------
+# The third-party headers a target's sources all parse (Eigen, OpenCV, CLI11, protobuf, GoogleTest),
+# compiled once per target instead of once per translation unit. PARASIGHT_PCH=OFF turns them off
+# (for example to check that every file includes what it uses).
+option(PARASIGHT_PCH "Precompile the heavy third-party headers per target" ON)
+function(parasight_precompile target)
+  if(PARASIGHT_PCH)
+    target_precompile_headers(${target} PRIVATE ${ARGN})
   endif()
 endfunction()
 
@@ -145,19 +162,45 @@ function(parasight_write_layer_graph path)
 endfunction()
 
 # ---- tests -----------------------------------------------------------------------------------
-# parasight_add_test(<layer> <name> <source> [LINK ...]): one GoogleTest executable registered as
-# CTest test "<layer>/<name>"; exit code 77 means "skipped" (no hardware, no shared data).
+# CTest labels: unit (a GoogleTest suite that runs in seconds), long (a GoogleTest suite that takes
+# a minute or more), e2e (whole programs: the benchmarks' smoke runs). `scripts/dev test unit` runs
+# the quick ones; the sanitizer pass runs unit and long.
+#
+# Timeouts are about three times each test's measured time on the 2-core machine; sanitized code runs
+# several times slower, so a sanitized build scales them.
+if(PARASIGHT_SANITIZE)
+  set(PARASIGHT_TIMEOUT_SCALE 12)
+else()
+  set(PARASIGHT_TIMEOUT_SCALE 1)
+endif()
+function(parasight_test_properties test label timeout)
+  math(EXPR _t "${timeout} * ${PARASIGHT_TIMEOUT_SCALE}")
+  set_tests_properties(${test} PROPERTIES LABELS ${label} TIMEOUT ${_t})
+endfunction()
+
+# parasight_add_test(<layer> <name> <source> [LONG] [TIMEOUT seconds] [LINK ...]): one GoogleTest
+# executable registered as CTest test "<layer>/<name>"; exit code 77 means "skipped" (no hardware,
+# no shared data). TIMEOUT defaults to 10 s (the floor: most suites take well under a second).
 function(parasight_add_test layer name source)
-  cmake_parse_arguments(ARG "" "TIMEOUT" "LINK" ${ARGN})
+  cmake_parse_arguments(ARG "LONG" "TIMEOUT" "LINK" ${ARGN})
   set(_exe test_${layer}_${name})
   add_executable(${_exe} ${source} ${PROJECT_SOURCE_DIR}/tests/support/gtest_main.cpp)
   target_include_directories(${_exe} PRIVATE ${PROJECT_SOURCE_DIR}/tests)
   target_link_libraries(${_exe} PRIVATE ${ARG_LINK} GTest::gtest GTest::gmock)
   parasight_warnings(${_exe})
+  if(PARASIGHT_PCH)
+    target_precompile_headers(${_exe} REUSE_FROM parasight_test_pch)
+  endif()
   add_test(NAME ${layer}/${name} COMMAND ${_exe})
   set_tests_properties(${layer}/${name} PROPERTIES SKIP_RETURN_CODE 77
                        ENVIRONMENT "PARASIGHT_SOURCE_DIR=${PROJECT_SOURCE_DIR}")
-  if(ARG_TIMEOUT)
-    set_tests_properties(${layer}/${name} PROPERTIES TIMEOUT ${ARG_TIMEOUT})
+  if(NOT ARG_TIMEOUT)
+    set(ARG_TIMEOUT 10)
   endif()
+  if(ARG_LONG)
+    parasight_test_properties(${layer}/${name} long ${ARG_TIMEOUT})
+  else()
+    parasight_test_properties(${layer}/${name} unit ${ARG_TIMEOUT})
+  endif()
+  set_property(GLOBAL APPEND PROPERTY PARASIGHT_TEST_SUITES ${_exe})
 endfunction()

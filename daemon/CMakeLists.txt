@@ -20,3 +20,4 @@ parasight_add_program(parasightd
   LINK parasightd_sessions parasight_pipeline parasight_server parasight_capture parasight_io yaml-cpp CLI11::CLI11 PkgConfig::libsystemd)
 target_include_directories(parasightd PRIVATE ${PROJECT_BINARY_DIR}/clients/parasight)
 install(TARGETS parasightd RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
+parasight_precompile(parasightd_sessions <Eigen/Core> <Eigen/Geometry> <google/protobuf/message.h> <string> <vector>)

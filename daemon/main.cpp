@@ -42,6 +42,7 @@ struct Config {
   tracking::TrackerOptions tracker;
   std::string session_dir;   // sessions are written under it (empty: not persisted)
   std::string calibration;   // OpenCV calibration YAML (empty: synthetic truth or a guess)
+  bool refine_calibration = false;  // release the calibration's intrinsics in the map's refinements
   bool map = true;           // reconstruction on
   int window = 0, overlap = 0;  // 0: the pipeline's defaults
   int keyframe_interval = 0;
@@ -90,7 +91,8 @@ Status LoadConfig(const std::string& path, Config* config) {
   if (!root.IsMap()) return InvalidArgument(path + ": the configuration must be a mapping of keys to values");
   try {
     if (Status s = CheckKeys(root, "top-level", {"source", "listen", "token", "token_file", "unix_mode", "group", "tracker",
-                                                 "session_dir", "calibration", "start_session", "map", "refinement"});
+                                                 "session_dir", "calibration", "refine_calibration", "start_session", "map",
+                                                 "refinement"});
         !s.ok()) {
       return InvalidArgument(path + ": " + s.message());
     }
@@ -132,6 +134,7 @@ Status LoadConfig(const std::string& path, Config* config) {
     }
     if (root["session_dir"]) config->session_dir = root["session_dir"].as<std::string>();
     if (root["calibration"]) config->calibration = root["calibration"].as<std::string>();
+    if (root["refine_calibration"]) config->refine_calibration = root["refine_calibration"].as<bool>();
     if (root["start_session"]) config->start_session = root["start_session"].as<bool>();
     if (const YAML::Node m = root["map"]) {
       if (Status s = CheckKeys(m, "map", {"enabled", "window", "overlap", "keyframe_interval", "min_track_survival", "bootstrap_window"}); !s.ok()) {
@@ -211,6 +214,7 @@ Status SessionSettings(const Config& config, daemon::SessionsOptions* out) {
     if (!parsed.ok()) return InvalidArgument(config.calibration + ": " + parsed.status().message());
     p.intrinsics = *parsed;
   }
+  p.refine_given_intrinsics = config.refine_calibration;
   p.tracker = config.tracker;
   p.reconstruct = config.map;
   if (config.window != 0) p.mapper.windows.window = config.window;

@@ -13,6 +13,7 @@ tracker:
 # the unit's StateDirectory is /var/lib/parasight/<instance>.
 session_dir: /var/lib/parasight/webcam
 # calibration: /etc/parasight/webcam-calibration.yaml   # OpenCV YAML; without it the focal length is estimated
+# refine_calibration: false   # true: the map's refinements may move the calibration's focal length and lens
 # start_session: false   # wait for `parasight session start` instead of starting on `source`
 map:
   enabled: true

@@ -1,9 +1,17 @@
+# One precompiled header (GoogleTest, Eigen, OpenCV's core) that every GoogleTest executable reuses.
+add_library(parasight_test_pch STATIC support/pch.cpp)
+target_link_libraries(parasight_test_pch PRIVATE GTest::gtest GTest::gmock Eigen3::Eigen opencv_core)
+parasight_warnings(parasight_test_pch)
+parasight_precompile(parasight_test_pch <gtest/gtest.h> <gmock/gmock.h> <Eigen/Core> <Eigen/Geometry>
+                     <opencv2/core.hpp> <string> <vector>)
+
 add_subdirectory(common)
 add_subdirectory(capture)
 add_subdirectory(tracking)
 add_subdirectory(proto)
 add_subdirectory(server)
 add_subdirectory(reconstruction)
+add_subdirectory(io)
 if(PARASIGHT_FUZZ)
   if(NOT CMAKE_CXX_COMPILER_ID MATCHES "Clang")
     message(FATAL_ERROR "PARASIGHT_FUZZ needs clang (libFuzzer): configure with CXX=clang++")

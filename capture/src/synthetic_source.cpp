@@ -8,8 +8,8 @@ namespace parasight::capture {
 
 Expected<SyntheticSourceOptions> SyntheticSourceOptions::FromUri(const SourceUri& uri) {
   if (uri.scheme() != "synthetic") return InvalidArgument("not a synthetic: URI: " + uri.text());
-  if (Status s = uri.CheckKnownKeys({"frames", "seed", "noise", "width", "height", "fps", "fov", "k1",
-                                     "k2", "kappa", "flicker", "blur", "shake", "roll", "supersample", "rate",
+  if (Status s = uri.CheckKnownKeys({"frames", "seed", "noise", "width", "height", "fps", "fov", "lens", "k1",
+                                     "k2", "p1", "p2", "k3", "k4", "kappa", "flicker", "blur", "shake", "roll", "supersample", "rate",
                                      "colour", "color"});
       !s.ok()) {
     return s;
@@ -44,18 +44,29 @@ Expected<SyntheticSourceOptions> SyntheticSourceOptions::FromUri(const SourceUri
   o.camera.motion_blur = get_double("blur", 0.0);
   o.camera.shake = get_double("shake", 1.0);
   o.camera.roll = get_double("roll", 1.0);
-  if (uri.Has("k1") || uri.Has("k2")) {
+  // The lens: lens=brown|fisheye|poelman3d, or inferred from the coefficients given (k1 k2 p1 p2 k3:
+  // brown; kappa: poelman3d).
+  const bool polynomial_keys = uri.Has("k1") || uri.Has("k2") || uri.Has("p1") || uri.Has("p2") || uri.Has("k3") || uri.Has("k4");
+  std::string lens = uri.GetString("lens", polynomial_keys ? "brown" : uri.Has("kappa") ? "poelman3d" : "none");
+  if (lens == "brown") {
     o.camera.distortion = DistortionModel::kBrown;
-    o.camera.k1 = get_double("k1", 0.0);
-    o.camera.k2 = get_double("k2", 0.0);
-  }
-  if (uri.Has("kappa")) {
-    if (o.camera.distortion != DistortionModel::kNone) {
-      return InvalidArgument("give either k1/k2 (Brown) or kappa (Poelman 3D), not both");
-    }
+  } else if (lens == "fisheye") {
+    o.camera.distortion = DistortionModel::kFisheye;
+  } else if (lens == "poelman3d") {
     o.camera.distortion = DistortionModel::kPoelman3D;
-    o.camera.kappa = get_double("kappa", 0.0);
+  } else if (lens != "none") {
+    return InvalidArgument("lens must be none, brown, fisheye or poelman3d, not '" + lens + "'");
   }
+  if (uri.Has("kappa") && polynomial_keys) {
+    return InvalidArgument("give either k1/k2/p1/p2/k3/k4 (Brown or fisheye) or kappa (Poelman 3D), not both");
+  }
+  o.camera.k1 = get_double("k1", 0.0);
+  o.camera.k2 = get_double("k2", 0.0);
+  o.camera.p1 = get_double("p1", 0.0);
+  o.camera.p2 = get_double("p2", 0.0);
+  o.camera.k3 = get_double("k3", 0.0);
+  o.camera.k4 = get_double("k4", 0.0);
+  o.camera.kappa = get_double("kappa", 0.0);
   const std::string rate = uri.GetString("rate", "fast");
   if (rate != "fast" && rate != "realtime") {
     return InvalidArgument("rate must be fast or realtime, not '" + rate + "'");

@@ -5,3 +5,9 @@ parasight_add_program(parasight
   LINK parasight_capture parasight_tracking parasight_reconstruction parasight_pipeline parasight_io parasight_proto opencv_imgcodecs CLI11::CLI11)
 target_include_directories(parasight PRIVATE ${CMAKE_CURRENT_BINARY_DIR})
 install(TARGETS parasight RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
+# CLI11 is header-only and every subcommand's file includes it and instantiates its templates:
+# parse it (and Eigen, protobuf, OpenCV's core) once for the whole program, and compile the
+# subcommands in two unity batches (one per core) so that CLI11's code is compiled twice, not 15 times.
+set_target_properties(parasight PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 8)
+parasight_precompile(parasight <CLI/CLI.hpp> <Eigen/Core> <Eigen/Geometry> <google/protobuf/message.h>
+                     <opencv2/core.hpp> <functional> <map> <string> <vector>)

@@ -174,6 +174,7 @@ struct SourceArgs {
   int reobserve_gap = pipeline::PipelineOptions().reobserve_min_gap_keyframes;
   double reobserve_residue = pipeline::PipelineOptions().reobserver.max_residue_rms;
   bool no_live_triangulation = false;
+  bool refine_intrinsics = false;
 };
 
 int ReconstructSource(const SourceArgs& args) {
@@ -188,6 +189,7 @@ int ReconstructSource(const SourceArgs& args) {
     }
     options.pipeline.intrinsics = *parsed;
   }
+  options.pipeline.refine_given_intrinsics = args.refine_intrinsics;
   options.pipeline.keyframe_interval = args.keyframe_interval;
   options.pipeline.lockstep_replay = !args.free_running;
   options.pipeline.mapper.min_track_survival = args.min_track_survival;
@@ -320,6 +322,7 @@ Runner RegisterReconstruct(CLI::App& app) {
     int width = 0, height = 0;
     reconstruction::WindowedOptions options;
     bool window_given = false, overlap_given = false;
+    bool refine_intrinsics = false;
   };
   auto args = std::make_shared<Args>();
   CLI::App* sub = app.add_subcommand(
@@ -328,7 +331,8 @@ Runner RegisterReconstruct(CLI::App& app) {
       "confidence-weighted paraperspective factorization, pasted together, refined with Ceres.\n"
       "Writes DIR/poses.tum (time tx ty tz qx qy qz qw, camera-to-world; time = frame index),\n"
       "DIR/points.ply, DIR/colmap/{cameras,images,points3D}.txt and DIR/report.json.\n"
-      "Without --calib the focal length is searched for and refined (webcams are uncalibrated).\n"
+      "Without --calib the focal length is searched for and refined (webcams are uncalibrated);\n"
+      "with it the calibration is held fixed (--refine-intrinsics releases it).\n"
       "From a SOURCE (a replay, a camera, the synthetic camera) it runs parasightd's pipeline:\n"
       "the tracker, the live pose, and the streaming mapper (--window/--overlap default 40/10);\n"
       "report.json then also has the live-pose figures, frames per second and, for the\n"
@@ -387,7 +391,13 @@ Runner RegisterReconstruct(CLI::App& app) {
                "lower pose latency, results that depend on thread timing)");
   sub->add_option("--tracks", args->tracks, "tracks in the layout of ../shared/data/dinosaur/tracks.txt (parasight track writes it)")
       ->check(CLI::ExistingFile);
-  sub->add_option("--calib", args->calib, "OpenCV camera-calibration YAML (parasight synth writes one)")->check(CLI::ExistingFile);
+  sub->add_option("--calib", args->calib,
+                  "OpenCV camera-calibration YAML: pinhole with Brown-Conrady distortion (4, 5 or 8 coefficients), "
+                  "fisheye (distortion_model: fisheye) or poelman3d; parasight synth writes one. Held fixed unless "
+                  "--refine-intrinsics")
+      ->check(CLI::ExistingFile);
+  sub->add_flag("--refine-intrinsics", args->refine_intrinsics,
+               "with --calib: release the calibration's focal length and lens coefficients in the final refinements");
   sub->add_option("--width", args->width, "image width in pixels (default: from the tracks header or the largest x)");
   sub->add_option("--height", args->height, "image height in pixels");
   sub->add_option("--out,-o", args->out, "output folder (created)")->required();
@@ -414,6 +424,7 @@ Runner RegisterReconstruct(CLI::App& app) {
     }
     if (!source_args->source.empty()) {
       source_args->calib = args->calib;
+      source_args->refine_intrinsics = args->refine_intrinsics;
       source_args->out = args->out;
       if (args->window_given) source_args->window = args->options.window;
       if (args->overlap_given) source_args->overlap = args->options.overlap;
@@ -443,6 +454,9 @@ Runner RegisterReconstruct(CLI::App& app) {
         return kExitUsage;
       }
       intrinsics = *parsed;
+      // A calibration is held as given unless --refine-intrinsics releases it.
+      args->options.refine_focal = args->refine_intrinsics;
+      args->options.refine_distortion = args->refine_intrinsics && intrinsics.model != DistortionModel::kNone;
     } else {
       int width = args->width, height = args->height;
       // "... in 720x576 pixels" in the header comment, as parasight track and the dinosaur write it.

@@ -17,5 +17,7 @@ parasight_add_layer_library(reconstruction parasight_reconstruction
     src/mapper.cpp
     src/live_points.cpp
   LINK parasight_common Ceres::ceres)
-# Dense linear algebra dominates; let GCC vectorize it.
+# Dense linear algebra dominates; let GCC vectorize it (in the sanitizer build too, where Eigen's
+# kernels at -O1 make the reconstruction suites 20 times slower).
 target_compile_options(parasight_reconstruction PRIVATE -O3)
+parasight_precompile(parasight_reconstruction <Eigen/Dense> <algorithm> <string> <vector>)

@@ -11,3 +11,4 @@ parasight_add_layer_library(tracking parasight_tracking
   LINK parasight_common opencv_core opencv_imgproc)
 # The window loops (bilinear sampling, gradient sums) are written to vectorize.
 target_compile_options(parasight_tracking PRIVATE -O3)
+parasight_precompile(parasight_tracking <opencv2/core.hpp> <opencv2/imgproc.hpp> <Eigen/Core> <vector>)

@@ -22,18 +22,21 @@ namespace {
 TEST(Reprojection, AnalyticJacobiansMatchCentralDifferences) {
   std::mt19937 random(7);
   std::uniform_real_distribution<double> unit(-1, 1);
-  for (DistortionModel model : {DistortionModel::kNone, DistortionModel::kBrown, DistortionModel::kPoelman3D}) {
+  for (DistortionModel model : {DistortionModel::kNone, DistortionModel::kBrown, DistortionModel::kPoelman3D,
+                                DistortionModel::kFisheye}) {
     for (int trial = 0; trial < 20; ++trial) {
       const Eigen::Quaterniond q = Eigen::Quaterniond(Eigen::AngleAxisd(0.8 * unit(random),
                                                                         Eigen::Vector3d(unit(random), unit(random), 1).normalized()));
       std::array<double, 7> pose = {q.x(), q.y(), q.z(), q.w(), 0.3 * unit(random), 0.2 * unit(random), 5 + unit(random)};
       std::array<double, 3> point = {unit(random), unit(random), unit(random)};
-      std::array<double, 5> k = {500 + 50 * unit(random), 320, 240, 0.1 * unit(random), 0.05 * unit(random)};
+      // fx, cx, cy and every coefficient of the model (Brown's rational k4-k6 and tangential p1 p2 too).
+      std::array<double, kIntrinsicsParameters> k{500 + 50 * unit(random), 320, 240};
+      for (int c = 0; c < kMaxDistortionCoefficients; ++c) k[static_cast<std::size_t>(3 + c)] = (c < 2 ? 0.1 : 0.02) * unit(random);
       ReprojectionInput in{pose.data(), point.data(), k.data(), {300, 200}, 0.7, 1.02, model};
       double r[2];
       std::array<double, 14> jp{};
       std::array<double, 6> jx{};
-      std::array<double, 10> jk{};
+      std::array<double, 2 * kIntrinsicsParameters> jk{};
       ASSERT_TRUE(EvaluateReprojection(in, r, jp.data(), jx.data(), jk.data()));
       auto check = [&](double* values, int n, const double* analytic, const char* what) {
         for (int i = 0; i < n; ++i) {
@@ -54,7 +57,7 @@ TEST(Reprojection, AnalyticJacobiansMatchCentralDifferences) {
       };
       check(pose.data(), 7, jp.data(), "pose");
       check(point.data(), 3, jx.data(), "point");
-      check(k.data(), 5, jk.data(), "intrinsics");
+      check(k.data(), kIntrinsicsParameters, jk.data(), "intrinsics");
       // And the residual is the projection the rest of the code uses (Intrinsics::Project).
       Intrinsics intrinsics;
       intrinsics.width = 640;
@@ -64,12 +67,7 @@ TEST(Reprojection, AnalyticJacobiansMatchCentralDifferences) {
       intrinsics.cx = k[1];
       intrinsics.cy = k[2];
       intrinsics.model = model;
-      if (model == DistortionModel::kBrown) {
-        intrinsics.k1 = k[3];
-        intrinsics.k2 = k[4];
-      } else if (model == DistortionModel::kPoelman3D) {
-        intrinsics.kappa = k[3];
-      }
+      intrinsics.SetCoefficients(k.data() + 3);
       const Eigen::Vector3d c = q * Eigen::Vector3d(point[0], point[1], point[2]) + Eigen::Vector3d(pose[4], pose[5], pose[6]);
       const Eigen::Vector2d expected = 0.7 * (intrinsics.Project(c) - Eigen::Vector2d(300, 200));
       EXPECT_NEAR(r[0], expected.x(), 1e-9);

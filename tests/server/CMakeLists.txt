@@ -1,1 +1,1 @@
-parasight_add_test(server server server_test.cpp LINK parasight_server Threads::Threads TIMEOUT 300)
+parasight_add_test(server server server_test.cpp LINK parasight_server Threads::Threads)

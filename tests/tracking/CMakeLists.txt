@@ -1,1 +1,1 @@
-parasight_add_test(tracking tracker tracking_test.cpp LINK parasight_tracking parasight_capture opencv_imgproc TIMEOUT 600)
+parasight_add_test(tracking tracker tracking_test.cpp LONG TIMEOUT 40 LINK parasight_tracking parasight_capture opencv_imgproc)

@@ -21,6 +21,10 @@ Intrinsics MakeIntrinsics(const SyntheticCameraOptions& o) {
   k.model = o.distortion;
   k.k1 = o.k1;
   k.k2 = o.k2;
+  k.p1 = o.p1;
+  k.p2 = o.p2;
+  k.k3 = o.k3;
+  k.k4 = o.k4;
   k.kappa = o.kappa;
   return k;
 }
@@ -45,9 +49,10 @@ bool SyntheticCameraOptions::IsValid(std::string* error) const {
   if (!(shake >= 0.0 && shake <= 100.0)) return fail("shake must be in [0, 100]");
   if (!(roll >= 0.0 && roll <= 1.0)) return fail("roll must be in [0, 1]");
   if (supersample < 1 || supersample > 4) return fail("supersample must be between 1 and 4");
-  if (distortion != DistortionModel::kBrown && (k1 != 0.0 || k2 != 0.0)) {
-    return fail("k1/k2 need the brown distortion model");
-  }
+  const bool polynomial = distortion == DistortionModel::kBrown || distortion == DistortionModel::kFisheye;
+  if (!polynomial && (k1 != 0.0 || k2 != 0.0 || k3 != 0.0)) return fail("k1/k2/k3 need the brown or fisheye lens");
+  if (distortion != DistortionModel::kBrown && (p1 != 0.0 || p2 != 0.0)) return fail("p1/p2 need the brown lens");
+  if (distortion != DistortionModel::kFisheye && k4 != 0.0) return fail("k4 needs the fisheye lens");
   if (distortion != DistortionModel::kPoelman3D && kappa != 0.0) {
     return fail("kappa needs the poelman3d distortion model");
   }
@@ -76,7 +81,8 @@ SyntheticCamera::SyntheticCamera(const SyntheticCameraOptions& options)
       path_(options.scene, options.seed, ShakeOptions{options.shake, options.roll}),
       rasterizer_(RasterizerOptions{options.supersample, 0.05}) {
   render_intrinsics_.model = DistortionModel::kNone;
-  render_intrinsics_.k1 = render_intrinsics_.k2 = render_intrinsics_.kappa = 0.0;
+  render_intrinsics_.k1 = render_intrinsics_.k2 = render_intrinsics_.p1 = render_intrinsics_.p2 = 0.0;
+  render_intrinsics_.k3 = render_intrinsics_.k4 = render_intrinsics_.kappa = 0.0;
   if (intrinsics_.model != DistortionModel::kNone) PrepareDistortionMaps();
 }
 

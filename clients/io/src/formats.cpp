@@ -1,5 +1,6 @@
 #include "parasight/io/formats.h"
 
+#include <algorithm>
 #include <cmath>
 #include <map>
 #include <cstdio>
@@ -68,13 +69,27 @@ std::string FormatOpenCvCalibration(const Intrinsics& k) {
   fs << "image_height" << k.height;
   const cv::Matx33d camera(k.fx, 0, k.cx, 0, k.fy, k.cy, 0, 0, 1);
   fs << "camera_matrix" << cv::Mat(camera);
-  const cv::Matx<double, 1, 5> dist(k.model == DistortionModel::kBrown ? k.k1 : 0.0,
-                                    k.model == DistortionModel::kBrown ? k.k2 : 0.0, 0, 0, 0);
-  fs << "distortion_coefficients" << cv::Mat(dist);
   switch (k.model) {
-    case DistortionModel::kNone: fs << "distortion_model" << "none"; break;
-    case DistortionModel::kBrown: fs << "distortion_model" << "plumb_bob"; break;
+    case DistortionModel::kNone:
+      fs << "distortion_coefficients" << cv::Mat(cv::Matx<double, 1, 5>::zeros());
+      fs << "distortion_model" << "none";
+      break;
+    case DistortionModel::kBrown:
+      // Five coefficients (OpenCV's default layout) unless the rational terms are in use.
+      if (k.k4 != 0.0 || k.k5 != 0.0 || k.k6 != 0.0) {
+        fs << "distortion_coefficients" << cv::Mat(cv::Matx<double, 1, 8>(k.k1, k.k2, k.p1, k.p2, k.k3, k.k4, k.k5, k.k6));
+        fs << "distortion_model" << "rational_polynomial";
+      } else {
+        fs << "distortion_coefficients" << cv::Mat(cv::Matx<double, 1, 5>(k.k1, k.k2, k.p1, k.p2, k.k3));
+        fs << "distortion_model" << "plumb_bob";
+      }
+      break;
+    case DistortionModel::kFisheye:
+      fs << "distortion_coefficients" << cv::Mat(cv::Matx<double, 1, 4>(k.k1, k.k2, k.k3, k.k4));
+      fs << "distortion_model" << "fisheye";
+      break;
     case DistortionModel::kPoelman3D:
+      fs << "distortion_coefficients" << cv::Mat(cv::Matx<double, 1, 5>::zeros());
       fs << "distortion_model" << "poelman3d";
       fs << "kappa" << k.kappa;
       break;
@@ -99,16 +114,43 @@ Expected<Intrinsics> ParseOpenCvCalibration(const std::string& text) {
     k.cx = camera.at<double>(0, 2);
     k.cy = camera.at<double>(1, 2);
     std::string model;
-    fs["distortion_model"] >> model;
+    if (!fs["distortion_model"].empty()) fs["distortion_model"] >> model;
+    std::vector<double> d;
+    if (!dist.empty()) {
+      dist.convertTo(dist, CV_64F);
+      dist = dist.reshape(1, 1);
+      d.assign(dist.begin<double>(), dist.end<double>());
+    }
+    auto at = [&](std::size_t i) { return i < d.size() ? d[i] : 0.0; };
+    const bool any = std::any_of(d.begin(), d.end(), [](double v) { return v != 0.0; });
     if (model == "poelman3d") {
       k.model = DistortionModel::kPoelman3D;
       fs["kappa"] >> k.kappa;
-    } else if (!dist.empty()) {
-      dist.convertTo(dist, CV_64F);
-      dist = dist.reshape(1, 1);
-      k.k1 = dist.at<double>(0, 0);
-      k.k2 = dist.cols > 1 ? dist.at<double>(0, 1) : 0.0;
-      if (k.k1 != 0.0 || k.k2 != 0.0) k.model = DistortionModel::kBrown;
+    } else if (model == "fisheye" || model == "equidistant" || model == "kannala_brandt") {
+      if (d.size() != 4) {
+        return InvalidArgument("calibration: the fisheye model needs 4 distortion coefficients (k1 k2 k3 k4), not " +
+                               std::to_string(d.size()));
+      }
+      k.model = DistortionModel::kFisheye;
+      k.k1 = d[0], k.k2 = d[1], k.k3 = d[2], k.k4 = d[3];
+    } else if (model.empty() || model == "plumb_bob" || model == "radtan" || model == "rational_polynomial" ||
+               model == "brown" || model == "none") {
+      // OpenCV's layouts: k1 k2 p1 p2 [k3 [k4 k5 k6 [s1 s2 s3 s4 [tx ty]]]]; the thin-prism and tilt
+      // terms are not modelled, so a calibration that uses them is refused rather than bent.
+      if (!d.empty() && d.size() != 4 && d.size() != 5 && d.size() != 8 && d.size() != 12 && d.size() != 14) {
+        return InvalidArgument("calibration: distortion_coefficients must have 4, 5 or 8 entries (k1 k2 p1 p2 [k3 [k4 k5 k6]]), not " +
+                               std::to_string(d.size()));
+      }
+      for (std::size_t i = 8; i < d.size(); ++i) {
+        if (d[i] != 0.0) return InvalidArgument("calibration: thin-prism and tilt coefficients (entries 9-14) are not supported");
+      }
+      if (any) {
+        k.model = DistortionModel::kBrown;
+        k.k1 = at(0), k.k2 = at(1), k.p1 = at(2), k.p2 = at(3), k.k3 = at(4), k.k4 = at(5), k.k5 = at(6), k.k6 = at(7);
+      }
+    } else {
+      return InvalidArgument("calibration: unknown distortion_model '" + model +
+                             "' (known: plumb_bob, rational_polynomial, fisheye, poelman3d, none)");
     }
     std::string why;
     if (!k.IsValid(&why)) return InvalidArgument("calibration: " + why);
@@ -164,11 +206,26 @@ ColmapModel FormatColmapText(const Intrinsics& k, const std::vector<ColmapImage>
   out_points.precision(17);
   cameras << "# Camera list with one line of data per camera:\n#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]\n"
           << "# Number of cameras: 1\n";
-  if (k.model == DistortionModel::kBrown && k.fx == k.fy) {
-    cameras << "1 RADIAL " << k.width << " " << k.height << " " << k.fx << " " << k.cx << " " << k.cy << " " << k.k1 << " "
-            << k.k2 << "\n";
-  } else {
-    cameras << "1 PINHOLE " << k.width << " " << k.height << " " << k.fx << " " << k.fy << " " << k.cx << " " << k.cy << "\n";
+  cameras << "1 ";
+  switch (k.model) {
+    case DistortionModel::kBrown:
+      if (k.k4 != 0.0 || k.k5 != 0.0 || k.k6 != 0.0 || k.k3 != 0.0) {
+        cameras << "FULL_OPENCV " << k.width << " " << k.height << " " << k.fx << " " << k.fy << " " << k.cx << " " << k.cy
+                << " " << k.k1 << " " << k.k2 << " " << k.p1 << " " << k.p2 << " " << k.k3 << " " << k.k4 << " " << k.k5
+                << " " << k.k6 << "\n";
+      } else {
+        cameras << "OPENCV " << k.width << " " << k.height << " " << k.fx << " " << k.fy << " " << k.cx << " " << k.cy
+                << " " << k.k1 << " " << k.k2 << " " << k.p1 << " " << k.p2 << "\n";
+      }
+      break;
+    case DistortionModel::kFisheye:
+      cameras << "OPENCV_FISHEYE " << k.width << " " << k.height << " " << k.fx << " " << k.fy << " " << k.cx << " " << k.cy
+              << " " << k.k1 << " " << k.k2 << " " << k.k3 << " " << k.k4 << "\n";
+      break;
+    case DistortionModel::kNone:
+    case DistortionModel::kPoelman3D:  // COLMAP has no such model: the pinhole part only
+      cameras << "PINHOLE " << k.width << " " << k.height << " " << k.fx << " " << k.fy << " " << k.cx << " " << k.cy << "\n";
+      break;
   }
   // points3D.txt needs each point's track as (IMAGE_ID, POINT2D_IDX).
   std::map<std::int64_t, std::vector<std::pair<std::size_t, std::size_t>>> tracks;

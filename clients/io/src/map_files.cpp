@@ -26,11 +26,20 @@ Intrinsics FromMessage(const v1::Intrinsics& m) {
   k.fy = m.fy();
   k.cx = m.cx();
   k.cy = m.cy();
-  k.model = m.distortion() == v1::DISTORTION_BROWN       ? DistortionModel::kBrown
-            : m.distortion() == v1::DISTORTION_POELMAN_3D ? DistortionModel::kPoelman3D
-                                                          : DistortionModel::kNone;
+  switch (m.distortion()) {
+    case v1::DISTORTION_BROWN: k.model = DistortionModel::kBrown; break;
+    case v1::DISTORTION_POELMAN_3D: k.model = DistortionModel::kPoelman3D; break;
+    case v1::DISTORTION_FISHEYE: k.model = DistortionModel::kFisheye; break;
+    default: k.model = DistortionModel::kNone; break;
+  }
   k.k1 = m.k1();
   k.k2 = m.k2();
+  k.p1 = m.p1();
+  k.p2 = m.p2();
+  k.k3 = m.k3();
+  k.k4 = m.k4();
+  k.k5 = m.k5();
+  k.k6 = m.k6();
   k.kappa = m.kappa();
   return k;
 }

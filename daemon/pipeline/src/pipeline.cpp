@@ -86,10 +86,17 @@ v1::Intrinsics ToMessage(const Intrinsics& k) {
   switch (k.model) {
     case DistortionModel::kBrown: m.set_distortion(v1::DISTORTION_BROWN); break;
     case DistortionModel::kPoelman3D: m.set_distortion(v1::DISTORTION_POELMAN_3D); break;
-    default: m.set_distortion(v1::DISTORTION_NONE); break;
+    case DistortionModel::kFisheye: m.set_distortion(v1::DISTORTION_FISHEYE); break;
+    case DistortionModel::kNone: m.set_distortion(v1::DISTORTION_NONE); break;
   }
   m.set_k1(k.k1);
   m.set_k2(k.k2);
+  m.set_p1(k.p1);
+  m.set_p2(k.p2);
+  m.set_k3(k.k3);
+  m.set_k4(k.k4);
+  m.set_k5(k.k5);
+  m.set_k6(k.k6);
   m.set_kappa(k.kappa);
   return m;
 }
@@ -377,9 +384,10 @@ void Pipeline::ReconstructionLoop() {
   if (start) {
     reconstruction::MapperOptions mapper_options = options_.mapper;
     mapper_options.windows.search_focal = mapper_options.windows.search_focal || search;
-    // A calibrated camera keeps its focal length; a guessed one is refined once the shape and
-    // motion have converged (4.4.1.6).
-    mapper_options.windows.refine_focal = search;
+    // A calibrated camera keeps its focal length and lens unless told otherwise; a guessed focal
+    // length is refined once the shape and motion have converged (4.4.1.6).
+    mapper_options.windows.refine_focal = search || options_.refine_given_intrinsics;
+    mapper_options.windows.refine_distortion = options_.refine_given_intrinsics && start->model != DistortionModel::kNone;
     reconstruction::Mapper mapper(*start, mapper_options);
     const std::size_t window = static_cast<std::size_t>(mapper_options.windows.window);
     while (true) {

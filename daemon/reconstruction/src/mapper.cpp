@@ -330,7 +330,8 @@ Expected<MapUpdate> Mapper::SolveWindow(std::size_t first, std::size_t last, boo
   const std::size_t local_first =
       accepted_firsts_[blocks > static_cast<std::size_t>(options_.local_blocks) ? blocks - static_cast<std::size_t>(options_.local_blocks) : 0];
   if (Status s = RefineRange(local_first, false, options_.local_iterations, &update); !s.ok()) return s;
-  if (options_.windows.refine_focal && options_.release_focal_after_blocks > 0 && !focal_released_ &&
+  if ((options_.windows.refine_focal || options_.windows.refine_distortion) && options_.release_focal_after_blocks > 0 &&
+      !focal_released_ &&
       static_cast<int>(blocks) >= options_.release_focal_after_blocks) {
     const double before = intrinsics_.fx;
     if (Status s = RefineRange(0, true, options_.final_iterations, &update); !s.ok()) return s;
@@ -460,6 +461,7 @@ Status Mapper::RefineRange(std::size_t free_first, bool whole, int iterations, M
   RefinerOptions refine = options_.windows.refiner;
   refine.max_iterations = iterations;
   refine.refine_focal = whole && options_.windows.refine_focal;
+  refine.refine_distortion = whole && options_.windows.refine_distortion;
   Expected<RefinerSummary> summary = Refine(&problem, refine);
   if (!summary.ok()) return summary.status();
   for (std::size_t c = 0; c < problem.cameras.size(); ++c) {

@@ -26,17 +26,20 @@ Status MeasurementBlock::Validate() const {
   return Status::Ok();
 }
 
-Expected<MeasurementBlock> MeasurementBlock::Normalized(const Intrinsics& intrinsics) const {
+Expected<MeasurementBlock> MeasurementBlock::Normalized(const Intrinsics& intrinsics, int* outside_lens) const {
   std::string why;
   if (!intrinsics.IsValid(&why)) return InvalidArgument("intrinsics: " + why);
+  if (outside_lens) *outside_lens = 0;
   MeasurementBlock out = *this;
   for (int f = 0; f < frames(); ++f) {
     for (int p = 0; p < points(); ++p) {
       if (!(confidence(f, p) > 0.0)) continue;
       const std::optional<Eigen::Vector3d> ray = intrinsics.Unproject({u(f, p), v(f, p)});
       if (!ray) {
-        return InvalidArgument("observation (frame " + std::to_string(f) + ", point " + std::to_string(p) +
-                               ") lies beyond the distortion model's valid radius");
+        out.confidence(f, p) = 0.0;
+        out.u(f, p) = out.v(f, p) = 0.0;
+        if (outside_lens) ++*outside_lens;
+        continue;
       }
       out.u(f, p) = ray->x();
       out.v(f, p) = ray->y();

@@ -13,9 +13,9 @@
 namespace parasight::reconstruction {
 namespace {
 
-// Intrinsics as one parameter block: focal (fx), cx, cy, d1, d2. fy = aspect * fx with the aspect
-// held at its initial value; (d1, d2) = (k1, k2) for Brown, (kappa, unused) for Poelman 3D.
-constexpr int kIntrinsicsSize = 5;
+// Intrinsics as one parameter block: focal (fx), cx, cy, then the lens model's coefficients
+// (reprojection.h). fy = aspect * fx with the aspect held at its initial value.
+constexpr int kIntrinsicsSize = kIntrinsicsParameters;
 
 // A camera is one parameter block (rotation and translation together): the Schur complement then
 // has one cell per pair of cameras sharing a point instead of four, and Ceres locks and fills each
@@ -49,6 +49,18 @@ struct Blocks {
   std::vector<std::array<double, kIntrinsicsSize>> intrinsics;
 };
 
+// Which lens coefficients a released refinement estimates: Poelman's kappa, the fisheye's four, and
+// Brown's k1 and k2 (the two a few hundred tracks determine) plus any others the calibration set.
+std::array<bool, kMaxDistortionCoefficients> ReleasedCoefficients(const Intrinsics& k) {
+  std::array<bool, kMaxDistortionCoefficients> free{};
+  const DistortionCoefficients d = k.Coefficients();
+  for (int c = 0; c < k.CoefficientCount(); ++c) {
+    const auto i = static_cast<std::size_t>(c);
+    free[i] = k.model != DistortionModel::kBrown || c < 2 || d[i] != 0.0;
+  }
+  return free;
+}
+
 Blocks Load(const BundleProblem& p) {
   Blocks b;
   for (const BundleCamera& c : p.cameras) {
@@ -58,9 +70,10 @@ Blocks Load(const BundleProblem& p) {
   }
   for (const BundlePoint& point : p.points) b.points.push_back({point.position.x(), point.position.y(), point.position.z()});
   for (const Intrinsics& k : p.intrinsics) {
-    const double d1 = k.model == DistortionModel::kBrown ? k.k1 : k.kappa;
-    const double d2 = k.model == DistortionModel::kBrown ? k.k2 : 0.0;
-    b.intrinsics.push_back({k.fx, k.cx, k.cy, d1, d2});
+    std::array<double, kIntrinsicsSize> x{k.fx, k.cx, k.cy};
+    const DistortionCoefficients d = k.Coefficients();
+    std::copy(d.begin(), d.end(), x.begin() + 3);
+    b.intrinsics.push_back(x);
   }
   return b;
 }
@@ -80,12 +93,7 @@ void Store(const Blocks& b, BundleProblem* p) {
     k.fy = aspect * k.fx;
     k.cx = b.intrinsics[i][1];
     k.cy = b.intrinsics[i][2];
-    if (k.model == DistortionModel::kBrown) {
-      k.k1 = b.intrinsics[i][3];
-      k.k2 = b.intrinsics[i][4];
-    } else if (k.model == DistortionModel::kPoelman3D) {
-      k.kappa = b.intrinsics[i][3];
-    }
+    k.SetCoefficients(b.intrinsics[i].data() + 3);
   }
 }
 
@@ -180,9 +188,10 @@ Expected<RefinerSummary> Refine(BundleProblem* problem, const RefinerOptions& op
         held.push_back(1);
         held.push_back(2);
       }
-      const DistortionModel model = problem->intrinsics[i].model;
-      if (!release_intrinsics || !options.refine_distortion || model == DistortionModel::kNone) held.push_back(3);
-      if (!release_intrinsics || !options.refine_distortion || model != DistortionModel::kBrown) held.push_back(4);
+      const std::array<bool, kMaxDistortionCoefficients> free = ReleasedCoefficients(problem->intrinsics[i]);
+      for (int c = 0; c < kMaxDistortionCoefficients; ++c) {
+        if (!release_intrinsics || !options.refine_distortion || !free[static_cast<std::size_t>(c)]) held.push_back(3 + c);
+      }
       if (held.size() == kIntrinsicsSize) {
         ceres_problem.SetParameterBlockConstant(k);
       } else if (!held.empty()) {

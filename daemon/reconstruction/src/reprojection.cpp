@@ -23,36 +23,30 @@ bool EvaluateReprojection(const ReprojectionInput& in, double* residual, double*
   const Eigen::Vector3d c = p + w * t + v.cross(t) + Eigen::Vector3d(in.pose[4], in.pose[5], in.pose[6]);
   const double* k = in.intrinsics;
   const double iz = 1.0 / c.z();
-  const double x = c.x() * iz, y = c.y() * iz;
-  const double r2 = x * x + y * y;
-  double factor = 1.0, dfactor_dr2 = 0.0, dfactor_dd1 = 0.0, dfactor_dd2 = 0.0;
-  if (in.model == DistortionModel::kBrown) {
-    factor = 1.0 + r2 * (k[3] + k[4] * r2);
-    dfactor_dr2 = k[3] + 2.0 * k[4] * r2;
-    dfactor_dd1 = r2;
-    dfactor_dd2 = r2 * r2;
-  } else if (in.model == DistortionModel::kPoelman3D) {
-    const double denominator = 1.0 + k[3] * r2;
-    factor = 1.0 / denominator;
-    dfactor_dr2 = -k[3] / (denominator * denominator);
-    dfactor_dd1 = -r2 / (denominator * denominator);
-  }
+  const Eigen::Vector2d xy(c.x() * iz, c.y() * iz);
+  // The lens model on the normalized point, with its coefficients taken from the parameter block.
+  Intrinsics lens;
+  lens.model = in.model;
+  lens.SetCoefficients(k + 3);
+  Eigen::Matrix2d d_distorted_xy;
+  DistortionJacobian d_distorted_coefficients;
+  const Eigen::Vector2d distorted = lens.Distort(xy, &d_distorted_xy, d_intrinsics ? &d_distorted_coefficients : nullptr);
   const double fx = k[0], fy = in.aspect * k[0];
-  residual[0] = in.weight * (fx * factor * x + k[1] - in.pixel.x());
-  residual[1] = in.weight * (fy * factor * y + k[2] - in.pixel.y());
+  residual[0] = in.weight * (fx * distorted.x() + k[1] - in.pixel.x());
+  residual[1] = in.weight * (fy * distorted.y() + k[2] - in.pixel.y());
   if (d_intrinsics) {
-    Eigen::Map<Eigen::Matrix<double, 2, 5, Eigen::RowMajor>> J(d_intrinsics);
-    J << factor * x, 1, 0, fx * x * dfactor_dd1, fx * x * dfactor_dd2,  //
-        in.aspect * factor * y, 0, 1, fy * y * dfactor_dd1, fy * y * dfactor_dd2;
+    Eigen::Map<Eigen::Matrix<double, 2, kIntrinsicsParameters, Eigen::RowMajor>> J(d_intrinsics);
+    J.col(0) << distorted.x(), in.aspect * distorted.y();
+    J.col(1) << 1, 0;
+    J.col(2) << 0, 1;
+    J.rightCols<kMaxDistortionCoefficients>() = Eigen::Vector2d(fx, fy).asDiagonal() * d_distorted_coefficients;
     J *= in.weight;
   }
   if (d_pose || d_point) {
     // d(u, v) / d(x, y), then d(x, y) / dc.
-    Eigen::Matrix2d d_uv_xy;
-    d_uv_xy << fx * (factor + 2.0 * x * x * dfactor_dr2), fx * 2.0 * x * y * dfactor_dr2,  //
-        fy * 2.0 * x * y * dfactor_dr2, fy * (factor + 2.0 * y * y * dfactor_dr2);
+    const Eigen::Matrix2d d_uv_xy = Eigen::Vector2d(fx, fy).asDiagonal() * d_distorted_xy;
     Eigen::Matrix<double, 2, 3> d_xy_c;
-    d_xy_c << iz, 0, -x * iz, 0, iz, -y * iz;
+    d_xy_c << iz, 0, -xy.x() * iz, 0, iz, -xy.y() * iz;
     const Eigen::Matrix<double, 2, 3> d_uv_c = in.weight * d_uv_xy * d_xy_c;
     if (d_pose) {
       Eigen::Map<Eigen::Matrix<double, 2, 7, Eigen::RowMajor>> J(d_pose);

@@ -199,6 +199,7 @@ Expected<Reconstruction> ReconstructWindows(const MeasurementBlock& pixels, cons
   if (!problem.cameras.empty()) problem.cameras.front().fixed = true;  // the gauge: the first posed camera
   RefinerOptions refine = options.refiner;
   refine.refine_focal = options.refine_focal;
+  refine.refine_distortion = options.refine_distortion;
   Expected<RefinerSummary> refined = Refine(&problem, refine);
   if (!refined.ok()) return refined.status();
   s.refinement = *refined;
@@ -216,6 +217,7 @@ Expected<Reconstruction> ReconstructWindows(const MeasurementBlock& pixels, cons
     RefinerOptions refine_again = refine;
     refine_again.max_iterations = std::min(refine.max_iterations, options.merge_refinement_iterations);
     refine_again.refine_focal = refine.refine_focal && options.merge_refines_intrinsics;
+    refine_again.refine_distortion = refine.refine_distortion && options.merge_refines_intrinsics;
     Expected<RefinerSummary> again = Refine(&problem, refine_again);
     if (!again.ok()) return again.status();
     s.refinement = *again;

@@ -6,7 +6,10 @@
 //   seed=S [0]          scene, path, shake and noise seed
 //   noise=SIGMA [0]     Gaussian pixel noise in grey levels
 //   width=W [640] height=H [480] fps=F [30] fov=DEG [62]
-//   k1=, k2= (Brown) or kappa= (Poelman "3D" model): radial distortion, normalized coordinates
+//   lens=none|brown|fisheye|poelman3d [inferred]  the lens model (see common/intrinsics.h):
+//     k1= k2= p1= p2= k3= (Brown-Conrady, as OpenCV) or k1..k4 with lens=fisheye (OpenCV's
+//     equidistant fisheye), or kappa= (Poelman "3D"); normalized coordinates. Without lens=, k*/p*
+//     mean brown and kappa poelman3d.
 //   flicker=A [0]       relative brightness variation;  blur=E [0]  exposure / frame interval
 //   shake=M [1]         handheld shake multiplier;       supersample=S [2]  anti-aliasing
 //   roll=R [1]          share of the rotational shake about the optical axis (0..1)

@@ -26,7 +26,8 @@ struct SyntheticCameraOptions {
   std::uint64_t seed = 0;          // scene textures, box placement, path phase, shake, noise
   double noise_sigma = 0.0;        // Gaussian pixel noise, grey levels (0-255 scale)
   DistortionModel distortion = DistortionModel::kNone;
-  double k1 = 0.0, k2 = 0.0;       // Brown coefficients when distortion == kBrown
+  // Brown (k1 k2 p1 p2 k3) or fisheye (k1 k2 k3 k4) coefficients, as Intrinsics names them.
+  double k1 = 0.0, k2 = 0.0, p1 = 0.0, p2 = 0.0, k3 = 0.0, k4 = 0.0;
   double kappa = 0.0;              // Poelman 3D coefficient when distortion == kPoelman3D
   double flicker = 0.0;            // relative amplitude of the global brightness variation (0.1 = +-10%)
   double motion_blur = 0.0;        // exposure as a fraction of the frame interval (0 = none, 1 = all)

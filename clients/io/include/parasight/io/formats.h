@@ -31,8 +31,10 @@ struct ColouredPoint {
 std::string FormatPly(const std::vector<ColouredPoint>& points);
 
 // OpenCV camera-calibration YAML (camera_matrix, distortion_coefficients, image_width,
-// image_height), as written by cv::FileStorage, plus `distortion_model` (plumb_bob for Brown,
-// poelman3d with `kappa` for Poelman's model, none otherwise).
+// image_height), as written by cv::FileStorage, plus `distortion_model`: plumb_bob (Brown, 4 or 5
+// coefficients k1 k2 p1 p2 [k3]), rational_polynomial (8: ... k4 k5 k6), fisheye (4: k1..k4),
+// poelman3d with `kappa`, or none. Reading also takes a file without `distortion_model` (OpenCV's
+// calibrateCamera output) as Brown with 4, 5, 8 (or 12/14 with zero thin-prism terms) coefficients.
 std::string FormatOpenCvCalibration(const Intrinsics& intrinsics);
 Expected<Intrinsics> ParseOpenCvCalibration(const std::string& text);
 
@@ -45,8 +47,9 @@ struct MeasurementMatrix {
 Expected<MeasurementMatrix> ParseMeasurementMatrix(const std::string& text);
 
 // COLMAP's text model (cameras.txt, images.txt, points3D.txt), readable by COLMAP and pycolmap.
-// One camera; PINHOLE, or RADIAL (f, cx, cy, k1, k2) for Brown distortion with square pixels
-// (Poelman's model has no COLMAP equivalent: it is written as PINHOLE and the caller should say so).
+// One camera: PINHOLE, OPENCV (k1 k2 p1 p2) or FULL_OPENCV (with k3..k6) for Brown distortion,
+// OPENCV_FISHEYE for the fisheye (Poelman's model has no COLMAP equivalent: it is written as PINHOLE
+// and the caller should say so).
 struct ColmapImage {
   std::string name;
   Pose cam_from_world;

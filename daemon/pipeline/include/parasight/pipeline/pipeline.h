@@ -52,6 +52,9 @@ struct PipelineOptions {
   // The camera's calibration. Without one: the synthetic camera's own (it is a calibrated camera),
   // otherwise a 50-degree horizontal field of view as a first guess with the focal search on.
   std::optional<Intrinsics> intrinsics;
+  // A given calibration is held fixed; true releases its focal length and lens coefficients in the
+  // map's refinements too (a calibration of another zoom or focus setting, a lens that has moved).
+  bool refine_given_intrinsics = false;
   reconstruction::ResectionOptions resection;
   // Every n-th tracked frame goes to the mapper (a keyframe); the others get their pose from the
   // live resection only. Windows are counted in keyframes, so a window of 40 keyframes spans

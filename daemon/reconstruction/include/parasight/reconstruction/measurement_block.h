@@ -23,9 +23,10 @@ struct MeasurementBlock {
   Status Validate() const;
 
   // Paraperspective needs standard camera parameters (2.3.9): principal point at the origin,
-  // unit focal length and aspect ratio, no distortion. Returns the block in those coordinates;
-  // an error for invalid intrinsics or observations the distortion model cannot invert.
-  Expected<MeasurementBlock> Normalized(const Intrinsics& intrinsics) const;
+  // unit focal length and aspect ratio, no distortion. Returns the block in those coordinates; an
+  // error for invalid intrinsics. An observation the lens model cannot invert (beyond its valid
+  // radius) is dropped (confidence 0) and counted in *outside_lens.
+  Expected<MeasurementBlock> Normalized(const Intrinsics& intrinsics, int* outside_lens = nullptr) const;
 
   // The weighted affine problem W ~ M S + T 1^T (rank 3 plus translation) in Poelman's layout.
   LowRankProblem ToAffineProblem() const;

@@ -11,8 +11,11 @@ namespace parasight::reconstruction {
 
 // pose: qx, qy, qz, qw, tx, ty, tz (cam_from_world; the quaternion unit-norm, rotating by the
 // formula p + w t + v x t with t = 2 v x p, differentiated as written in all four components, as
-// Ceres's EigenQuaternionManifold expects). intrinsics: fx, cx, cy, d1, d2 with fy = aspect * fx and
-// (d1, d2) = (k1, k2) for Brown, (kappa, unused) for Poelman's 3D model.
+// Ceres's EigenQuaternionManifold expects). intrinsics: fx, cx, cy, then the lens model's
+// coefficients in Intrinsics::Coefficients() order (zero-padded to kMaxDistortionCoefficients), with
+// fy = aspect * fx.
+inline constexpr int kIntrinsicsParameters = 3 + kMaxDistortionCoefficients;
+
 struct ReprojectionInput {
   const double* pose = nullptr;
   const double* point = nullptr;
@@ -24,7 +27,7 @@ struct ReprojectionInput {
 };
 
 // residual = weight * (projection - pixel). Jacobians (row-major 2xN, any may be null) against the
-// pose (2x7), the point (2x3) and the intrinsics (2x5). False when the point is not in front of the
+// pose (2x7), the point (2x3) and the intrinsics (2 x kIntrinsicsParameters). False when the point is not in front of the
 // camera (the residual is then still written, from the projection of its mirror image).
 bool EvaluateReprojection(const ReprojectionInput& in, double* residual, double* d_pose, double* d_point,
                           double* d_intrinsics);

@@ -54,6 +54,8 @@ struct WindowedOptions {
   }();
   RefinerOptions refiner;       // the final refinement
   bool refine_focal = true;     // release the focal length in the final refinement
+  // Release the lens's distortion coefficients too (off: a calibration's lens is trusted as given).
+  bool refine_distortion = false;
   int min_views_to_triangulate = 2;
   // When the focal length is only a guess (a webcam without calibration): factorize the first
   // window at the guess times 1/2, 1, 2, 4 and 8 and start from the focal length whose block

@@ -1,0 +1,302 @@
+#!/usr/bin/env python3
+"""parasight on the real sequences of ../shared/data with default settings, and COLMAP beside it.
+
+For each sequence this runs `parasight reconstruct replay:DIR --out OUT` (with the published
+calibration where a row says so, and no other flag) and scores the poses it writes against the
+sequence's ground truth:
+
+  - frames posed (of the frames in the sequence);
+  - rotation error relative to the first posed frame, degrees (mean / median / max): the angle of
+    R_gt(0->i)^T R_est(0->i), which needs no alignment and is what a rotation-dominant hand-held
+    sequence such as TUM fr1_rpy is judged by;
+  - camera centres after the least-squares similarity to the ground truth (Umeyama): RMS in the
+    ground truth's units (metres for TUM), and for the dinosaur in % of the turntable's radius;
+  - wall time and frames per second.
+
+When pycolmap is importable (it is in the test venv: scripts/dev venv), COLMAP runs on the same frames
+in the same run (SIFT, sequential matching with overlap 10, incremental mapping; its largest model
+is scored), and its row is printed beside ours. --no-colmap skips it (COLMAP takes minutes).
+
+  .venv/bin/python bench/real_sequences.py                        # every sequence, with COLMAP
+  .venv/bin/python bench/real_sequences.py --sequences tum-calib --no-colmap
+  .venv/bin/python bench/real_sequences.py --markdown docs/real-sequences-results.md
+
+Exit code 77 (skipped) when ../shared/data is absent.
+"""
+import argparse
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+# ---- geometry -------------------------------------------------------------------------------------
+
+def quat_to_matrix(qw, qx, qy, qz):
+    q = np.array([qw, qx, qy, qz], dtype=float)
+    q /= np.linalg.norm(q)
+    w, x, y, z = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def rotation_angle_deg(r):
+    return math.degrees(math.acos(max(-1.0, min(1.0, (np.trace(r) - 1) / 2))))
+
+
+def similarity_rms(a, b):
+    """RMS distance after the least-squares similarity a -> b (Umeyama), in b's units."""
+    if len(a) < 3:
+        return float("nan")
+    ma, mb = a.mean(0), b.mean(0)
+    A, B = a - ma, b - mb
+    U, S, Vt = np.linalg.svd(B.T @ A / len(a))
+    D = np.diag([1, 1, np.sign(np.linalg.det(U @ Vt))])
+    R = U @ D @ Vt
+    denom = (A ** 2).sum(1).mean()
+    s = np.trace(np.diag(S) @ D) / denom if denom > 0 else 1.0
+    return float(np.sqrt((((s * (R @ A.T)).T - B) ** 2).sum(1).mean()))
+
+
+def score(estimated, truth):
+    """estimated, truth: {frame index: (world_from_cam R, camera centre)}. Rotation errors relative to
+    the first frame both have, centre RMS after a similarity."""
+    common = sorted(set(estimated) & set(truth))
+    if not common:
+        return {"rotation_mean_deg": float("nan"), "rotation_median_deg": float("nan"),
+                "rotation_max_deg": float("nan"), "centre_rms": float("nan")}
+    f0 = common[0]
+    re0, rt0 = estimated[f0][0], truth[f0][0]
+    errors = []
+    for f in common:
+        rel_est = re0.T @ estimated[f][0]
+        rel_gt = rt0.T @ truth[f][0]
+        errors.append(rotation_angle_deg(rel_gt.T @ rel_est))
+    errors = np.array(errors)
+    centres_est = np.array([estimated[f][1] for f in common])
+    centres_gt = np.array([truth[f][1] for f in common])
+    return {"rotation_mean_deg": float(errors.mean()), "rotation_median_deg": float(np.median(errors)),
+            "rotation_max_deg": float(errors.max()), "centre_rms": similarity_rms(centres_est, centres_gt)}
+
+
+# ---- ground truth -------------------------------------------------------------------------------------
+
+def tum_truth(folder):
+    """groundtruth_frames.tum: one camera-to-world pose per frame, in frame order."""
+    truth = {}
+    rows = [line.split() for line in (folder / "groundtruth_frames.tum").read_text().splitlines()
+            if line.strip() and not line.startswith("#")]
+    for i, row in enumerate(rows):
+        t = np.array([float(v) for v in row[1:4]])
+        qx, qy, qz, qw = (float(v) for v in row[4:8])
+        truth[i] = (quat_to_matrix(qw, qx, qy, qz), t)
+    return truth
+
+
+def dinosaur_truth(folder):
+    """centres.txt (radius 1) for the centres; the rotation from each 3x4 camera of cameras.txt."""
+    centres = {}
+    for line in (folder / "centres.txt").read_text().splitlines():
+        if line.startswith("#") or not line.strip():
+            continue
+        v = line.split()
+        centres[int(v[0])] = np.array([float(x) for x in v[1:4]])
+    numbers = [float(x) for x in (folder / "cameras.txt").read_text().split() if not x.startswith("#")]
+    truth = {}
+    for i in range(len(numbers) // 12):
+        p = np.array(numbers[12 * i:12 * i + 12]).reshape(3, 4)
+        # P = K [R | t]: RQ decomposition of the left 3x3 gives R (world-to-camera).
+        m = p[:, :3]
+        q, r = np.linalg.qr(np.flipud(m).T)
+        rot = np.flipud(q.T)
+        k = np.flipud(np.fliplr(r.T))
+        signs = np.diag(np.sign(np.diag(k)))
+        rot = signs @ rot
+        if np.linalg.det(rot) < 0:
+            rot = -rot
+        truth[i] = (rot.T, centres.get(i, np.zeros(3)))
+    return truth
+
+
+# ---- our poses and COLMAP's ---------------------------------------------------------------------------
+
+def read_colmap_images(path, name_to_frame):
+    """images.txt -> {frame: (world_from_cam R, centre)}."""
+    poses = {}
+    lines = [line for line in path.read_text().splitlines() if line and not line.startswith("#")]
+    for line in lines[0::2]:
+        v = line.split()
+        qw, qx, qy, qz, tx, ty, tz = (float(x) for x in v[1:8])
+        frame = name_to_frame(v[9])
+        if frame is None:
+            continue
+        r_cw = quat_to_matrix(qw, qx, qy, qz)
+        centre = -r_cw.T @ np.array([tx, ty, tz])
+        poses[frame] = (r_cw.T, centre)
+    return poses
+
+
+def run_parasight(parasight, folder, calib, out, extra=()):
+    command = [str(parasight), "reconstruct", "replay:" + str(folder), "--out", str(out), *extra]
+    if calib:
+        command += ["--calib", str(calib)]
+    start = time.monotonic()
+    result = subprocess.run(command, capture_output=True, text=True)
+    seconds = time.monotonic() - start
+    poses = {}
+    if result.returncode == 0:
+        # frame_%06d, numbered from the first frame of the replay
+        poses = read_colmap_images(out / "colmap" / "images.txt",
+                                   lambda name: int(name.split("_")[1]) if name.startswith("frame_") else None)
+    report = {}
+    if (out / "report.json").exists():
+        report = json.loads((out / "report.json").read_text())
+    return poses, seconds, result, report
+
+
+def run_colmap(images, out):
+    import pycolmap  # optional: the caller checks it imports
+    database = out / "database.db"
+    image_dir = out / "images"
+    image_dir.mkdir(parents=True, exist_ok=True)
+    for i, src in enumerate(images):
+        os.symlink(src, image_dir / f"{i:06d}{src.suffix}")
+    start = time.monotonic()
+    pycolmap.extract_features(database, image_dir, camera_mode=pycolmap.CameraMode.SINGLE)
+    options = pycolmap.SequentialMatchingOptions()
+    options.overlap = 10
+    pycolmap.match_sequential(database, matching_options=options)
+    models = pycolmap.incremental_mapping(database, image_dir, out / "sparse")
+    seconds = time.monotonic() - start
+    if not models:
+        return {}, seconds, 0
+    best = max(models.values(), key=lambda m: m.num_reg_images())
+    poses = {}
+    for image in best.images.values():
+        frame = int(Path(image.name).stem)
+        pose = image.cam_from_world() if callable(getattr(image, "cam_from_world", None)) else image.cam_from_world
+        r_cw = pose.rotation.matrix()
+        centre = -r_cw.T @ pose.translation
+        poses[frame] = (r_cw.T, centre)
+    return poses, seconds, len(models)
+
+
+# ---- the sequences ---------------------------------------------------------------------------------
+
+def sequences(data):
+    tum = data / "tum_fr1_rpy"
+    dino = data / "dinosaur"
+    return {
+        "tum-calib": dict(folder=tum / "rgb", calib=tum / "intrinsics.yaml", truth=lambda: tum_truth(tum),
+                          images=lambda: sorted((tum / "rgb").glob("*.png")), unit="m", fps=30.0),
+        "tum-nocalib": dict(folder=tum / "rgb", calib=None, truth=lambda: tum_truth(tum),
+                            images=lambda: sorted((tum / "rgb").glob("*.png")), unit="m", fps=30.0),
+        "dinosaur": dict(folder=dino, calib=None, truth=lambda: dinosaur_truth(dino),
+                         images=lambda: sorted(dino.glob("viff.*.png")), unit="% radius", fps=None),
+        "dinosaur-half": dict(folder=None, calib=None, truth=lambda: dinosaur_truth(dino), half_of=dino,
+                              images=None, unit="% radius", fps=None),
+        "hotel": dict(folder=data / "hotel", calib=None, truth=None,
+                      images=lambda: sorted((data / "hotel").glob("*.png"), key=lambda p: int(p.stem.split("seq")[1])),
+                      unit="", fps=None),
+    }
+
+
+def half_resolution(src, dst):
+    import cv2  # only for this row
+    dst.mkdir(parents=True, exist_ok=True)
+    for p in sorted(src.glob("viff.*.png")):
+        image = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+        cv2.imwrite(str(dst / p.name), cv2.resize(image, (image.shape[1] // 2, image.shape[0] // 2),
+                                                  interpolation=cv2.INTER_AREA))
+    return sorted(dst.glob("viff.*.png"))
+
+
+def format_row(name, who, posed, total, s, seconds, fps_video, unit):
+    centre = s["centre_rms"]
+    if unit == "% radius" and not math.isnan(centre):
+        centre_text = f"{100 * centre:.3f} %"
+    elif unit == "m" and not math.isnan(centre):
+        centre_text = f"{100 * centre:.1f} cm"
+    else:
+        centre_text = "-" if math.isnan(centre) else f"{centre:.4f}"
+    rate = total / seconds if seconds > 0 else float("nan")
+    realtime = f" ({rate / fps_video:.1f}x real time)" if fps_video else ""
+    def deg(v):
+        return "-" if math.isnan(v) else f"{v:.2f}"
+    return (f"| {name} | {who} | {posed}/{total} | {deg(s['rotation_mean_deg'])} | {deg(s['rotation_median_deg'])} | "
+            f"{deg(s['rotation_max_deg'])} | {centre_text} | {seconds:.1f} s | {rate:.1f}{realtime} |")
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--parasight", default=str(ROOT / "build" / "clients" / "parasight" / "parasight"))
+    parser.add_argument("--data", default=str(ROOT.parent / "shared" / "data"))
+    parser.add_argument("--sequences", default="tum-calib,tum-nocalib,dinosaur,dinosaur-half,hotel",
+                        help="comma-separated: tum-calib, tum-nocalib, dinosaur, dinosaur-half, hotel")
+    parser.add_argument("--no-colmap", action="store_true", help="do not run COLMAP beside ours")
+    parser.add_argument("--markdown", help="also write the table to this file")
+    parser.add_argument("--keep", help="keep the outputs in this folder (default: a temporary one)")
+    args = parser.parse_args()
+
+    data = Path(args.data)
+    if not data.is_dir():
+        print(f"real_sequences: {data} is absent: skipped", file=sys.stderr)
+        return 77
+    colmap = not args.no_colmap
+    if colmap:
+        try:
+            import pycolmap  # noqa: F401
+        except ImportError:
+            print("real_sequences: pycolmap is not importable: COLMAP rows skipped", file=sys.stderr)
+            colmap = False
+    work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="parasight-real-"))
+    work.mkdir(parents=True, exist_ok=True)
+    table = ["| sequence | method | frames posed | rot. mean ° | rot. median ° | rot. max ° | centres (aligned RMS) | time | frames/s |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    known = sequences(data)
+    for name in args.sequences.split(","):
+        if name not in known:
+            print(f"real_sequences: unknown sequence '{name}' (known: {', '.join(known)})", file=sys.stderr)
+            return 2
+        seq = known[name]
+        folder, images = seq["folder"], seq["images"]() if seq["images"] else None
+        if name == "dinosaur-half":
+            images = half_resolution(seq["half_of"], work / "dinosaur-half-images")
+            folder = work / "dinosaur-half-images"
+        total = len(images)
+        truth = seq["truth"]() if seq["truth"] else {}
+        out = work / name
+        shutil.rmtree(out, ignore_errors=True)
+        poses, seconds, result, report = run_parasight(args.parasight, folder, seq["calib"], out)
+        if result.returncode != 0:
+            print(f"real_sequences: {name}: parasight failed ({result.returncode}): {result.stderr.strip()[-400:]}",
+                  file=sys.stderr)
+        s = score(poses, truth)
+        row = format_row(name, "parasight", len(poses), total, s, seconds, seq["fps"], seq["unit"])
+        print(row, flush=True)
+        table.append(row)
+        if colmap and name != "tum-nocalib":  # COLMAP estimates its own intrinsics either way
+            cpose, cseconds, models = run_colmap(images, work / (name + "-colmap"))
+            s = score(cpose, truth)
+            row = format_row(name, f"COLMAP ({models} models)", len(cpose), total, s, cseconds, seq["fps"], seq["unit"])
+            print(row, flush=True)
+            table.append(row)
+    if args.markdown:
+        Path(args.markdown).write_text(
+            "<!-- generated by bench/real_sequences.py; do not edit by hand -->\n\n" + "\n".join(table) + "\n")
+    print("\n".join(table))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

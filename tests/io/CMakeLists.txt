@@ -1,0 +1,1 @@
+parasight_add_test(io formats formats_test.cpp LINK parasight_io)
