@@ -79,10 +79,12 @@ def score(estimated, truth):
     re0, rt0 = estimated[f0][0], truth[f0][0]
     errors = []
     for f in common:
+        if rt0 is None:
+            break
         rel_est = re0.T @ estimated[f][0]
         rel_gt = rt0.T @ truth[f][0]
         errors.append(rotation_angle_deg(rel_gt.T @ rel_est))
-    errors = np.array(errors)
+    errors = np.array(errors if errors else [float("nan")])
     centres_est = np.array([estimated[f][1] for f in common])
     centres_gt = np.array([truth[f][1] for f in common])
     return {"rotation_mean_deg": float(errors.mean()), "rotation_median_deg": float(np.median(errors)),
@@ -104,27 +106,14 @@ def tum_truth(folder):
 
 
 def dinosaur_truth(folder):
-    """centres.txt (radius 1) for the centres; the rotation from each 3x4 camera of cameras.txt."""
-    centres = {}
+    """centres.txt (radius 1). The 3x4 cameras of cameras.txt are not metric (their K has a skew, fx/fy
+    of 1.4 and a principal point 800 px off the image), so their rotations are not scored."""
+    truth = {}
     for line in (folder / "centres.txt").read_text().splitlines():
         if line.startswith("#") or not line.strip():
             continue
         v = line.split()
-        centres[int(v[0])] = np.array([float(x) for x in v[1:4]])
-    numbers = [float(x) for x in (folder / "cameras.txt").read_text().split() if not x.startswith("#")]
-    truth = {}
-    for i in range(len(numbers) // 12):
-        p = np.array(numbers[12 * i:12 * i + 12]).reshape(3, 4)
-        # P = K [R | t]: RQ decomposition of the left 3x3 gives R (world-to-camera).
-        m = p[:, :3]
-        q, r = np.linalg.qr(np.flipud(m).T)
-        rot = np.flipud(q.T)
-        k = np.flipud(np.fliplr(r.T))
-        signs = np.diag(np.sign(np.diag(k)))
-        rot = signs @ rot
-        if np.linalg.det(rot) < 0:
-            rot = -rot
-        truth[i] = (rot.T, centres.get(i, np.zeros(3)))
+        truth[int(v[0])] = (None, np.array([float(x) for x in v[1:4]]))
     return truth
 
 
@@ -133,8 +122,11 @@ def dinosaur_truth(folder):
 def read_colmap_images(path, name_to_frame):
     """images.txt -> {frame: (world_from_cam R, centre)}."""
     poses = {}
-    lines = [line for line in path.read_text().splitlines() if line and not line.startswith("#")]
+    # Two lines per image (the second, its 2-D points, may be empty).
+    lines = [line for line in path.read_text().splitlines() if not line.startswith("#")]
     for line in lines[0::2]:
+        if not line.strip():
+            continue
         v = line.split()
         qw, qx, qy, qz, tx, ty, tz = (float(x) for x in v[1:8])
         frame = name_to_frame(v[9])
