@@ -143,7 +143,7 @@ Status LoadConfig(const std::string& path, Config* config) {
       if (m["enabled"]) config->map = m["enabled"].as<bool>();
       if (m["window"]) config->window = m["window"].as<int>();
       if (m["overlap"]) config->overlap = m["overlap"].as<int>();
-      for (Status s : {ReadInRange(m, "map", "keyframe_interval", 1, 30, &config->keyframe_interval),
+      for (Status s : {ReadInRange(m, "map", "keyframe_interval", 0, 30, &config->keyframe_interval),
                        ReadInRange(m, "map", "min_track_survival", 0.0, 1.0, &config->min_track_survival),
                        ReadInRange(m, "map", "bootstrap_window", 0, 1000, &config->bootstrap_window)}) {
         if (!s.ok()) return InvalidArgument(path + ": " + s.message());
@@ -219,7 +219,7 @@ Status SessionSettings(const Config& config, daemon::SessionsOptions* out) {
   p.reconstruct = config.map;
   if (config.window != 0) p.mapper.windows.window = config.window;
   if (config.overlap != 0) p.mapper.windows.overlap = config.overlap;
-  if (config.keyframe_interval != 0) p.keyframe_interval = config.keyframe_interval;
+  p.keyframe_interval = config.keyframe_interval;
   if (config.min_track_survival >= 0) p.mapper.min_track_survival = config.min_track_survival;
   if (config.bootstrap_window >= 0) p.mapper.bootstrap_window = config.bootstrap_window;
   if (config.block_iterations != 0) p.mapper.windows.block_refinement_iterations = config.block_iterations;

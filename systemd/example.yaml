@@ -19,7 +19,7 @@ map:
   enabled: true
   window: 40     # keyframes per factorization block
   overlap: 10
-  keyframe_interval: 2      # every 2nd frame is a keyframe
+  keyframe_interval: 0      # 0: keyframes by image motion and track survival; n: every n-th frame
   min_track_survival: 0.5   # a window closes early once half its first keyframe's tracks are gone
   bootstrap_window: 12      # the first block is tried after 12 keyframes (then every 4 more), not a full window
 refinement:

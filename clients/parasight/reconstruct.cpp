@@ -161,8 +161,9 @@ struct SourceArgs {
   std::string source, calib, out;
   int window = 0, overlap = 0;
   int keyframe_interval = pipeline::PipelineOptions().keyframe_interval;
-  double min_track_survival = reconstruction::MapperOptions().min_track_survival;
-  int bootstrap_window = reconstruction::MapperOptions().bootstrap_window;
+  reconstruction::KeyframeSelectorOptions keyframes = pipeline::PipelineOptions().keyframes;
+  double min_track_survival = pipeline::PipelineOptions().mapper.min_track_survival;
+  int bootstrap_window = pipeline::PipelineOptions().mapper.bootstrap_window;
   int final_iterations = pipeline::PipelineOptions().mapper.final_iterations;
   int block_iterations = pipeline::PipelineOptions().mapper.windows.block_refinement_iterations;
   bool free_running = false;
@@ -191,6 +192,7 @@ int ReconstructSource(const SourceArgs& args) {
   }
   options.pipeline.refine_given_intrinsics = args.refine_intrinsics;
   options.pipeline.keyframe_interval = args.keyframe_interval;
+  options.pipeline.keyframes = args.keyframes;
   options.pipeline.lockstep_replay = !args.free_running;
   options.pipeline.mapper.min_track_survival = args.min_track_survival;
   options.pipeline.mapper.bootstrap_window = args.bootstrap_window;
@@ -290,6 +292,7 @@ int ReconstructSource(const SourceArgs& args) {
   std::ostringstream report;
   report << "{\n  \"source\": \"" << args.source << "\",\n  \"frames\": " << run->stats.frames_tracked
          << ",\n  \"frames_posed\": " << map.cameras_size() << ",\n  \"keyframes\": " << keyframes
+         << ",\n  \"keyframe_choice\": \"" << run->stats.keyframe_choice << "\""
          << ",\n  \"points\": " << map.points_size()
          << ",\n  \"rms_reprojection_px\": " << Json(observations > 0 ? std::sqrt(weighted_sq / observations) : 0.0)
          << ",\n  \"intrinsics\": {\"width\": " << k.width() << ", \"height\": " << k.height() << ", \"fx\": " << Json(k.fx())
@@ -308,6 +311,7 @@ int ReconstructSource(const SourceArgs& args) {
     std::fprintf(stderr, "parasight reconstruct: %s\n", s.ToString().c_str());
     return kExitFailure;
   }
+  std::fprintf(stderr, "parasight reconstruct: %s\n", run->stats.keyframe_choice.c_str());
   std::printf("posed %d/%.0f frames (%d keyframes), %d points, focal %.1f px, %.1f fps, live pose tracking %llu/%.0f -> %s\n",
               map.cameras_size(), frames, keyframes, map.points_size(), k.fx(), frames / run->seconds,
               static_cast<unsigned long long>(tracking), frames, args.out.c_str());
@@ -339,8 +343,21 @@ Runner RegisterReconstruct(CLI::App& app) {
       "synthetic camera, the errors against its ground truth.");
   auto source_args = std::make_shared<SourceArgs>();
   sub->add_option("source", source_args->source, "source URI, e.g. synthetic:object?frames=300&noise=0.5 or replay:DIR");
-  sub->add_option("--keyframe-interval", source_args->keyframe_interval, "SOURCE: every n-th frame is a keyframe for the mapper")
-      ->check(CLI::Range(1, 100))
+  sub->add_option("--keyframe-interval", source_args->keyframe_interval,
+                  "SOURCE: every n-th frame is a keyframe for the mapper (0: chosen by image motion and track survival)")
+      ->check(CLI::Range(0, 100))
+      ->capture_default_str();
+  sub->add_option("--keyframe-motion", source_args->keyframes.min_motion_px,
+                  "SOURCE: a frame whose tracks moved this many pixels (median) since the last keyframe is a keyframe")
+      ->check(CLI::Range(0.1, 1000.0))
+      ->capture_default_str();
+  sub->add_option("--keyframe-survival", source_args->keyframes.min_shared_tracks,
+                  "SOURCE: a frame that still sees fewer than this share of the last keyframe's tracks is a keyframe")
+      ->check(CLI::Range(0.0, 1.0))
+      ->capture_default_str();
+  sub->add_option("--keyframe-max-interval", source_args->keyframes.max_interval,
+                  "SOURCE: at most this many frames between keyframes")
+      ->check(CLI::Range(1, 1000))
       ->capture_default_str();
   sub->add_option("--min-track-survival", source_args->min_track_survival,
                   "SOURCE: close a window early when fewer than this share of its first keyframe's tracks remain (0: never)")

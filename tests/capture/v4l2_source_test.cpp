@@ -17,6 +17,11 @@ using parasight::testing::FakeCameraConfig;
 using parasight::testing::FakeV4l2;
 using std::chrono::milliseconds;
 
+// How long a test waits for a frame the fake delivers at once: generous, because decoding damaged
+// MJPEG under ASan on a loaded 2-core machine takes more than 100 ms (a wait that is expected to
+// time out keeps its own short deadline).
+constexpr milliseconds kFrameWait{2000};
+
 constexpr const char* kStableId = "/dev/v4l/by-id/usb-Fake_Camera_0001-video-index0";
 
 V4l2SourceOptions Options(const std::string& uri_text) {
@@ -85,7 +90,7 @@ TEST(V4l2Source, AsksForMjpegAt720pAndSetsRateAndControls) {
   EXPECT_EQ(rig.fake->format().width, 1280u);
   EXPECT_EQ(rig.fake->requested_buffers(), 4u);
   EXPECT_EQ(rig.fake->control_value("Gain"), 99);
-  Expected<Frame> frame = rig.source.Next(milliseconds(100));
+  Expected<Frame> frame = rig.source.Next(kFrameWait);
   ASSERT_TRUE(frame.ok()) << frame.status().ToString();
   EXPECT_EQ(frame->format, PixelFormat::kMjpeg);
   EXPECT_EQ(frame->grey.cols, 1280);
@@ -102,7 +107,7 @@ TEST(V4l2Source, StreamsYuyvWithExactGreyIncreasingSequencesAndTimestamps) {
   ASSERT_TRUE(rig.source.Start().ok());
   DeviceTime previous = DeviceTime::FromNanoseconds(0);
   for (int i = 0; i < 10; ++i) {
-    Expected<Frame> frame = rig.source.Next(milliseconds(100));
+    Expected<Frame> frame = rig.source.Next(kFrameWait);
     ASSERT_TRUE(frame.ok()) << frame.status().ToString();
     EXPECT_EQ(frame->id.value(), static_cast<std::uint64_t>(i));
     EXPECT_EQ(frame->sequence, static_cast<std::uint64_t>(i));
@@ -119,7 +124,7 @@ TEST(V4l2Source, StreamsYuyvWithExactGreyIncreasingSequencesAndTimestamps) {
 TEST(V4l2Source, ColourIsDecodedOnlyWhenAsked) {
   Rig rig("v4l2:/dev/video0?colour=1");
   ASSERT_TRUE(rig.source.Start().ok());
-  Expected<Frame> frame = rig.source.Next(milliseconds(100));
+  Expected<Frame> frame = rig.source.Next(kFrameWait);
   ASSERT_TRUE(frame.ok());
   ASSERT_EQ(frame->colour.type(), CV_8UC3);
   EXPECT_EQ(frame->colour.size(), frame->grey.size());
@@ -135,7 +140,7 @@ TEST(V4l2Source, SilentDeviceTimesOutWithinTheTimeoutInsteadOfBlocking) {
   EXPECT_EQ(frame.status().code(), StatusCode::kTimeout);
   EXPECT_LT(elapsed, milliseconds(500));
   rig.fake->SetSilent(false);
-  EXPECT_TRUE(rig.source.Next(milliseconds(100)).ok());  // and it carries on afterwards
+  EXPECT_TRUE(rig.source.Next(kFrameWait).ok());  // and it carries on afterwards
 }
 
 TEST(V4l2Source, SequenceGapsAreCountedAsDroppedFrames) {
@@ -145,7 +150,7 @@ TEST(V4l2Source, SequenceGapsAreCountedAsDroppedFrames) {
   ASSERT_TRUE(rig.source.Start().ok());
   std::vector<std::uint32_t> dropped;
   for (int i = 0; i < 7; ++i) {
-    Expected<Frame> frame = rig.source.Next(milliseconds(100));
+    Expected<Frame> frame = rig.source.Next(kFrameWait);
     ASSERT_TRUE(frame.ok());
     dropped.push_back(frame->flags.dropped_before);
   }
@@ -157,7 +162,7 @@ TEST(V4l2Source, DeliversOnlyTheNewestWaitingFrameAndCountsTheStaleOnes) {
   Rig rig("v4l2:/dev/video0?buffers=4");
   ASSERT_TRUE(rig.source.Start().ok());
   rig.fake->Produce(3);  // three frames finished while the consumer was busy
-  Expected<Frame> frame = rig.source.Next(milliseconds(100));
+  Expected<Frame> frame = rig.source.Next(kFrameWait);
   ASSERT_TRUE(frame.ok());
   EXPECT_EQ(frame->sequence, 2u);
   EXPECT_EQ(frame->flags.dropped_before, 2u);
@@ -169,7 +174,7 @@ TEST(V4l2Source, WithLatestOffEveryQueuedFrameIsDelivered) {
   ASSERT_TRUE(rig.source.Start().ok());
   rig.fake->Produce(3);
   for (std::uint64_t expected = 0; expected < 3; ++expected) {
-    Expected<Frame> frame = rig.source.Next(milliseconds(100));
+    Expected<Frame> frame = rig.source.Next(kFrameWait);
     ASSERT_TRUE(frame.ok());
     EXPECT_EQ(frame->sequence, expected);
   }
@@ -180,9 +185,9 @@ TEST(V4l2Source, FramesArrivingWithNoQueuedBufferShowUpAsASequenceGap) {
   ASSERT_TRUE(rig.source.Start().ok());
   rig.fake->Produce(5);  // only two buffers: the kernel drops three
   EXPECT_EQ(rig.fake->frames_dropped_by_kernel(), 3u);
-  ASSERT_TRUE(rig.source.Next(milliseconds(100)).ok());
-  ASSERT_TRUE(rig.source.Next(milliseconds(100)).ok());
-  Expected<Frame> third = rig.source.Next(milliseconds(100));
+  ASSERT_TRUE(rig.source.Next(kFrameWait).ok());
+  ASSERT_TRUE(rig.source.Next(kFrameWait).ok());
+  Expected<Frame> third = rig.source.Next(kFrameWait);
   ASSERT_TRUE(third.ok());
   EXPECT_EQ(third->sequence, 5u);
   EXPECT_EQ(third->flags.dropped_before, 3u);
@@ -192,7 +197,7 @@ TEST(V4l2Source, SpuriousWakeupsWithEagainAreRetried) {
   Rig rig("v4l2:/dev/video0");
   ASSERT_TRUE(rig.source.Start().ok());
   rig.fake->InjectEagain(3);
-  Expected<Frame> frame = rig.source.Next(milliseconds(100));
+  Expected<Frame> frame = rig.source.Next(kFrameWait);
   ASSERT_TRUE(frame.ok()) << frame.status().ToString();
 }
 
@@ -203,10 +208,10 @@ TEST(V4l2Source, CorruptAndTruncatedMjpegFramesAreSkippedAndCounted) {
   rig.fake->Script(3, {.error_flag = true});   // the driver says so itself
   rig.fake->Script(4, {.truncate_to = 1});     // almost empty
   ASSERT_TRUE(rig.source.Start().ok());
-  Expected<Frame> first = rig.source.Next(milliseconds(100));
+  Expected<Frame> first = rig.source.Next(kFrameWait);
   ASSERT_TRUE(first.ok());
   EXPECT_EQ(first->sequence, 0u);
-  Expected<Frame> next = rig.source.Next(milliseconds(100));
+  Expected<Frame> next = rig.source.Next(kFrameWait);
   ASSERT_TRUE(next.ok()) << next.status().ToString();
   EXPECT_EQ(next->sequence, 5u);
   EXPECT_EQ(next->flags.dropped_before, 4u);
@@ -219,10 +224,10 @@ TEST(V4l2Source, UnplugIsDeviceLostAndAHotplugEventReopensTheStableIdAsANewSegme
   auto monitor = std::make_shared<ManualHotplugMonitor>();
   Rig rig(std::string("v4l2:") + kStableId + "?rescan_ms=60000", FakeCameraConfig::TypicalWebcam(), monitor);
   ASSERT_TRUE(rig.source.Start().ok());
-  for (int i = 0; i < 3; ++i) ASSERT_TRUE(rig.source.Next(milliseconds(100)).ok());
+  for (int i = 0; i < 3; ++i) ASSERT_TRUE(rig.source.Next(kFrameWait).ok());
 
   rig.fake->Unplug();
-  Expected<Frame> lost = rig.source.Next(milliseconds(100));
+  Expected<Frame> lost = rig.source.Next(kFrameWait);
   EXPECT_EQ(lost.status().code(), StatusCode::kDeviceLost);
   EXPECT_NE(lost.status().message().find("unplugged"), std::string::npos) << lost.status().message();
   EXPECT_EQ(rig.fake->mapped_buffers(), 0u);  // nothing leaked on the dead descriptor
@@ -231,7 +236,7 @@ TEST(V4l2Source, UnplugIsDeviceLostAndAHotplugEventReopensTheStableIdAsANewSegme
 
   rig.fake->Replug("/dev/video2");  // udev gave it a new node; the by-id link follows
   monitor->Notify();
-  Expected<Frame> back = rig.source.Next(milliseconds(200));
+  Expected<Frame> back = rig.source.Next(kFrameWait);
   ASSERT_TRUE(back.ok()) << back.status().ToString();
   EXPECT_TRUE(back->flags.new_segment);
   EXPECT_EQ(back->sequence, 0u);
@@ -246,9 +251,9 @@ TEST(V4l2Source, UnplugIsDeviceLostAndAHotplugEventReopensTheStableIdAsANewSegme
 TEST(V4l2Source, WithoutAHotplugMonitorTheRescanFindsTheCameraAgain) {
   Rig rig(std::string("v4l2:") + kStableId + "?rescan_ms=20");
   ASSERT_TRUE(rig.source.Start().ok());
-  ASSERT_TRUE(rig.source.Next(milliseconds(100)).ok());
+  ASSERT_TRUE(rig.source.Next(kFrameWait).ok());
   rig.fake->Unplug();
-  EXPECT_EQ(rig.source.Next(milliseconds(100)).status().code(), StatusCode::kDeviceLost);
+  EXPECT_EQ(rig.source.Next(kFrameWait).status().code(), StatusCode::kDeviceLost);
   rig.fake->Replug();
   Expected<Frame> back = rig.source.Next(milliseconds(500));
   ASSERT_TRUE(back.ok()) << back.status().ToString();
@@ -267,14 +272,14 @@ TEST(V4l2Source, WithReopenOffALostDeviceStaysLost) {
 TEST(V4l2Source, StopReleasesEveryBufferAndDescriptorAndCanStartAgain) {
   Rig rig("v4l2:/dev/video0");
   ASSERT_TRUE(rig.source.Start().ok());
-  ASSERT_TRUE(rig.source.Next(milliseconds(100)).ok());
+  ASSERT_TRUE(rig.source.Next(kFrameWait).ok());
   ASSERT_TRUE(rig.source.Stop().ok());
   EXPECT_EQ(rig.fake->mapped_buffers(), 0u);
   EXPECT_EQ(rig.fake->open_fds(), 0);
   EXPECT_FALSE(rig.fake->streaming());
   EXPECT_EQ(rig.source.Next(milliseconds(10)).status().code(), StatusCode::kFailedPrecondition);
   ASSERT_TRUE(rig.source.Start().ok());
-  EXPECT_TRUE(rig.source.Next(milliseconds(100)).ok());
+  EXPECT_TRUE(rig.source.Next(kFrameWait).ok());
 }
 
 TEST(V4l2Source, MissingDeviceMetadataNodeAndUndecodableCameraGiveClearErrors) {

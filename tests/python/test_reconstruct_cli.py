@@ -111,3 +111,80 @@ def test_reconstruct_wants_a_source_or_tracks_not_both(parasight, tmp_path):
     assert neither.returncode == 2 and "either a SOURCE or --tracks" in neither.stderr
     bad = run(parasight, "reconstruct", "nosuchscheme:x", "--out", tmp_path / "o")
     assert bad.returncode == 2, bad.stderr
+
+
+def rotation_errors_relative_to_first(colmap_images, truth_rotations):
+    """Degrees between the estimated and true rotation of each posed frame relative to the first
+    posed frame. colmap_images: images.txt text; truth_rotations: {frame: world_from_cam 3x3}."""
+    def matrix(qw, qx, qy, qz):
+        w, x, y, z = np.array([qw, qx, qy, qz]) / np.linalg.norm([qw, qx, qy, qz])
+        return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                         [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                         [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    lines = [line for line in colmap_images.splitlines() if not line.startswith("#")]
+    estimated = {}
+    for line in lines[0::2]:
+        v = line.split()
+        if len(v) < 10:
+            continue
+        estimated[int(v[9].split("_")[1])] = matrix(*(float(x) for x in v[1:5])).T
+    frames = sorted(set(estimated) & set(truth_rotations))
+    first = frames[0]
+    errors = []
+    for f in frames:
+        relative_est = estimated[first].T @ estimated[f]
+        relative_gt = truth_rotations[first].T @ truth_rotations[f]
+        errors.append(np.degrees(np.arccos(np.clip((np.trace(relative_gt.T @ relative_est) - 1) / 2, -1, 1))))
+    return len(estimated), np.array(errors)
+
+
+def test_real_hand_held_footage_with_its_published_calibration_is_posed_throughout(parasight, shared_data, tmp_path):
+    """TUM fr1_rpy (a Kinect turned fast about all three axes, blur, rolling shutter, a distorted
+    lens with k1 k2 p1 p2 k3): every frame posed on default settings, rotations against the motion
+    capture. (The issue's goal is a mean under 1 degree; this test holds today's level.)"""
+    tum = shared_data / "tum_fr1_rpy"
+    out = tmp_path / "tum"
+    result = run(parasight, "reconstruct", "replay:" + str(tum / "rgb"), "--calib", tum / "intrinsics.yaml", "--out", out,
+                 timeout=600)
+    assert result.returncode == 0, result.stderr
+    assert "keyframes of" in result.stderr and "by image motion" in result.stderr
+    report = json.loads((out / "report.json").read_text())
+    assert report["intrinsics"]["fx"] == pytest.approx(517.3), "a calibration is held fixed by default"
+    truth = {}
+    rows = [line.split() for line in (tum / "groundtruth_frames.tum").read_text().splitlines()
+            if line.strip() and not line.startswith("#")]
+    for i, row in enumerate(rows):
+        qx, qy, qz, qw = (float(v) for v in row[4:8])
+        w, x, y, z = np.array([qw, qx, qy, qz]) / np.linalg.norm([qw, qx, qy, qz])
+        truth[i] = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                             [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                             [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    posed, errors = rotation_errors_relative_to_first((out / "colmap" / "images.txt").read_text(), truth)
+    assert posed >= 285, f"{posed}/300 frames posed"
+    assert errors.mean() < 6.0 and errors.max() < 10.0, f"rotation error mean {errors.mean():.2f}, max {errors.max():.2f} deg"
+
+
+def test_the_dinosaur_from_its_images_on_default_settings(parasight, shared_data, tmp_path):
+    out = tmp_path / "dinodefault"
+    result = run(parasight, "reconstruct", "replay:" + str(shared_data / "dinosaur"), "--out", out, timeout=600)
+    assert result.returncode == 0, result.stderr
+    report = json.loads((out / "report.json").read_text())
+    assert report["frames_posed"] == 36 and report["keyframes"] == 36, "10 degrees a frame: every frame a keyframe"
+    tum = np.array([[float(v) for v in line.split()] for line in (out / "poses.tum").read_text().splitlines()
+                    if line and not line.startswith("#")])
+    centres = np.array([[float(v) for v in line.split()[1:]] for line in
+                        (shared_data / "dinosaur" / "centres.txt").read_text().splitlines() if not line.startswith("#")])
+    error = similarity_rms(tum[:, 1:4], centres)
+    assert error < 0.006, f"camera centres {100 * error:.2f} % of the radius off"
+
+
+@pytest.mark.parametrize("lens", ["k1=-0.25&k2=0.08&k3=0.02&p1=0.002&p2=-0.001",
+                                  "lens=fisheye&k1=0.05&k2=-0.01&fov=90"])
+def test_strong_brown_and_fisheye_lenses_are_posed_throughout(parasight, tmp_path, lens):
+    out = tmp_path / "lens"
+    result = run(parasight, "reconstruct", f"synthetic:object?frames=150&noise=0.5&{lens}", "--out", out, timeout=600)
+    assert result.returncode == 0, result.stderr
+    report = json.loads((out / "report.json").read_text())
+    assert report["frames_posed"] == 150
+    assert report["ground_truth"]["trajectory_rms_percent"] < 0.05
+    assert report["ground_truth"]["rotation_mean_deg"] < 0.2

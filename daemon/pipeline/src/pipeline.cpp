@@ -57,6 +57,10 @@ reconstruction::MapperOptions PipelineOptions::DefaultMapperOptions() {
   o.windows.factorizer.robust_rounds = 2;
   o.windows.factorizer.normalization.approximate_when_degenerate = true;
   o.local_blocks = 1;
+  // Windows end once a fifth of their first keyframe's tracks are gone: fast hand-held turns replace
+  // the scene within 20 frames, and a longer block shares too little between its ends (and with the
+  // next block) to be pasted.
+  o.min_track_survival = 0.8;
   o.windows.block_refinement_iterations = 30;
   o.final_iterations = 20;
   return o;
@@ -126,6 +130,10 @@ Pipeline::Pipeline(std::unique_ptr<capture::FrameSource> source, PipelineOptions
 Pipeline::~Pipeline() { Stop(); }
 
 Status Pipeline::Start() {
+  // A bad setting is refused here, before any thread runs.
+  std::string why;
+  if (!options_.keyframes.IsValid(&why)) return InvalidArgument(why);
+  if (options_.keyframe_interval < 0) return InvalidArgument("keyframe_interval must be >= 0 (0: by image motion)");
   if (Status s = source_->Start(); !s.ok()) return s;
   stop_ = false;
   capture_thread_ = std::thread([this] { CaptureLoop(); });
@@ -216,6 +224,9 @@ void Pipeline::TrackingLoop() {
   // Only when the tracker runs ahead of the mapper (a live source, or a replay not in lockstep).
   const bool live_triangulation = options_.live_triangulation && !(options_.lockstep_replay && !info_.live);
   Intrinsics intrinsics;           // as used for the live pose (the map's once there is one)
+  reconstruction::KeyframeSelectorOptions keyframe_options = options_.keyframes;
+  keyframe_options.fixed_interval = options_.keyframe_interval;
+  reconstruction::KeyframeSelector keyframes(keyframe_options);
   while (true) {
     std::optional<capture::Frame> frame = frames_.Pop(std::chrono::milliseconds(200));
     if (!frame) {
@@ -308,7 +319,8 @@ void Pipeline::TrackingLoop() {
     pose.set_latency_ms(latency_ms);
     publisher_->Tracks(std::move(batch));
     publisher_->Pose(std::move(pose));
-    if (options_.reconstruct && stats_.frames_tracked % static_cast<std::uint64_t>(std::max(1, options_.keyframe_interval)) == 0) {
+    const bool keyframe = options_.reconstruct && keyframes.Consider(mapped.observations).keyframe;
+    if (keyframe) {
       const bool wait = options_.lockstep_replay && !info_.live;
       std::uint64_t sent = 0;
       if (wait) {
@@ -338,6 +350,8 @@ void Pipeline::TrackingLoop() {
     const auto now = std::chrono::steady_clock::now();
     std::lock_guard lock(stats_mutex_);
     ++stats_.frames_tracked;
+    stats_.keyframes = static_cast<std::uint64_t>(keyframes.summary().keyframes);
+    stats_.keyframe_choice = keyframes.summary().Describe(keyframe_options);
     stats_.features_alive = tracked.alive();
     stats_.refinds_proposed += refinds;
     (status == v1::POSE_TRACKING ? stats_.poses_tracking : status == v1::POSE_LOST ? stats_.poses_lost : stats_.poses_initialising)++;

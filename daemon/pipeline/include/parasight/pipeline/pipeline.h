@@ -24,6 +24,7 @@
 #include "parasight/common/status.h"
 #include "parasight/pipeline/bounded_queue.h"
 #include "parasight/reconstruction/live_points.h"
+#include "parasight/reconstruction/keyframes.h"
 #include "parasight/reconstruction/mapper.h"
 #include "parasight/tracking/reobserver.h"
 #include "parasight/tracking/tracker.h"
@@ -56,11 +57,13 @@ struct PipelineOptions {
   // map's refinements too (a calibration of another zoom or focus setting, a lens that has moved).
   bool refine_given_intrinsics = false;
   reconstruction::ResectionOptions resection;
-  // Every n-th tracked frame goes to the mapper (a keyframe); the others get their pose from the
-  // live resection only. Windows are counted in keyframes, so a window of 40 keyframes spans
-  // 40 n frames: enough rotation for the metric constraints at handheld speeds, 1/n of the
-  // cameras in the bundle adjustments.
-  int keyframe_interval = 2;
+  // Which tracked frames go to the mapper (keyframes; reconstruction/keyframes.h): by image motion
+  // and track survival, so that a turntable, a slow pan and a fast hand-held turn all get keyframes
+  // as often as their motion needs. The other frames get their pose from the live resection only.
+  // Windows are counted in keyframes.
+  reconstruction::KeyframeSelectorOptions keyframes;
+  // Every n-th tracked frame a keyframe instead (0: by motion, as above).
+  int keyframe_interval = 0;
   // A live source whose unsolved keyframes exceed this many windows skips to the newest window.
   int max_pending_windows = 3;
   bool refind_map_points = true;  // predict lost map points into the next frame (thesis 5.1.1)
@@ -108,6 +111,8 @@ struct PipelineStats {
   double reobserve_seconds = 0;      // the re-observation rounds, refinements included
   std::uint64_t blocks_solved = 0, blocks_accepted = 0;
   std::uint64_t frames_skipped_by_mapper = 0;
+  std::uint64_t keyframes = 0;
+  std::string keyframe_choice;       // how the keyframes were chosen (KeyframeSelectorSummary::Describe)
   std::uint64_t map_version = 0;
   std::uint64_t map_points = 0, map_cameras = 0;
   double focal_px = 0;               // the map's current focal length
