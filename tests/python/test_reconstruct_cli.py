@@ -113,21 +113,23 @@ def test_reconstruct_wants_a_source_or_tracks_not_both(parasight, tmp_path):
     assert bad.returncode == 2, bad.stderr
 
 
+def quaternion_matrix(qw, qx, qy, qz):
+    w, x, y, z = np.array([qw, qx, qy, qz]) / np.linalg.norm([qw, qx, qy, qz])
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
 def rotation_errors_relative_to_first(colmap_images, truth_rotations):
     """Degrees between the estimated and true rotation of each posed frame relative to the first
     posed frame. colmap_images: images.txt text; truth_rotations: {frame: world_from_cam 3x3}."""
-    def matrix(qw, qx, qy, qz):
-        w, x, y, z = np.array([qw, qx, qy, qz]) / np.linalg.norm([qw, qx, qy, qz])
-        return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                         [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                         [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
     lines = [line for line in colmap_images.splitlines() if not line.startswith("#")]
     estimated = {}
     for line in lines[0::2]:
         v = line.split()
         if len(v) < 10:
             continue
-        estimated[int(v[9].split("_")[1])] = matrix(*(float(x) for x in v[1:5])).T
+        estimated[int(v[9].split("_")[1])] = quaternion_matrix(*(float(x) for x in v[1:5])).T
     frames = sorted(set(estimated) & set(truth_rotations))
     first = frames[0]
     errors = []
@@ -155,10 +157,7 @@ def test_real_hand_held_footage_with_its_published_calibration_is_posed_througho
             if line.strip() and not line.startswith("#")]
     for i, row in enumerate(rows):
         qx, qy, qz, qw = (float(v) for v in row[4:8])
-        w, x, y, z = np.array([qw, qx, qy, qz]) / np.linalg.norm([qw, qx, qy, qz])
-        truth[i] = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                             [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                             [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+        truth[i] = quaternion_matrix(qw, qx, qy, qz)
     posed, errors = rotation_errors_relative_to_first((out / "colmap" / "images.txt").read_text(), truth)
     assert posed >= 285, f"{posed}/300 frames posed"
     assert errors.mean() < 6.0 and errors.max() < 10.0, f"rotation error mean {errors.mean():.2f}, max {errors.max():.2f} deg"
