@@ -313,7 +313,9 @@ def main():
             str(os.cpu_count()) + " cores). Rotation errors are relative to the first posed frame; centres after "
             "the least-squares similarity to the ground truth (metres for TUM, % of the turntable's radius for the "
             "dinosaur, whose published cameras are not metric, so their rotations are not scored; the hotel has "
-            "no ground truth). `dinosaur-half`: its images at half size (2x2 box average).\n\n")
+            "no ground truth). `dinosaur-half`: its images at half size (2x2 box average). COLMAP's multi-threaded "
+            "matching and mapping differ from run to run here (on TUM one run registered 298 frames in one model, "
+            "the next 73 in the largest of 13); parasight's replays are deterministic.\n\n")
         Path(args.markdown).write_text(header + "\n".join(table) + "\n")
     print("\n".join(table))
     return 0
