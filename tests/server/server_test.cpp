@@ -350,6 +350,60 @@ TEST(Server, TheUnixSocketGetsItsModeAndServesClients) {
   std::filesystem::remove(file);
 }
 
+TEST(Server, ASecondServerRefusesALiveUnixSocketAndLeavesItToTheFirst) {
+  const std::string path =
+      (std::filesystem::temp_directory_path() / ("parasight-live-" + std::to_string(::getpid()) + ".sock")).string();
+  auto options = Quiet();
+  options.listen = {"unix:" + path};
+  Expected<std::unique_ptr<Server>> first = Server::Start(options);
+  ASSERT_TRUE(first.ok()) << first.status().ToString();
+  {
+    Expected<std::unique_ptr<Server>> second = Server::Start(options);
+    ASSERT_FALSE(second.ok());
+    EXPECT_NE(second.status().message().find("another server is listening"), std::string::npos)
+        << second.status().message();
+  }
+  // The refused second server removed nothing: the first still answers on its path.
+  Peer peer(ConnectUnix(path));
+  ASSERT_GE(peer.fd(), 0);
+  EXPECT_TRUE(peer.Hello().has_welcome());
+  first->reset();
+  EXPECT_FALSE(std::filesystem::exists(path));
+}
+
+TEST(Server, AServerRemovesOnlyTheUnixSocketItCreated) {
+  const std::string path =
+      (std::filesystem::temp_directory_path() / ("parasight-own-" + std::to_string(::getpid()) + ".sock")).string();
+  auto options = Quiet();
+  options.listen = {"unix:" + path};
+  Expected<std::unique_ptr<Server>> first = Server::Start(options);
+  ASSERT_TRUE(first.ok()) << first.status().ToString();
+  // Someone removes the path and another server binds it anew (a new inode).
+  std::filesystem::remove(path);
+  Expected<std::unique_ptr<Server>> second = Server::Start(options);
+  ASSERT_TRUE(second.ok()) << second.status().ToString();
+  first->reset();  // must not delete the second server's socket
+  Peer peer(ConnectUnix(path));
+  ASSERT_GE(peer.fd(), 0);
+  EXPECT_TRUE(peer.Hello().has_welcome());
+}
+
+TEST(Server, ListenAddressesAreCheckedByName) {
+  auto options = Quiet();
+  options.token = "s3cret-token";
+  options.listen = {"tcp:127.0.0.1:99999"};
+  Expected<std::unique_ptr<Server>> wrapped = Server::Start(options);
+  ASSERT_FALSE(wrapped.ok());
+  EXPECT_EQ(wrapped.status().code(), StatusCode::kInvalidArgument);
+  EXPECT_NE(wrapped.status().message().find("0 to 65535"), std::string::npos) << wrapped.status().message();
+  options.listen = {"tcp:127.0.0.1:http"};
+  EXPECT_EQ(Server::Start(options).status().code(), StatusCode::kInvalidArgument);
+  options.listen = {"unix:"};
+  Expected<std::unique_ptr<Server>> empty = Server::Start(options);
+  ASSERT_FALSE(empty.ok());
+  EXPECT_NE(empty.status().message().find("needs a path"), std::string::npos) << empty.status().message();
+}
+
 TEST(Server, TcpNeedsATokenAndRefusesAClientWithoutTheRightOne) {
   auto options = Quiet();
   options.listen = {"tcp:127.0.0.1:0"};

@@ -15,6 +15,7 @@
 
 #include <cerrno>
 #include <cstdio>
+#include <cstdlib>
 #include <cstring>
 #include <algorithm>
 #include <deque>
@@ -45,6 +46,8 @@ struct Listener {
   bool tcp = false;
   std::string address;    // as listening() reports it
   std::string unix_path;  // to unlink when we created it
+  dev_t unix_device = 0;  // ... and only while it is still the socket we bound (same inode)
+  ino_t unix_inode = 0;
 };
 
 struct Client {
@@ -144,12 +147,30 @@ struct Server::Impl {
     return Status::Ok();
   }
 
+  // Whether a server answers on the Unix socket at `path` (a live one, not a stale file).
+  static bool SomeoneListensOn(const std::string& path) {
+    const int probe = ::socket(AF_UNIX, SOCK_STREAM | SOCK_CLOEXEC, 0);
+    if (probe < 0) return false;
+    sockaddr_un address{};
+    address.sun_family = AF_UNIX;
+    std::strncpy(address.sun_path, path.c_str(), sizeof(address.sun_path) - 1);
+    const bool answered = ::connect(probe, reinterpret_cast<sockaddr*>(&address), sizeof(address)) == 0 ||
+                          errno == EAGAIN;  // a full backlog still means a live listener
+    ::close(probe);
+    return answered;
+  }
+
   Status AddUnixListener(const std::string& path) {
+    if (path.empty()) return InvalidArgument("unix listener needs a path (unix:PATH)");
     if (path.size() >= sizeof(sockaddr_un::sun_path)) return InvalidArgument("unix socket path too long: " + path);
     struct stat existing{};
     if (::lstat(path.c_str(), &existing) == 0) {
       if (!S_ISSOCK(existing.st_mode)) return InvalidArgument(path + " exists and is not a socket; refusing to replace it");
-      ::unlink(path.c_str());  // a stale socket from a previous run
+      // Replace only a stale socket from a previous run: a live one belongs to a running server.
+      if (SomeoneListensOn(path)) {
+        return Status(StatusCode::kUnavailable, "unix:" + path + ": another server is listening there");
+      }
+      ::unlink(path.c_str());
     }
     const int fd = ::socket(AF_UNIX, SOCK_STREAM | SOCK_NONBLOCK | SOCK_CLOEXEC, 0);
     if (fd < 0) return Internal("socket: " + ErrnoMessage(errno));
@@ -179,7 +200,9 @@ struct Server::Impl {
       ::unlink(path.c_str());
       return Internal("cannot set up " + path + ": " + ErrnoMessage(error));
     }
-    listeners.push_back({fd, false, "unix:" + path, path});
+    struct stat created{};
+    (void)::lstat(path.c_str(), &created);
+    listeners.push_back({fd, false, "unix:" + path, path, created.st_dev, created.st_ino});
     return Watch(fd, EPOLLIN);
   }
 
@@ -191,6 +214,12 @@ struct Server::Impl {
     if (colon == std::string::npos) return InvalidArgument("tcp listener needs HOST:PORT, got '" + host_port + "'");
     std::string host = host_port.substr(0, colon);
     const std::string port = host_port.substr(colon + 1);
+    // getaddrinfo would take 99999 and wrap it to 16 bits: check the range first.
+    char* end = nullptr;
+    const long number = std::strtol(port.c_str(), &end, 10);
+    if (port.empty() || *end != '\0' || number < 0 || number > 65535) {
+      return InvalidArgument("tcp listener " + host_port + ": the port must be a number from 0 to 65535");
+    }
     if (host.size() >= 2 && host.front() == '[' && host.back() == ']') host = host.substr(1, host.size() - 2);
     addrinfo hints{};
     hints.ai_family = AF_UNSPEC;
@@ -649,7 +678,12 @@ struct Server::Impl {
     for (auto& [fd, client] : clients) ::close(fd);
     for (const Listener& l : listeners) {
       ::close(l.fd);
-      if (!l.unix_path.empty()) ::unlink(l.unix_path.c_str());
+      if (l.unix_path.empty()) continue;
+      // Only the socket this server created: another daemon may have replaced a path we lost.
+      struct stat now{};
+      if (::lstat(l.unix_path.c_str(), &now) == 0 && now.st_dev == l.unix_device && now.st_ino == l.unix_inode) {
+        ::unlink(l.unix_path.c_str());
+      }
     }
     if (wake_fd >= 0) ::close(wake_fd);
     if (epoll_fd >= 0) ::close(epoll_fd);
