@@ -14,7 +14,7 @@ option(PARASIGHT_WERROR "Treat warnings in parasight's own code as errors" ON)
 option(PARASIGHT_FUZZ "Build the libFuzzer targets (clang only)" OFF)
 option(PARASIGHT_TESTS "Build the tests and benchmarks (needs GoogleTest and Google Benchmark)" ON)
 # The sanitizer pass (scripts/dev sanitize): -O1 and line tables only, enough for exact ASan/UBSan
-# stack traces at about half the compile time of RelWithDebInfo.
+# stack traces and quicker to compile than RelWithDebInfo.
 # Debug information: line tables by default (-g1: backtraces, sanitizer reports and profiles keep
 # file:line), which compiles a third faster than full -g; full for stepping through in a debugger.
 set(PARASIGHT_DEBUG_INFO "lines" CACHE STRING "Debug information in RelWithDebInfo builds: lines (-g1) or full (-g)")

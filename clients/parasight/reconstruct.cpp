@@ -289,10 +289,11 @@ int ReconstructSource(const SourceArgs& args) {
   double solve_ms = 0;
   for (const v1::BlockSummary& b : run->blocks) solve_ms += b.solve_ms();
   const double frames = static_cast<double>(run->stats.frames_tracked);
+  const std::string keyframe_choice = run->stats.keyframes.Describe(run->stats.keyframe_options);
   std::ostringstream report;
   report << "{\n  \"source\": \"" << args.source << "\",\n  \"frames\": " << run->stats.frames_tracked
          << ",\n  \"frames_posed\": " << map.cameras_size() << ",\n  \"keyframes\": " << keyframes
-         << ",\n  \"keyframe_choice\": \"" << run->stats.keyframe_choice << "\""
+         << ",\n  \"keyframe_choice\": \"" << keyframe_choice << "\""
          << ",\n  \"points\": " << map.points_size()
          << ",\n  \"rms_reprojection_px\": " << Json(observations > 0 ? std::sqrt(weighted_sq / observations) : 0.0)
          << ",\n  \"intrinsics\": {\"width\": " << k.width() << ", \"height\": " << k.height() << ", \"fx\": " << Json(k.fx())
@@ -311,7 +312,7 @@ int ReconstructSource(const SourceArgs& args) {
     std::fprintf(stderr, "parasight reconstruct: %s\n", s.ToString().c_str());
     return kExitFailure;
   }
-  std::fprintf(stderr, "parasight reconstruct: %s\n", run->stats.keyframe_choice.c_str());
+  std::fprintf(stderr, "parasight reconstruct: %s\n", keyframe_choice.c_str());
   std::printf("posed %d/%.0f frames (%d keyframes), %d points, focal %.1f px, %.1f fps, live pose tracking %llu/%.0f -> %s\n",
               map.cameras_size(), frames, keyframes, map.points_size(), k.fx(), frames / run->seconds,
               static_cast<unsigned long long>(tracking), frames, args.out.c_str());

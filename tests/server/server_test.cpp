@@ -325,8 +325,13 @@ int ConnectTcp(const std::string& host, const std::string& port) {
   return fd;
 }
 
+// A Unix socket path of this test process, under the temporary directory.
+std::string TempSocketPath(const std::string& tag) {
+  return (std::filesystem::temp_directory_path() / ("parasight-" + tag + "-" + std::to_string(::getpid()) + ".sock")).string();
+}
+
 TEST(Server, TheUnixSocketGetsItsModeAndServesClients) {
-  const std::string path = (std::filesystem::temp_directory_path() / ("parasight-test-" + std::to_string(::getpid()) + ".sock")).string();
+  const std::string path = TempSocketPath("test");
   auto options = Quiet();
   options.listen = {"unix:" + path};
   options.unix_mode = 0600;
@@ -351,8 +356,7 @@ TEST(Server, TheUnixSocketGetsItsModeAndServesClients) {
 }
 
 TEST(Server, ASecondServerRefusesALiveUnixSocketAndLeavesItToTheFirst) {
-  const std::string path =
-      (std::filesystem::temp_directory_path() / ("parasight-live-" + std::to_string(::getpid()) + ".sock")).string();
+  const std::string path = TempSocketPath("live");
   auto options = Quiet();
   options.listen = {"unix:" + path};
   Expected<std::unique_ptr<Server>> first = Server::Start(options);
@@ -372,8 +376,7 @@ TEST(Server, ASecondServerRefusesALiveUnixSocketAndLeavesItToTheFirst) {
 }
 
 TEST(Server, AServerRemovesOnlyTheUnixSocketItCreated) {
-  const std::string path =
-      (std::filesystem::temp_directory_path() / ("parasight-own-" + std::to_string(::getpid()) + ".sock")).string();
+  const std::string path = TempSocketPath("own");
   auto options = Quiet();
   options.listen = {"unix:" + path};
   Expected<std::unique_ptr<Server>> first = Server::Start(options);

@@ -227,6 +227,10 @@ void Pipeline::TrackingLoop() {
   reconstruction::KeyframeSelectorOptions keyframe_options = options_.keyframes;
   keyframe_options.fixed_interval = options_.keyframe_interval;
   reconstruction::KeyframeSelector keyframes(keyframe_options);
+  {
+    std::lock_guard lock(stats_mutex_);
+    stats_.keyframe_options = keyframe_options;
+  }
   while (true) {
     std::optional<capture::Frame> frame = frames_.Pop(std::chrono::milliseconds(200));
     if (!frame) {
@@ -350,8 +354,7 @@ void Pipeline::TrackingLoop() {
     const auto now = std::chrono::steady_clock::now();
     std::lock_guard lock(stats_mutex_);
     ++stats_.frames_tracked;
-    stats_.keyframes = static_cast<std::uint64_t>(keyframes.summary().keyframes);
-    stats_.keyframe_choice = keyframes.summary().Describe(keyframe_options);
+    stats_.keyframes = keyframes.summary();
     stats_.features_alive = tracked.alive();
     stats_.refinds_proposed += refinds;
     (status == v1::POSE_TRACKING ? stats_.poses_tracking : status == v1::POSE_LOST ? stats_.poses_lost : stats_.poses_initialising)++;

@@ -17,18 +17,6 @@ bool KeyframeSelectorOptions::IsValid(std::string* error) const {
   return true;
 }
 
-const char* KeyframeReasonName(KeyframeReason reason) {
-  switch (reason) {
-    case KeyframeReason::kNone: return "none";
-    case KeyframeReason::kFirst: return "first frame";
-    case KeyframeReason::kMotion: return "image motion";
-    case KeyframeReason::kTrackSurvival: return "track survival";
-    case KeyframeReason::kMaxInterval: return "longest interval";
-    case KeyframeReason::kFixedInterval: return "fixed interval";
-  }
-  return "unknown";
-}
-
 std::string KeyframeSelectorSummary::Describe(const KeyframeSelectorOptions& o) const {
   char line[320];
   if (o.fixed_interval > 0) {

@@ -111,8 +111,10 @@ struct PipelineStats {
   double reobserve_seconds = 0;      // the re-observation rounds, refinements included
   std::uint64_t blocks_solved = 0, blocks_accepted = 0;
   std::uint64_t frames_skipped_by_mapper = 0;
-  std::uint64_t keyframes = 0;
-  std::string keyframe_choice;       // how the keyframes were chosen (KeyframeSelectorSummary::Describe)
+  // How the keyframes were chosen so far, and with which settings:
+  // keyframes.Describe(keyframe_options) says it in one line.
+  reconstruction::KeyframeSelectorSummary keyframes;
+  reconstruction::KeyframeSelectorOptions keyframe_options;
   std::uint64_t map_version = 0;
   std::uint64_t map_points = 0, map_cameras = 0;
   double focal_px = 0;               // the map's current focal length

@@ -36,7 +36,6 @@ struct KeyframeSelectorOptions {
 };
 
 enum class KeyframeReason { kNone, kFirst, kMotion, kTrackSurvival, kMaxInterval, kFixedInterval };
-const char* KeyframeReasonName(KeyframeReason reason);
 
 struct KeyframeDecision {
   bool keyframe = false;
