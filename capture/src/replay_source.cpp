@@ -269,7 +269,8 @@ Expected<Frame> ReplaySource::ReadAt(std::int64_t index) {
     }
     frame.width = image.cols;
     frame.height = image.rows;
-    frame.device_time = DeviceTime::FromSeconds(static_cast<double>(index));
+    // An image folder has no capture times: the frames are taken to come at ?fps= (default 30).
+    frame.device_time = DeviceTime::FromSeconds(static_cast<double>(index) / options_.folder_fps);
     return frame;
   }
   // Video: sequential reads only.

@@ -76,7 +76,7 @@ TEST(ReplaySource, TheHotelFolderYieldsItsFiftyOneFramesInOrder) {
   ASSERT_EQ(frames.size(), 51u);
   for (std::size_t i = 0; i < frames.size(); ++i) {
     EXPECT_EQ(frames[i].id.value(), i);
-    EXPECT_EQ(frames[i].device_time.nanoseconds(), static_cast<std::int64_t>(i) * 1000000000);
+    EXPECT_NEAR(frames[i].device_time.nanoseconds(), static_cast<double>(i) * 1e9 / 30.0, 1.0);  // ?fps= default
     EXPECT_EQ(frames[i].grey.size(), cv::Size(512, 480));
     // Frame i is hotel.seq<i>.png, not the lexical order's seq10 after seq1.
     const cv::Mat expected = cv::imread(hotel + "/hotel.seq" + std::to_string(i) + ".png", cv::IMREAD_GRAYSCALE);

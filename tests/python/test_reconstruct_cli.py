@@ -140,6 +140,16 @@ def rotation_errors_relative_to_first(colmap_images, truth_rotations):
     return len(estimated), np.array(errors)
 
 
+def tum_rotation_errors(tum, out):
+    truth = {}
+    rows = [line.split() for line in (tum / "groundtruth_frames.tum").read_text().splitlines()
+            if line.strip() and not line.startswith("#")]
+    for i, row in enumerate(rows):
+        qx, qy, qz, qw = (float(v) for v in row[4:8])
+        truth[i] = quaternion_matrix(qw, qx, qy, qz)
+    return rotation_errors_relative_to_first((out / "colmap" / "images.txt").read_text(), truth)
+
+
 def test_real_hand_held_footage_with_its_published_calibration_is_posed_throughout(parasight, shared_data, tmp_path):
     """TUM fr1_rpy (a Kinect turned fast about all three axes, blur, rolling shutter, a distorted
     lens with k1 k2 p1 p2 k3): every frame posed on default settings, rotations against the motion
@@ -152,15 +162,25 @@ def test_real_hand_held_footage_with_its_published_calibration_is_posed_througho
     assert "keyframes of" in result.stderr and "by image motion" in result.stderr
     report = json.loads((out / "report.json").read_text())
     assert report["intrinsics"]["fx"] == pytest.approx(517.3), "a calibration is held fixed by default"
-    truth = {}
-    rows = [line.split() for line in (tum / "groundtruth_frames.tum").read_text().splitlines()
-            if line.strip() and not line.startswith("#")]
-    for i, row in enumerate(rows):
-        qx, qy, qz, qw = (float(v) for v in row[4:8])
-        truth[i] = quaternion_matrix(qw, qx, qy, qz)
-    posed, errors = rotation_errors_relative_to_first((out / "colmap" / "images.txt").read_text(), truth)
+    posed, errors = tum_rotation_errors(tum, out)
     assert posed >= 285, f"{posed}/300 frames posed"
     assert errors.mean() < 6.0 and errors.max() < 10.0, f"rotation error mean {errors.mean():.2f}, max {errors.max():.2f} deg"
+
+
+def test_refining_a_published_calibration_keeps_it_a_camera(parasight, shared_data, tmp_path):
+    """--refine-intrinsics on TUM fr1_rpy: a released five-coefficient Brown lens can fold or send
+    the focal length to zero (every point far off-axis, the polynomial projecting); such a release
+    is refused with a warning and the map stays that of a camera near its calibration."""
+    tum = shared_data / "tum_fr1_rpy"
+    out = tmp_path / "tum"
+    result = run(parasight, "reconstruct", "replay:" + str(tum / "rgb"), "--calib", tum / "intrinsics.yaml",
+                 "--refine-intrinsics", "--out", out, timeout=600)
+    assert result.returncode == 0, result.stderr
+    report = json.loads((out / "report.json").read_text())
+    assert report["intrinsics"]["fx"] == pytest.approx(517.3, rel=0.05), report["intrinsics"]
+    posed, errors = tum_rotation_errors(tum, out)
+    assert posed >= 285, f"{posed}/300 frames posed"
+    assert errors.mean() < 7.0, f"rotation error mean {errors.mean():.2f} deg"
 
 
 def test_the_dinosaur_from_its_images_on_default_settings(parasight, shared_data, tmp_path):

@@ -564,6 +564,12 @@ std::optional<reconstruction::MapUpdate> Pipeline::Reobserve(reconstruction::Map
 
 void Pipeline::PublishUpdate(const reconstruction::MapUpdate& update, bool final) {
   const std::shared_ptr<const MapSnapshot> map = CurrentMap();
+  if (!update.intrinsics_refused.empty()) {
+    v1::Event event;
+    event.set_wall_time_ns(WallClockNanoseconds());
+    event.set_warning("the refined intrinsics were refused (" + update.intrinsics_refused + "); the calibration is kept");
+    publisher_->Event(event);
+  }
   if (update.solved_window) {
     v1::Event event;
     event.set_wall_time_ns(WallClockNanoseconds());

@@ -139,6 +139,7 @@ void MergeUpdates(MapUpdate* update, const MapUpdate& later) {
   append(&update->cameras_updated, later.cameras_updated);
   DropRemovedPoints(update);
   update->intrinsics_changed = update->intrinsics_changed || later.intrinsics_changed;
+  if (update->intrinsics_refused.empty()) update->intrinsics_refused = later.intrinsics_refused;
   update->seconds += later.seconds;
   update->refine_seconds += later.refine_seconds;
 }
@@ -464,6 +465,7 @@ Status Mapper::RefineRange(std::size_t free_first, bool whole, int iterations, M
   refine.refine_distortion = whole && options_.windows.refine_distortion;
   Expected<RefinerSummary> summary = Refine(&problem, refine);
   if (!summary.ok()) return summary.status();
+  if (!summary->release_refused.empty()) update->intrinsics_refused = summary->release_refused;
   for (std::size_t c = 0; c < problem.cameras.size(); ++c) {
     if (problem.cameras[c].fixed) continue;
     cameras_[frame_of_camera[c]] = problem.cameras[c].cam_from_world;

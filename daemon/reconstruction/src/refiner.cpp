@@ -110,6 +110,24 @@ double Rms(const BundleProblem& p) {
   return n ? std::sqrt(sum / n) : 0;
 }
 
+// Why the intrinsics a released refinement reached are not a camera (empty when they are): the focal
+// length more than a factor of four from where this refinement started (a guessed focal length
+// moves by up to two per release: the dinosaur's 772 -> 1585 -> 2069 px), or a lens that folds
+// before the image's corners (its radial map must grow out to every pixel).
+std::string ImplausibleRelease(const Intrinsics& before, const Intrinsics& after) {
+  std::string why;
+  if (!after.IsValid(&why)) return why;
+  if (!(after.fx > 0.25 * before.fx && after.fx < 4.0 * before.fx)) {
+    return "the focal length went from " + std::to_string(before.fx) + " to " + std::to_string(after.fx) + " px";
+  }
+  if (after.width > 0 && after.height > 0) {
+    const double dx = std::max(after.cx, after.width - 1 - after.cx) / after.fx;
+    const double dy = std::max(after.cy, after.height - 1 - after.cy) / after.fy;
+    if (std::hypot(dx, dy) > after.ValidDistortedRadius()) return "the lens model folds inside the image";
+  }
+  return {};
+}
+
 }  // namespace
 
 double ReprojectionError(const BundleProblem& problem, const BundleObservation& o) {
@@ -228,11 +246,25 @@ Expected<RefinerSummary> Refine(BundleProblem* problem, const RefinerOptions& op
 
   if (!solve(false)) return Status(StatusCode::kNumerical, "refiner: Ceres found no usable solution");
   Store(blocks, problem);
+  bool released = false;
   if (release) {
-    // Shape and motion have converged with the intrinsics fixed; only now let them move.
+    // Shape and motion have converged with the intrinsics fixed; only now let them move. A lens
+    // whose coefficients can bend any ray anywhere has a degenerate optimum (the focal length near
+    // zero, every point far off-axis, the polynomial doing the projecting): such a result is
+    // refused and the solution with the intrinsics held kept.
+    const std::vector<Intrinsics> held_intrinsics = problem->intrinsics;
+    const Blocks held_blocks = blocks;
     if (!solve(true)) return Status(StatusCode::kNumerical, "refiner: Ceres failed once the intrinsics were released");
     Store(blocks, problem);
-    summary.intrinsics_released = true;
+    std::string why;
+    for (std::size_t i = 0; i < problem->intrinsics.size() && why.empty(); ++i) why = ImplausibleRelease(held_intrinsics[i], problem->intrinsics[i]);
+    if (why.empty()) {
+      summary.intrinsics_released = released = true;
+    } else {
+      blocks = held_blocks;
+      Store(blocks, problem);
+      summary.release_refused = why;
+    }
   }
   if (options.outlier_factor > 0) {
     std::vector<double> errors;
@@ -253,7 +285,7 @@ Expected<RefinerSummary> Refine(BundleProblem* problem, const RefinerOptions& op
       }
     }
     if (dropped > 0) {
-      if (!solve(release)) return Status(StatusCode::kNumerical, "refiner: Ceres failed after dropping outliers");
+      if (!solve(released)) return Status(StatusCode::kNumerical, "refiner: Ceres failed after dropping outliers");
       Store(blocks, problem);
     }
     summary.dropped = dropped;

@@ -100,6 +100,7 @@ struct MapUpdate {
   std::vector<std::uint64_t> points_added, points_updated, points_removed;
   std::vector<std::uint64_t> cameras_added, cameras_updated;
   bool intrinsics_changed = false;
+  std::string intrinsics_refused;  // why a refinement's released intrinsics were refused, if one was
   double seconds = 0;         // everything
   double refine_seconds = 0;  // of which the local (and any whole-map) refinement
 };

@@ -7,6 +7,7 @@
 // observations far above the typical reprojection error are dropped and the problem solved again.
 // Cameras and points can be held fixed (older blocks).
 
+#include <string>
 #include <vector>
 
 #include <Eigen/Core>
@@ -81,6 +82,8 @@ struct RefinerSummary {
   double initial_rms_px = 0;  // unweighted, over the observations used at the start
   double final_rms_px = 0;    // over the observations kept
   bool intrinsics_released = false;
+  // Set when the released intrinsics were refused (and the solution with them held kept): why.
+  std::string release_refused;
   double solve_seconds = 0;
   bool converged = false;
 };
