@@ -39,6 +39,8 @@ struct Config {
   std::string token;
   mode_t unix_mode = 0660;
   std::string group;
+  std::size_t max_clients = server::ServerOptions{}.max_clients;
+  double handshake_timeout_s = server::ServerOptions{}.handshake_timeout_s;
   tracking::TrackerOptions tracker;
   std::string session_dir;   // sessions are written under it (empty: not persisted)
   std::string calibration;   // OpenCV calibration YAML (empty: synthetic truth or a guess)
@@ -90,7 +92,7 @@ Status LoadConfig(const std::string& path, Config* config) {
   }
   if (!root.IsMap()) return InvalidArgument(path + ": the configuration must be a mapping of keys to values");
   try {
-    if (Status s = CheckKeys(root, "top-level", {"source", "listen", "token", "token_file", "unix_mode", "group", "tracker",
+    if (Status s = CheckKeys(root, "top-level", {"source", "listen", "token", "token_file", "unix_mode", "group", "clients", "tracker",
                                                  "session_dir", "calibration", "refine_calibration", "start_session", "map",
                                                  "refinement"});
         !s.ok()) {
@@ -121,6 +123,19 @@ Status LoadConfig(const std::string& path, Config* config) {
       config->unix_mode = static_cast<mode_t>(value);
     }
     if (root["group"]) config->group = root["group"].as<std::string>();
+    if (const YAML::Node c = root["clients"]) {
+      if (Status s = CheckKeys(c, "clients", {"max_clients", "handshake_timeout_s"}); !s.ok()) return InvalidArgument(path + ": " + s.message());
+      if (c["max_clients"]) {
+        const int n = c["max_clients"].as<int>();
+        if (n < 1 || n > 100000) return InvalidArgument(path + ": clients.max_clients must be 1-100000, not " + std::to_string(n));
+        config->max_clients = static_cast<std::size_t>(n);
+      }
+      if (c["handshake_timeout_s"]) {
+        const double t = c["handshake_timeout_s"].as<double>();
+        if (!(t > 0 && t <= 3600)) return InvalidArgument(path + ": clients.handshake_timeout_s must be in (0, 3600] seconds");
+        config->handshake_timeout_s = t;
+      }
+    }
     if (const YAML::Node t = root["tracker"]) {
       if (Status s = CheckKeys(t, "tracker", {"window", "levels", "min_features", "max_features", "align_to_reference"});
           !s.ok()) {
@@ -247,7 +262,7 @@ int main(int argc, char** argv) {
   std::vector<std::string> listen;
   bool exit_when_done = false;
   app.add_option("--config,-c", config_path,
-                 "YAML configuration (keys: source, listen, token, token_file, unix_mode, group, tracker, session_dir, "
+                 "YAML configuration (keys: source, listen, token, token_file, unix_mode, group, clients, tracker, session_dir, "
                  "calibration, start_session, map, refinement; see systemd/example.yaml)")
       ->check(CLI::ExistingFile);
   app.add_option("--source,-s", source, "source URI; overrides the configuration (default synthetic:object)");
@@ -286,6 +301,8 @@ int main(int argc, char** argv) {
   server_options.token = config.token;
   server_options.unix_mode = config.unix_mode;
   server_options.unix_group = config.group;
+  server_options.max_clients = config.max_clients;
+  server_options.handshake_timeout_s = config.handshake_timeout_s;
   server_options.server_name = std::string("parasightd ") + PARASIGHT_VERSION;
   server_options.source_uri = config.source;
   Expected<std::unique_ptr<daemon::Sessions>> sessions = daemon::Sessions::Create(server_options, sessions_options);

@@ -3,6 +3,9 @@ source: v4l2:/dev/v4l/by-id/usb-046d_HD_Pro_Webcam_C920-video-index0?width=640&h
 listen:
   - unix:/run/parasight/webcam.sock
 unix_mode: "0660"
+clients:
+  max_clients: 256          # connections beyond are closed at once (logged)
+  handshake_timeout_s: 5    # a connection must send Hello within this (and before it, at most 64 KiB)
 tracker:
   window: 13
   levels: 5

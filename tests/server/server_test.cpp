@@ -1,6 +1,8 @@
 // The server over socketpair() and real sockets: greeting, streams, back-pressure, bad clients,
 // access control.
 
+#include <algorithm>
+#include <mutex>
 #include <gtest/gtest.h>
 #include <netdb.h>
 #include <sys/socket.h>
@@ -423,6 +425,89 @@ TEST(Server, TcpNeedsATokenAndRefusesAClientWithoutTheRightOne) {
   EXPECT_EQ(refused.error().code(), v1::ERROR_UNAUTHENTICATED);
   Peer right(ConnectTcp("127.0.0.1", port));
   EXPECT_TRUE(right.Hello("s3cret-token").has_welcome());
+}
+
+std::string Varint(std::uint64_t v) {
+  std::string out;
+  while (v >= 0x80) {
+    out.push_back(static_cast<char>((v & 0x7f) | 0x80));
+    v >>= 7;
+  }
+  out.push_back(static_cast<char>(v));
+  return out;
+}
+
+TEST(Server, BeforeHelloOnlySmallMessagesAreReadAndAfterItTheFullLimitHolds) {
+  Expected<std::unique_ptr<Server>> server = Server::Start(Quiet());
+  ASSERT_TRUE(server.ok());
+  Peer stranger(**server), greeted(**server);
+  // 100 KiB announced by a connection that has not said hello: refused at the prefix, unread.
+  stranger.SendRaw(Varint(100u << 10) + std::string(1000, 'x'));
+  v1::Envelope e;
+  ASSERT_TRUE(stranger.Receive(&e).ok());
+  EXPECT_EQ(e.error().code(), v1::ERROR_MESSAGE_TOO_LARGE) << e.error().message();
+  EXPECT_EQ(stranger.Receive(&e).code(), StatusCode::kEndOfStream);
+  // After hello the same size is within the limit: read whole, then refused only as malformed.
+  ASSERT_TRUE(greeted.Hello().has_welcome());
+  greeted.SendRaw(Varint(100u << 10) + std::string(100u << 10, '\xff'));
+  ASSERT_TRUE(greeted.Receive(&e).ok());
+  EXPECT_EQ(e.error().code(), v1::ERROR_MALFORMED) << e.error().message();
+}
+
+TEST(Server, AConnectionThatNeverSaysHelloIsRefusedAtTheHandshakeDeadline) {
+  auto options = Quiet();
+  options.handshake_timeout_s = 0.3;
+  Expected<std::unique_ptr<Server>> server = Server::Start(options);
+  ASSERT_TRUE(server.ok());
+  Peer silent(**server), greeted(**server);
+  ASSERT_TRUE(greeted.Hello().has_welcome());
+  greeted.Subscribe({v1::STREAM_POSES});
+  const auto start = std::chrono::steady_clock::now();
+  v1::Envelope e;
+  ASSERT_TRUE(silent.Receive(&e).ok());
+  EXPECT_EQ(e.error().code(), v1::ERROR_PROTOCOL);
+  EXPECT_NE(e.error().message().find("no hello within"), std::string::npos) << e.error().message();
+  EXPECT_GE(std::chrono::steady_clock::now() - start, 250ms);
+  EXPECT_EQ(silent.Receive(&e).code(), StatusCode::kEndOfStream);
+  // The greeted client stays.
+  (*server)->PublishPose(Pose(7));
+  ASSERT_TRUE(greeted.Receive(&e).ok());
+  EXPECT_EQ(e.frame_pose().frame_id(), 7u);
+}
+
+TEST(Server, ConnectionsBeyondMaxClientsAreClosedAtOnceAndCounted) {
+  auto options = Quiet();
+  options.max_clients = 2;
+  std::vector<std::string> log;
+  std::mutex log_mutex;
+  options.log = [&](const std::string& line) {
+    std::lock_guard lock(log_mutex);
+    log.push_back(line);
+  };
+  Expected<std::unique_ptr<Server>> server = Server::Start(options);
+  ASSERT_TRUE(server.ok());
+  Peer first(**server), second(**server);
+  ASSERT_TRUE(first.Hello().has_welcome());
+  ASSERT_TRUE(second.Hello().has_welcome());
+  Peer third(**server);
+  v1::Envelope e;
+  EXPECT_EQ(third.Receive(&e).code(), StatusCode::kEndOfStream);
+  EXPECT_EQ((*server)->Stats().over_capacity, 1u);
+  EXPECT_EQ((*server)->Stats().clients, 2u);
+  std::lock_guard lock(log_mutex);
+  EXPECT_TRUE(std::any_of(log.begin(), log.end(), [](const std::string& l) { return l.find("max_clients") != std::string::npos; }));
+}
+
+TEST(Server, ImpossibleConnectionLimitsAreRefusedAtStart) {
+  auto options = Quiet();
+  options.max_clients = 0;
+  EXPECT_EQ(Server::Start(options).status().code(), StatusCode::kInvalidArgument);
+  options = Quiet();
+  options.handshake_timeout_s = 0;
+  EXPECT_EQ(Server::Start(options).status().code(), StatusCode::kInvalidArgument);
+  options = Quiet();
+  options.max_hello_bytes = options.max_message_bytes + 1;
+  EXPECT_EQ(Server::Start(options).status().code(), StatusCode::kInvalidArgument);
 }
 
 }  // namespace

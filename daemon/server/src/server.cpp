@@ -18,6 +18,7 @@
 #include <cstdlib>
 #include <cstring>
 #include <algorithm>
+#include <chrono>
 #include <deque>
 #include <map>
 #include <optional>
@@ -50,6 +51,12 @@ struct Listener {
   ino_t unix_inode = 0;
 };
 
+std::string SecondsText(double seconds) {
+  char text[32];
+  std::snprintf(text, sizeof(text), "%g s", seconds);
+  return text;
+}
+
 struct Client {
   int fd = -1;
   bool tcp = false;
@@ -71,6 +78,8 @@ struct Client {
   // happens to sit in its buffer (a delta can be 100 KB; poses are 200 bytes at 30 per second).
   std::deque<std::pair<std::size_t, std::size_t>> frame_message_ends;
   std::size_t frame_bytes_unsent = 0;
+
+  std::chrono::steady_clock::time_point connected = std::chrono::steady_clock::now();
 
   explicit Client(std::size_t max_message_bytes) : decoder(max_message_bytes) {}
   std::size_t buffered() const { return out.size() - out_offset; }
@@ -280,7 +289,16 @@ struct Server::Impl {
   }
 
   void AddClient(int fd, bool tcp, const std::string& peer) {
-    auto [it, inserted] = clients.try_emplace(fd, options.max_message_bytes);
+    if (clients.size() >= options.max_clients) {
+      {
+        std::lock_guard lock(stats_mutex);
+        ++stats.over_capacity;
+      }
+      Log("refusing a connection from " + peer + ": " + std::to_string(clients.size()) + " clients are connected (max_clients)");
+      ::close(fd);
+      return;
+    }
+    auto [it, inserted] = clients.try_emplace(fd, options.max_hello_bytes);
     Client& client = it->second;
     client.fd = fd;
     client.tcp = tcp;
@@ -380,6 +398,7 @@ struct Server::Impl {
         return;
       }
       client.greeted = true;
+      client.decoder.set_max_message_bytes(options.max_message_bytes);
       if (!hello.client_name().empty()) client.peer += " \"" + hello.client_name() + "\"";
       v1::Envelope welcome;
       v1::Welcome* w = welcome.mutable_welcome();
@@ -626,6 +645,17 @@ struct Server::Impl {
     stats.superseded += superseded;
   }
 
+  // Connections that have not sent Hello within the handshake deadline are refused.
+  void RefuseSilentStrangers() {
+    const auto now = std::chrono::steady_clock::now();
+    for (auto& [fd, client] : clients) {
+      if (client.greeted || client.closing) continue;
+      if (std::chrono::duration<double>(now - client.connected).count() > options.handshake_timeout_s) {
+        Refuse(client, v1::ERROR_PROTOCOL, "no hello within " + SecondsText(options.handshake_timeout_s));
+      }
+    }
+  }
+
   void Loop() {
     std::vector<epoll_event> events(64);
     while (!stop) {
@@ -661,6 +691,7 @@ struct Server::Impl {
         }
       }
       for (int fd : gone) CloseClient(fd, "connection closed");
+      RefuseSilentStrangers();
       std::vector<std::pair<int, bool>> done;
       std::uint64_t buffered = 0;
       for (auto& [fd, client] : clients) {
@@ -700,6 +731,11 @@ Server::~Server() {
 
 Expected<std::unique_ptr<Server>> Server::Start(ServerOptions options, ControlHandler control,
                                                 SnapshotProvider snapshot) {
+  if (options.max_clients == 0) return InvalidArgument("server: max_clients must be at least 1");
+  if (!(options.handshake_timeout_s > 0)) return InvalidArgument("server: handshake_timeout_s must be positive");
+  if (options.max_hello_bytes < 256 || options.max_hello_bytes > options.max_message_bytes) {
+    return InvalidArgument("server: max_hello_bytes must be between 256 and max_message_bytes");
+  }
   auto impl = std::make_unique<Impl>();
   impl->options = std::move(options);
   impl->control = std::move(control);

@@ -39,6 +39,8 @@ class MessageDecoder {
 
   std::size_t buffered() const { return buffer_.size() - consumed_; }
   std::size_t max_message_bytes() const { return max_message_bytes_; }
+  // Raises or lowers the limit for the messages still to come (a server allows more after Hello).
+  void set_max_message_bytes(std::size_t bytes) { max_message_bytes_ = bytes; }
 
  private:
   std::size_t max_message_bytes_;

@@ -35,7 +35,13 @@ struct ServerOptions {
   mode_t unix_mode = 0660;
   std::string unix_group;    // chgrp the Unix socket to this group (empty: leave it)
   std::string token;         // required in Hello on TCP connections; TCP listeners need one
-  std::size_t max_message_bytes = 16u << 20;          // from clients
+  std::size_t max_message_bytes = 16u << 20;          // from clients, once they sent Hello
+  // Before Hello a connection is a stranger (a TCP client has not shown its token): its messages
+  // may be at most `max_hello_bytes` long, it must send Hello within `handshake_timeout_s`, and no
+  // more than `max_clients` connections are held at once (the rest are closed on accept, logged).
+  std::size_t max_hello_bytes = 64u << 10;
+  double handshake_timeout_s = 5.0;
+  std::size_t max_clients = 256;
   std::size_t max_buffered_bytes_per_client = 4u << 20;  // output buffer before messages are held back
   // While a client's unsent poses and track batches come to less than this (and its whole buffer is
   // under max_buffered_bytes_per_client) it gets every one; beyond, only the newest of each
@@ -52,7 +58,8 @@ struct ServerOptions {
 struct ServerStats {
   std::uint64_t clients = 0;           // connected now
   std::uint64_t accepted = 0;          // ever
-  std::uint64_t refused = 0;           // disconnected for protocol errors or bad tokens
+  std::uint64_t refused = 0;           // disconnected for protocol errors, bad tokens or no Hello in time
+  std::uint64_t over_capacity = 0;     // closed on accept: max_clients were connected
   std::uint64_t messages_sent = 0;
   std::uint64_t bytes_sent = 0;
   std::uint64_t superseded = 0;        // poses/track batches replaced before they were sent
