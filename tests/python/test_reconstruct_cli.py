@@ -207,3 +207,15 @@ def test_strong_brown_and_fisheye_lenses_are_posed_throughout(parasight, tmp_pat
     assert report["frames_posed"] == 150
     assert report["ground_truth"]["trajectory_rms_percent"] < 0.05
     assert report["ground_truth"]["rotation_mean_deg"] < 0.2
+
+
+def test_a_calibration_for_another_image_size_is_refused_naming_both(parasight, tmp_path):
+    """A 1280x720 calibration on a 640x480 camera would be another camera's focal length and
+    principal point: refused (exit 2) before any frame is read, both sizes in the message."""
+    calib = tmp_path / "hd.yaml"
+    calib.write_text("%YAML:1.0\n---\nimage_width: 1280\nimage_height: 720\n"
+                     "camera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n"
+                     "   data: [ 900., 0., 640., 0., 900., 360., 0., 0., 1. ]\n")
+    result = run(parasight, "reconstruct", "synthetic:object?frames=20", "--calib", calib, "--out", tmp_path / "out")
+    assert result.returncode == 2, result.stderr
+    assert "1280x720" in result.stderr and "640x480" in result.stderr, result.stderr

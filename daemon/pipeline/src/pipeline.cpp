@@ -134,6 +134,14 @@ Status Pipeline::Start() {
   std::string why;
   if (!options_.keyframes.IsValid(&why)) return InvalidArgument(why);
   if (options_.keyframe_interval < 0) return InvalidArgument("keyframe_interval must be >= 0 (0: by image motion)");
+  if (const std::optional<Intrinsics>& k = options_.intrinsics;
+      k && k->width > 0 && k->height > 0 && info_.width > 0 && info_.height > 0 && (k->width != info_.width || k->height != info_.height)) {
+    // Focal length and principal point are in the calibration's pixels: another size would be
+    // another camera (a binned mode, a crop), and every pose would be wrong without a word.
+    return InvalidArgument("the calibration is for " + std::to_string(k->width) + "x" + std::to_string(k->height) + " images, the source delivers " +
+                           std::to_string(info_.width) + "x" + std::to_string(info_.height) +
+                           " (calibrate that mode, or choose it with the source's width= and height=)");
+  }
   if (Status s = source_->Start(); !s.ok()) return s;
   stop_ = false;
   capture_thread_ = std::thread([this] { CaptureLoop(); });
