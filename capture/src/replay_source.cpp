@@ -70,7 +70,7 @@ Expected<std::vector<std::string>> ListImageFiles(const std::string& folder) {
 }
 
 Expected<ReplaySourceOptions> ReplaySourceOptions::FromUri(const SourceUri& uri) {
-  if (Status s = uri.CheckKnownKeys({"rate", "loop", "start", "count", "fps", "colour"}); !s.ok()) return s;
+  if (Status s = uri.CheckKnownKeys({"rate", "loop", "start", "count", "fps", "colour", "strict"}); !s.ok()) return s;
   ReplaySourceOptions options;
   options.path = uri.path();
   if (options.path.empty()) return InvalidArgument("replay URI needs a path: replay:video.mp4, replay:frames/ or replay:capture.psrec");
@@ -82,7 +82,8 @@ Expected<ReplaySourceOptions> ReplaySourceOptions::FromUri(const SourceUri& uri)
   auto count = uri.GetInt("count", -1);
   auto fps = uri.GetDouble("fps", 30.0);
   auto colour = uri.GetBool("colour", false);
-  for (const Status* s : {&loop.status(), &start.status(), &count.status(), &fps.status(), &colour.status()}) {
+  auto strict = uri.GetBool("strict", false);
+  for (const Status* s : {&loop.status(), &start.status(), &count.status(), &fps.status(), &colour.status(), &strict.status()}) {
     if (!s->ok()) return *s;
   }
   if (*start < 0) return InvalidArgument("replay URI: start must be >= 0");
@@ -93,6 +94,7 @@ Expected<ReplaySourceOptions> ReplaySourceOptions::FromUri(const SourceUri& uri)
   options.count = *count;
   options.folder_fps = *fps;
   options.colour = *colour;
+  options.strict = *strict;
   return options;
 }
 
@@ -311,9 +313,13 @@ Expected<Frame> ReplaySource::Next(std::chrono::milliseconds timeout) {
       ++index_;
       if (!read.ok()) {
         if (read.status().code() == StatusCode::kCorrupt) {
+          if (options_.strict) return read.status();
           ++stats_.corrupt;
           ++stats_.dropped;
-          continue;  // skipped and counted, like a damaged camera frame
+          // Skipped and counted, like a damaged camera frame; it keeps its id, so the frames
+          // after it keep their numbers (frame i stays file i).
+          skipped_.push_back({static_cast<std::uint64_t>(next_frame_id_++), read.status().message()});
+          continue;
         }
         return read.status();
       }
@@ -343,6 +349,9 @@ Expected<Frame> ReplaySource::Next(std::chrono::milliseconds timeout) {
     std::this_thread::sleep_until(due);
   }
   frame.id = FrameId(static_cast<std::uint64_t>(next_frame_id_++));
+  frame.flags.dropped_before += static_cast<std::uint32_t>(skipped_.size());
+  frame.skipped_before = std::move(skipped_);
+  skipped_.clear();
   frame.received = std::chrono::steady_clock::now();
   ++stats_.delivered;
   return frame;

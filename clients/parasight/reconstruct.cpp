@@ -36,6 +36,33 @@ std::string Json(double v) {
   return b;
 }
 
+// A JSON string literal (quotes, backslashes and control characters escaped).
+std::string JsonString(const std::string& text) {
+  std::string out = "\"";
+  for (const char c : text) {
+    if (c == '"' || c == '\\') {
+      out += '\\';
+      out += c;
+    } else if (static_cast<unsigned char>(c) < 0x20) {
+      char b[8];
+      std::snprintf(b, sizeof(b), "\\u%04x", static_cast<unsigned>(static_cast<unsigned char>(c)));
+      out += b;
+    } else {
+      out += c;
+    }
+  }
+  return out + "\"";
+}
+
+// The frames the source skipped because they could not be decoded, as a JSON list.
+std::string UndecodableJson(const std::vector<capture::SkippedFrame>& skipped) {
+  std::string out = "[";
+  for (std::size_t i = 0; i < skipped.size(); ++i) {
+    out += (i ? ", " : "") + std::string("{\"frame\": ") + std::to_string(skipped[i].id) + ", \"why\": " + JsonString(skipped[i].why) + "}";
+  }
+  return out + "]";
+}
+
 
 double PercentileOf(std::vector<double> v, double q) {
   if (v.empty()) return 0;
@@ -291,7 +318,9 @@ int ReconstructSource(const SourceArgs& args) {
   const double frames = static_cast<double>(run->stats.frames_tracked);
   const std::string keyframe_choice = run->stats.keyframes.Describe(run->stats.keyframe_options);
   std::ostringstream report;
-  report << "{\n  \"source\": \"" << args.source << "\",\n  \"frames\": " << run->stats.frames_tracked
+  report << "{\n  \"source\": " << JsonString(args.source) << ",\n  \"frames\": " << run->stats.frames_tracked
+         << ",\n  \"frames_undecodable\": " << UndecodableJson(run->stats.frames_undecodable)
+         << ",\n  \"source_error\": " << (run->stats.last_error.empty() ? std::string("null") : JsonString(run->stats.last_error))
          << ",\n  \"frames_posed\": " << map.cameras_size() << ",\n  \"keyframes\": " << keyframes
          << ",\n  \"keyframe_choice\": \"" << keyframe_choice << "\""
          << ",\n  \"points\": " << map.points_size()
@@ -316,6 +345,13 @@ int ReconstructSource(const SourceArgs& args) {
   std::printf("posed %d/%.0f frames (%d keyframes), %d points, focal %.1f px, %.1f fps, live pose tracking %llu/%.0f -> %s\n",
               map.cameras_size(), frames, keyframes, map.points_size(), k.fx(), frames / run->seconds,
               static_cast<unsigned long long>(tracking), frames, args.out.c_str());
+  if (!run->stats.last_error.empty()) {
+    // The source failed before its end (a replay with ?strict=true at an undecodable frame, a
+    // camera error): what came before is written, and the run is not a success.
+    std::fprintf(stderr, "parasight reconstruct: the source stopped early (%s); the map of the frames before is in %s\n",
+                 run->stats.last_error.c_str(), args.out.c_str());
+    return kExitFailure;
+  }
   return kExitOk;
 }
 

@@ -3,6 +3,7 @@
 #include <cmath>
 #include <cstdio>
 #include <map>
+#include <optional>
 #include <string>
 
 #include "commands.h"
@@ -135,12 +136,15 @@ Runner RegisterTrack(CLI::App& app) {
     tracking::Tracker tracker(args->tracker);
     Progress progress("track", total);
     std::map<std::uint64_t, std::vector<Seen>> tracks;
-    int frames = 0;
+    int frames = 0;     // columns: frame ids from the first delivered one
+    int delivered = 0;  // frames tracked
+    int undecodable = 0;
+    std::optional<std::uint64_t> first_id;
     double alive_sum = 0;
     int alive_min = 1 << 30;
     int width = 0, height = 0;
     double tracking_ms = 0;
-    while (args->count == 0 || frames < args->count) {
+    while (args->count == 0 || delivered < args->count) {
       Expected<capture::Frame> frame = (*source)->Next(std::chrono::milliseconds(5000));
       if (!frame.ok()) {
         if (frame.status().code() == StatusCode::kEndOfStream) break;
@@ -159,15 +163,25 @@ Runner RegisterTrack(CLI::App& app) {
                      frame->grey.rows, width, height);
         return kExitFailure;
       }
+      for (const capture::SkippedFrame& skipped : frame->skipped_before) {
+        std::fprintf(stderr, "\nparasight track: frame %llu skipped (a column of nan): %s\n",
+                     static_cast<unsigned long long>(skipped.id), skipped.why.c_str());
+        ++undecodable;
+      }
       const tracking::TrackedFrame tracked = tracker.Track(frame->grey, frame->id, frame->device_time);
       tracking_ms += tracked.timings.total_ms;
+      // One column per frame id: a frame the source skipped stays a column (of nan), so column i
+      // is still image i.
+      if (!first_id) first_id = frame->id.value();
+      const int column = static_cast<int>(frame->id.value() - *first_id);
       for (const tracking::Observation& o : tracked.observations) {
-        tracks[o.id.value()].push_back({frames, static_cast<float>(o.x), static_cast<float>(o.y),
+        tracks[o.id.value()].push_back({column, static_cast<float>(o.x), static_cast<float>(o.y),
                                         static_cast<float>(o.confidence)});
       }
       alive_sum += tracked.alive();
       alive_min = std::min(alive_min, tracked.alive());
-      ++frames;
+      ++delivered;
+      frames = column + 1;
       progress.Update(frames, std::to_string(tracked.alive()) + " alive");
     }
     progress.Finish(frames);
@@ -188,9 +202,10 @@ Runner RegisterTrack(CLI::App& app) {
     double length_sum = 0;
     for (const auto& [id, seen] : tracks) length_sum += static_cast<double>(seen.size());
     std::printf("frames %d, tracks %zu, alive per frame mean %.1f min %d, mean track length %.2f frames, "
-                "tracker %.2f ms/frame\n",
-                frames, tracks.size(), alive_sum / frames, alive_min, length_sum / static_cast<double>(tracks.size()),
-                tracking_ms / frames);
+                "tracker %.2f ms/frame%s\n",
+                frames, tracks.size(), alive_sum / delivered, alive_min,
+                tracks.empty() ? 0.0 : length_sum / static_cast<double>(tracks.size()), tracking_ms / delivered,
+                undecodable > 0 ? (", " + std::to_string(undecodable) + " undecodable (skipped, nan columns)").c_str() : "");
     return kExitOk;
   };
 }

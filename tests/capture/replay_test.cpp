@@ -6,6 +6,7 @@
 #include <chrono>
 #include <filesystem>
 #include <fstream>
+#include <iterator>
 
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/videoio.hpp>
@@ -110,16 +111,39 @@ TEST(ReplaySource, StartCountAndLoopSelectFrames) {
   EXPECT_EQ(segments, (std::vector<bool>{true, false, true, false, true}));
 }
 
-TEST(ReplaySource, AnUnreadableImageIsSkippedAndCounted) {
+TEST(ReplaySource, AnUnreadableImageIsSkippedCountedAndNamedAndTheLaterFramesKeepTheirNumbers) {
   TempDir dir;
-  cv::imwrite(dir / "0.png", cv::Mat(8, 8, CV_8UC1, cv::Scalar(1)));
-  std::ofstream(dir / "1.png") << "not a png";
-  cv::imwrite(dir / "2.png", cv::Mat(8, 8, CV_8UC1, cv::Scalar(3)));
+  for (int i = 0; i < 5; ++i) cv::imwrite(dir / (std::to_string(i) + ".png"), cv::Mat(8, 8, CV_8UC1, cv::Scalar(i * 10)));
+  {
+    // 2.png cut in half, as a copy interrupted mid-file leaves it.
+    std::ifstream in(dir / "2.png", std::ios::binary);
+    const std::string bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+    std::ofstream(dir / "2.png", std::ios::binary | std::ios::trunc) << bytes.substr(0, bytes.size() / 2);
+  }
   std::unique_ptr<FrameSource> source = Open("replay:" + dir / "");
   ASSERT_TRUE(source);
   std::vector<Frame> frames = ReadAll(*source);
-  ASSERT_EQ(frames.size(), 2u);
+  ASSERT_EQ(frames.size(), 4u);
+  const std::vector<std::uint64_t> ids = {frames[0].id.value(), frames[1].id.value(), frames[2].id.value(), frames[3].id.value()};
+  EXPECT_EQ(ids, (std::vector<std::uint64_t>{0, 1, 3, 4}));  // frame i is still i.png
+  EXPECT_EQ(frames[2].grey.at<std::uint8_t>(0, 0), 30);
+  ASSERT_EQ(frames[2].skipped_before.size(), 1u);
+  EXPECT_EQ(frames[2].skipped_before[0].id, 2u);
+  EXPECT_NE(frames[2].skipped_before[0].why.find("2.png"), std::string::npos) << frames[2].skipped_before[0].why;
+  EXPECT_EQ(frames[2].flags.dropped_before, 1u);
+  EXPECT_TRUE(frames[3].skipped_before.empty());
   EXPECT_EQ(source->Stats().corrupt, 1u);
+
+  // ?strict=true: the replay stops there with the error instead.
+  std::unique_ptr<FrameSource> strict = Open("replay:" + dir / "" + "?strict=true");
+  ASSERT_TRUE(strict);
+  ASSERT_TRUE(strict->Start().ok());
+  ASSERT_TRUE(strict->Next(milliseconds(1000)).ok());
+  ASSERT_TRUE(strict->Next(milliseconds(1000)).ok());
+  Expected<Frame> third = strict->Next(milliseconds(1000));
+  ASSERT_FALSE(third.ok());
+  EXPECT_EQ(third.status().code(), StatusCode::kCorrupt);
+  EXPECT_NE(third.status().message().find("2.png"), std::string::npos);
 }
 
 TEST(ReplaySource, RealtimePacesAFolderAtItsFrameRate) {

@@ -211,10 +211,17 @@ void Pipeline::CaptureLoop() {
       event.set_camera_reconnected(info_.uri);
       publisher_->Event(event);
     }
+    for (const capture::SkippedFrame& skipped : frame->skipped_before) {
+      v1::Event event;
+      event.set_wall_time_ns(WallClockNanoseconds());
+      event.set_warning("frame " + std::to_string(skipped.id) + " skipped: " + skipped.why);
+      publisher_->Event(event);
+    }
     {
       std::lock_guard lock(stats_mutex_);
       ++stats_.frames_captured;
       stats_.frames_dropped += frame->flags.dropped_before;
+      stats_.frames_undecodable.insert(stats_.frames_undecodable.end(), frame->skipped_before.begin(), frame->skipped_before.end());
     }
     if (!frames_.Push(std::move(*frame), overflow)) break;
   }

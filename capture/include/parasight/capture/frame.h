@@ -31,6 +31,13 @@ struct FrameFlags {
   bool new_segment = false;
 };
 
+// A frame the source read but could not decode and skipped (a truncated PNG, a corrupt video
+// frame). It keeps its frame id: the next delivered frame's id leaves the gap.
+struct SkippedFrame {
+  std::uint64_t id = 0;
+  std::string why;  // names the file
+};
+
 // Exact scene geometry for the synthetic camera: lets any consumer lift a pixel to its 3D point.
 class SceneGeometry {
  public:
@@ -69,6 +76,7 @@ struct Frame {
   cv::Mat grey;                  // CV_8UC1, always present
   cv::Mat colour;                // CV_8UC3 BGR, only when the source was asked for colour
   FrameFlags flags;
+  std::vector<SkippedFrame> skipped_before;  // frames skipped since the previous delivered one
   // The bytes exactly as the device delivered them (MJPEG as captured, packed YUYV, ...), kept by
   // camera and recording sources so a recording replays bit-identical; empty for rendered frames.
   // `payload_stride` is bytes per row of the first plane for raw formats (0 = packed).

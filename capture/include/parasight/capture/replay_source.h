@@ -40,6 +40,7 @@ struct ReplaySourceOptions {
   std::int64_t count = -1;  // -1: all
   double folder_fps = 30.0;
   bool colour = false;
+  bool strict = false;  // an undecodable frame ends the replay with an error instead of being skipped
 
   static Expected<ReplaySourceOptions> FromUri(const SourceUri& uri);
 };
@@ -89,6 +90,7 @@ class ReplaySource final : public FrameSource {
   // Realtime pacing: the steady time at which the pass's first frame was delivered.
   std::chrono::steady_clock::time_point pace_origin_{};
   DeviceTime pace_first_time_;
+  std::vector<SkippedFrame> skipped_;  // since the last delivered frame
   std::optional<Frame> pending_;  // read but not yet due (realtime pacing)
   SourceStats stats_;
 };

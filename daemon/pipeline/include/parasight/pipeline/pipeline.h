@@ -111,6 +111,8 @@ struct PipelineStats {
   double reobserve_seconds = 0;      // the re-observation rounds, refinements included
   std::uint64_t blocks_solved = 0, blocks_accepted = 0;
   std::uint64_t frames_skipped_by_mapper = 0;
+  // Frames the source could not decode (each also an Event warning), by frame id and why.
+  std::vector<capture::SkippedFrame> frames_undecodable;
   // How the keyframes were chosen so far, and with which settings:
   // keyframes.Describe(keyframe_options) says it in one line.
   reconstruction::KeyframeSelectorSummary keyframes;
