@@ -323,6 +323,7 @@ int ReconstructSource(const SourceArgs& args) {
          << ",\n  \"source_error\": " << (run->stats.last_error.empty() ? std::string("null") : JsonString(run->stats.last_error))
          << ",\n  \"frames_posed\": " << map.cameras_size() << ",\n  \"keyframes\": " << keyframes
          << ",\n  \"keyframe_choice\": \"" << keyframe_choice << "\""
+         << ",\n  \"focal_choice\": " << (run->stats.focal_choice.empty() ? std::string("null") : JsonString(run->stats.focal_choice))
          << ",\n  \"points\": " << map.points_size()
          << ",\n  \"rms_reprojection_px\": " << Json(observations > 0 ? std::sqrt(weighted_sq / observations) : 0.0)
          << ",\n  \"intrinsics\": {\"width\": " << k.width() << ", \"height\": " << k.height() << ", \"fx\": " << Json(k.fx())

@@ -183,6 +183,23 @@ def test_refining_a_published_calibration_keeps_it_a_camera(parasight, shared_da
     assert errors.mean() < 7.0, f"rotation error mean {errors.mean():.2f} deg"
 
 
+def test_real_hand_held_footage_without_a_calibration_finds_its_focal_length_and_is_posed_throughout(
+        parasight, shared_data, tmp_path):
+    """TUM fr1_rpy without --calib (what a webcam user runs): the first window's tracks are
+    explained by a rotation only at one focal length (the published calibration says 517 px), the
+    map starts from it and every frame is posed."""
+    tum = shared_data / "tum_fr1_rpy"
+    out = tmp_path / "tum"
+    result = run(parasight, "reconstruct", "replay:" + str(tum / "rgb"), "--out", out, timeout=600)
+    assert result.returncode == 0, result.stderr
+    report = json.loads((out / "report.json").read_text())
+    assert report["focal_choice"].startswith("focal length from the rotation"), report["focal_choice"]
+    assert report["intrinsics"]["fx"] == pytest.approx(517.3, rel=0.06), report["intrinsics"]
+    posed, errors = tum_rotation_errors(tum, out)
+    assert posed >= 285, f"{posed}/300 frames posed"
+    assert errors.mean() < 10.0, f"rotation error mean {errors.mean():.2f} deg"
+
+
 def test_the_dinosaur_from_its_images_on_default_settings(parasight, shared_data, tmp_path):
     out = tmp_path / "dinodefault"
     result = run(parasight, "reconstruct", "replay:" + str(shared_data / "dinosaur"), "--out", out, timeout=600)

@@ -579,6 +579,10 @@ std::optional<reconstruction::MapUpdate> Pipeline::Reobserve(reconstruction::Map
 
 void Pipeline::PublishUpdate(const reconstruction::MapUpdate& update, bool final) {
   const std::shared_ptr<const MapSnapshot> map = CurrentMap();
+  if (!update.focal_choice.empty()) {
+    std::lock_guard lock(stats_mutex_);
+    stats_.focal_choice = update.focal_choice;
+  }
   if (!update.intrinsics_refused.empty()) {
     v1::Event event;
     event.set_wall_time_ns(WallClockNanoseconds());

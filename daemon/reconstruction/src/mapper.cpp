@@ -140,6 +140,7 @@ void MergeUpdates(MapUpdate* update, const MapUpdate& later) {
   DropRemovedPoints(update);
   update->intrinsics_changed = update->intrinsics_changed || later.intrinsics_changed;
   if (update->intrinsics_refused.empty()) update->intrinsics_refused = later.intrinsics_refused;
+  if (update->focal_choice.empty()) update->focal_choice = later.focal_choice;
   update->seconds += later.seconds;
   update->refine_seconds += later.refine_seconds;
 }
@@ -223,7 +224,16 @@ Expected<MapUpdate> Mapper::SolveWindow(std::size_t first, std::size_t last, boo
 
   if (cameras_.empty() && options_.windows.search_focal) {
     const double guess = intrinsics_.fx;
-    intrinsics_ = detail::SearchFocal(window.pixels, intrinsics_, options_.windows.factorizer);
+    const RotationFocalSummary rotation =
+        EstimateFocalFromRotation(window.pixels, intrinsics_.cx, intrinsics_.cy, guess, options_.windows.rotation_focal);
+    if (rotation.found) {
+      intrinsics_.fy *= rotation.focal_px / intrinsics_.fx;
+      intrinsics_.fx = rotation.focal_px;
+      update.focal_choice = rotation.Describe();
+    } else {
+      intrinsics_ = detail::SearchFocal(window.pixels, intrinsics_, options_.windows.factorizer);
+      update.focal_choice = rotation.Describe() + "; from the factorization's search: " + std::to_string(intrinsics_.fx) + " px";
+    }
     update.intrinsics_changed = intrinsics_.fx != guess;
   }
   Expected<MeasurementBlock> normalized = window.pixels.Normalized(intrinsics_);

@@ -122,6 +122,7 @@ struct PipelineStats {
   double focal_px = 0;               // the map's current focal length
   bool finished = false;             // a finite source ended and its map is final
   std::string last_error;
+  std::string focal_choice;  // without a calibration: how the starting focal length was found
 };
 
 class Pipeline {

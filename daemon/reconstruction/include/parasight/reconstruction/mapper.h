@@ -101,6 +101,7 @@ struct MapUpdate {
   std::vector<std::uint64_t> cameras_added, cameras_updated;
   bool intrinsics_changed = false;
   std::string intrinsics_refused;  // why a refinement's released intrinsics were refused, if one was
+  std::string focal_choice;        // how the first window's focal length was found (search_focal)
   double seconds = 0;         // everything
   double refine_seconds = 0;  // of which the local (and any whole-map) refinement
 };

@@ -11,6 +11,7 @@
 #include <Eigen/Core>
 
 #include "parasight/reconstruction/factorizer.h"
+#include "parasight/reconstruction/rotation_focal.h"
 #include "parasight/reconstruction/measurement_block.h"
 #include "parasight/reconstruction/refiner.h"
 #include "parasight/reconstruction/track_merging.h"
@@ -59,8 +60,11 @@ struct WindowedOptions {
   int min_views_to_triangulate = 2;
   // When the focal length is only a guess (a webcam without calibration): factorize the first
   // window at the guess times 1/2, 1, 2, 4 and 8 and start from the focal length whose block
-  // reprojects best; the refinement then takes it the rest of the way.
+  // reprojects best; the refinement then takes it the rest of the way. The streaming mapper first
+  // asks the first window's tracks for the focal length of a rotating camera (rotation_focal.h) and
+  // uses it when they give a clear one.
   bool search_focal = false;
+  RotationFocalOptions rotation_focal;
 };
 
 struct BlockReport {
