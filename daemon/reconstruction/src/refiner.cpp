@@ -227,7 +227,8 @@ Expected<RefinerSummary> Refine(BundleProblem* problem, const RefinerOptions& op
     // locks and block-structure maps cost a fifth of a replay's time).
     solver.linear_solver_type =
         variable_cameras <= options.dense_schur_max_cameras ? ceres::DENSE_SCHUR : ceres::SPARSE_SCHUR;
-    if (variable_cameras >= options.iterative_schur_min_cameras && views_per_point >= options.iterative_schur_min_observations_per_point) {
+    if ((variable_cameras >= options.iterative_schur_min_cameras && views_per_point >= options.iterative_schur_min_observations_per_point) ||
+        variable_cameras >= options.iterative_schur_always_min_cameras) {
       solver.linear_solver_type = ceres::ITERATIVE_SCHUR;
       solver.preconditioner_type = ceres::SCHUR_JACOBI;
     }

@@ -73,6 +73,11 @@ struct RefinerOptions {
   // terrain (56) 100 -> 35 ms; the room (28) is as fast either way, so it stays dense.
   int iterative_schur_min_cameras = 50;
   double iterative_schur_min_observations_per_point = 40.0;
+  // From this many free cameras on, conjugate gradients whatever the views per point: a camera
+  // that turns in place sees the same scene from every keyframe, its reduced camera system is
+  // nearly dense (1740 unknowns for 290 keyframes of TUM fr1_rpy) and its sparse Cholesky took
+  // 14.4 s of the final refinement against 5.7 s.
+  int iterative_schur_always_min_cameras = 150;
 };
 
 struct RefinerSummary {
