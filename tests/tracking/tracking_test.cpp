@@ -7,6 +7,7 @@
 #include <cmath>
 #include <limits>
 #include <map>
+#include <optional>
 #include <set>
 
 #include <opencv2/core/utility.hpp>
@@ -84,6 +85,47 @@ TEST(LucasKanade, GainAndBiasChangesDoNotPullTheEstimate) {
   const LucasKanadeResult raw = TrackPatch(patch, AsFloat(b), 70, 50, plain);
   // Without the match the residue carries the brightness change; with it, only interpolation error.
   EXPECT_GT(raw.residue, 20 * r.residue);
+}
+
+TEST(LucasKanade, TheIntegerOffsetSearchFindsWhatTheWindowByWindowSearchFinds) {
+  // The search samples its region once; each candidate must score as PatchResidue scores it, so
+  // the winner is the brute force's, inside the image and at its borders, with gain and bias.
+  const cv::Mat a = AsFloat(Texture(160, 120, 4));
+  const cv::Mat b = AsFloat(Shifted(Texture(160, 120, 4), 3.4, -2.2, 0.85, 20));
+  int compared = 0;
+  for (double y = 9.3; y < 115; y += 13.1) {
+    for (double x = 8.7; x < 155; x += 11.3) {
+      PatchTemplate patch;
+      if (!patch.Extract(a, x, y, 13)) continue;
+      double best = std::numeric_limits<double>::infinity();
+      std::optional<Eigen::Vector2d> expected;
+      for (int dy = -6; dy <= 6; ++dy) {
+        for (int dx = -6; dx <= 6; ++dx) {
+          const double e = PatchResidue(patch, b, x + dx, y + dy);
+          if (e >= 0 && e < best) {
+            best = e;
+            expected = Eigen::Vector2d(x + dx, y + dy);
+          }
+        }
+      }
+      const std::optional<Eigen::Vector2d> found = BestIntegerOffset(patch, b, x, y, 6);
+      ASSERT_EQ(found.has_value(), expected.has_value()) << x << ", " << y;
+      if (!found) continue;
+      ++compared;
+      // Equal scores up to float rounding may pick a neighbour: then its residue must tie.
+      if ((*found - *expected).norm() > 1e-9) {
+        EXPECT_NEAR(PatchResidue(patch, b, found->x(), found->y()), best, 1e-3 * best + 1e-3) << x << ", " << y;
+      }
+    }
+  }
+  EXPECT_GT(compared, 100);
+  // Far inside the image the shifted texture's match is at the shift.
+  PatchTemplate patch;
+  ASSERT_TRUE(patch.Extract(a, 80, 60, 13));
+  const std::optional<Eigen::Vector2d> seed = BestIntegerOffset(patch, b, 80, 60, 6);
+  ASSERT_TRUE(seed);
+  EXPECT_NEAR(seed->x(), 83, 0.5);
+  EXPECT_NEAR(seed->y(), 58, 0.5);
 }
 
 TEST(LucasKanade, ConfidenceFallsWithTheResidueAndItsLogarithmIsGuarded) {

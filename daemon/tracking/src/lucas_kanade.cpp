@@ -284,14 +284,66 @@ LucasKanadeResult TrackPatch(const PatchTemplate& patch, const cv::Mat& image, d
 
 std::optional<Eigen::Vector2d> BestIntegerOffset(const PatchTemplate& patch, const cv::Mat& image, double x, double y,
                                                  int radius) {
+  const int window = patch.window();
+  const int half = window / 2;
+  const int side = window + 2 * radius;
+  // Every candidate shares (x, y)'s fractional part, so one bilinear sampling of the whole search
+  // region holds each candidate's window exactly; the gain and bias then come from running sums
+  // and the SSD from one pass of products:
+  //   sum (a s + b - t)^2 = a^2 S2 + 2ab S + n b^2 - 2a ST - 2b T + T2.
+  thread_local std::vector<float> region;
+  region.resize(static_cast<std::size_t>(side) * side);
+  if (!SampleGrid(image, x - half - radius, y - half - radius, side, region.data()) ||
+      std::floor(x - half - radius) < 0 || std::floor(y - half - radius) < 0 ||
+      std::floor(x - half - radius) + side >= image.cols || std::floor(y - half - radius) + side >= image.rows) {
+    // Near the border the region is clamped where single windows are not: sample each window.
+    double best = std::numeric_limits<double>::infinity();
+    std::optional<Eigen::Vector2d> where;
+    for (int dy = -radius; dy <= radius; ++dy) {
+      for (int dx = -radius; dx <= radius; ++dx) {
+        const double e = PatchResidue(patch, image, x + dx, y + dy);
+        if (e >= 0 && e < best) {
+          best = e;
+          where = Eigen::Vector2d(x + dx, y + dy);
+        }
+      }
+    }
+    return where;
+  }
+  const float* t = patch.values();
+  const double n = static_cast<double>(window) * window;
+  double sum_t = 0, sum_t2 = 0;
+  for (int i = 0; i < window * window; ++i) {
+    sum_t += t[i];
+    sum_t2 += static_cast<double>(t[i]) * t[i];
+  }
   double best = std::numeric_limits<double>::infinity();
   std::optional<Eigen::Vector2d> where;
-  for (int dy = -radius; dy <= radius; ++dy) {
-    for (int dx = -radius; dx <= radius; ++dx) {
-      const double e = PatchResidue(patch, image, x + dx, y + dy);
-      if (e >= 0 && e < best) {
+  for (int oy = 0; oy <= 2 * radius; ++oy) {
+    for (int ox = 0; ox <= 2 * radius; ++ox) {
+      double sum_s = 0, sum_s2 = 0, sum_st = 0;
+      for (int r = 0; r < window; ++r) {
+        const float* row = region.data() + static_cast<std::size_t>(oy + r) * side + ox;
+        const float* trow = t + static_cast<std::size_t>(r) * window;
+        float ls = 0, ls2 = 0, lst = 0;
+        for (int c = 0; c < window; ++c) {
+          ls += row[c];
+          ls2 += row[c] * row[c];
+          lst += row[c] * trow[c];
+        }
+        sum_s += ls;
+        sum_s2 += ls2;
+        sum_st += lst;
+      }
+      // As BrightnessMatch: the gain maps the window's contrast onto the template's, within [0.5, 2].
+      const double mean = sum_s / n;
+      const double deviation = std::sqrt(std::max(sum_s2 / n - mean * mean, 0.0));
+      const double a = std::clamp(deviation > 1e-3 ? patch.deviation() / deviation : 1.0, 0.5, 2.0);
+      const double b = patch.mean() - a * mean;
+      const double e = a * a * sum_s2 + 2 * a * b * sum_s + n * b * b - 2 * a * sum_st - 2 * b * sum_t + sum_t2;
+      if (e < best) {
         best = e;
-        where = Eigen::Vector2d(x + dx, y + dy);
+        where = Eigen::Vector2d(x + ox - radius, y + oy - radius);
       }
     }
   }
