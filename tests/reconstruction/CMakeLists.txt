@@ -4,7 +4,7 @@ parasight_add_test(reconstruction resection resection_test.cpp LINK parasight_re
 parasight_add_test(reconstruction similarity similarity_test.cpp LINK parasight_reconstruction)
 parasight_add_test(reconstruction refiner refiner_test.cpp LINK parasight_reconstruction)
 parasight_add_test(reconstruction windowed windowed_test.cpp LINK parasight_reconstruction)
-parasight_add_test(reconstruction mapper mapper_test.cpp LINK parasight_reconstruction)
+parasight_add_test(reconstruction mapper mapper_test.cpp LONG TIMEOUT 40 LINK parasight_reconstruction)
 parasight_add_test(reconstruction live_points live_points_test.cpp LINK parasight_reconstruction)
 parasight_add_test(reconstruction track_merging track_merging_test.cpp LINK parasight_reconstruction)
 parasight_add_test(reconstruction keyframes keyframes_test.cpp LINK parasight_reconstruction)

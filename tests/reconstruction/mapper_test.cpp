@@ -3,7 +3,10 @@
 
 #include <gtest/gtest.h>
 
+#include <random>
 #include <set>
+
+#include <Eigen/Geometry>
 
 #include "low_fill_sequence.h"
 #include "parasight/reconstruction/mapper.h"
@@ -221,6 +224,83 @@ TEST(Mapper, LiveResectionFromAFarAwayStartRecoversThroughTheLinearPose) {
   ASSERT_TRUE(live.ok()) << live.status().ToString();
   EXPECT_EQ(live->status, ResectionStatus::kTracking);
   EXPECT_LT(live->cam_from_world.rotation().angularDistance(map->cameras.at(id).cam_from_world.rotation()), 0.5 * 3.14159 / 180);
+}
+
+// A camera that walks sideways 12 cm a frame for 36 frames (parallax for the blocks), then stops and turns
+// in place 1.5 deg a frame for 60 more, until none of the first points is in view. Points 5-9 m
+// away all around; every visible point is tracked.
+struct TurnInPlace {
+  std::vector<MapperFrame> frames;
+  std::vector<Pose> truth;
+  Intrinsics intrinsics = Intrinsics::FromFieldOfView(640, 480, 60);
+};
+
+TurnInPlace MakeTurnInPlace() {
+  TurnInPlace t;
+  std::mt19937 random(11);
+  std::uniform_real_distribution<double> unit(0, 1);
+  std::normal_distribution<double> noise(0, 0.3);
+  std::vector<Eigen::Vector3d> points;
+  for (int p = 0; p < 2000; ++p) {
+    const double azimuth = 2 * 3.14159265358979 * unit(random), elevation = 0.8 * (unit(random) - 0.5), range = 5 + 4 * unit(random);
+    points.emplace_back(range * std::cos(elevation) * std::sin(azimuth), range * std::sin(elevation), range * std::cos(elevation) * std::cos(azimuth));
+  }
+  const double degree = 3.14159265358979 / 180;
+  for (int f = 0; f < 96; ++f) {
+    const int walk = std::min(f, 35);
+    const double yaw = 0.5 * degree * walk + 1.5 * degree * std::max(0, f - 35);
+    const Eigen::Quaterniond world_from_cam(Eigen::AngleAxisd(yaw, Eigen::Vector3d::UnitY()));
+    const Eigen::Vector3d centre(0.12 * walk, 0.02 * walk, 0);
+    const Pose cam_from_world = Pose(world_from_cam, centre).Inverse();
+    t.truth.push_back(cam_from_world);
+    MapperFrame frame;
+    frame.frame_id = static_cast<std::uint64_t>(f);
+    frame.time_ns = static_cast<std::int64_t>(f) * 33'000'000;
+    for (std::size_t p = 0; p < points.size(); ++p) {
+      const Eigen::Vector3d x = cam_from_world * points[p];
+      if (x.z() < 0.5) continue;
+      const Eigen::Vector2d pixel = t.intrinsics.Project(x) + Eigen::Vector2d(noise(random), noise(random));
+      if (pixel.x() < 5 || pixel.y() < 5 || pixel.x() > 634 || pixel.y() > 474) continue;
+      frame.observations.push_back({static_cast<std::uint64_t>(p), pixel, 1.0});
+    }
+    t.frames.push_back(std::move(frame));
+  }
+  return t;
+}
+
+// How many of the turn's frames (36-95) the map holds after Finish(), and their largest rotation
+// error relative to frame 36.
+std::pair<std::size_t, double> MapTurnInPlace(const TurnInPlace& t, MapperOptions options) {
+  Mapper mapper(t.intrinsics, options);
+  for (const MapperFrame& frame : t.frames) {
+    EXPECT_TRUE(mapper.AddFrame(frame).ok());
+    while (mapper.HasBlockReady()) EXPECT_TRUE(mapper.SolveNextBlock().ok());
+  }
+  if (!mapper.Finish().ok()) return {0, 180.0};
+  const auto map = mapper.snapshot();
+  const auto start = map->cameras.find(36);
+  if (start == map->cameras.end()) return {0, 180.0};
+  std::size_t posed = 0;
+  double worst = 0;
+  for (const auto& [id, camera] : map->cameras) {
+    if (id < 36) continue;
+    ++posed;
+    const Eigen::Quaterniond estimated = camera.cam_from_world.rotation() * start->second.cam_from_world.rotation().inverse();
+    const Eigen::Quaterniond truth = t.truth[id].rotation() * t.truth[36].rotation().inverse();
+    worst = std::max(worst, estimated.angularDistance(truth) * 180 / 3.14159265358979);
+  }
+  return {posed, worst};
+}
+
+TEST(Mapper, ACameraThatStopsAndTurnsInPlaceKeepsBeingPosedFromLowParallaxPoints) {
+  const TurnInPlace t = MakeTurnInPlace();
+  const auto [posed, worst_deg] = MapTurnInPlace(t, {});
+  EXPECT_EQ(posed, 60u);
+  EXPECT_LT(worst_deg, 1.0);
+  // Without the low-parallax points the turn runs out of map points and the map stops.
+  MapperOptions without;
+  without.low_parallax_points = false;
+  EXPECT_LT(MapTurnInPlace(t, without).first, 60u);
 }
 
 TEST(Mapper, AnEmptyMapCannotLocalizeAndOutOfOrderFramesAreRefused) {

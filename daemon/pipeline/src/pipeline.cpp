@@ -234,6 +234,10 @@ void Pipeline::TrackingLoop() {
   std::uint64_t window_frames = 0;
   std::optional<std::pair<int, int>> size;
   std::optional<Pose> last_good;   // the newest pose solved from the map
+  // The change from the pose before last_good to last_good when they are consecutive frames: the
+  // next frame is predicted to move as much again (re-finding searches only a few pixels).
+  std::optional<Pose> last_motion;
+  std::uint64_t last_good_frame = 0;
   reconstruction::LivePoints live_points(options_.live_points);
   std::shared_ptr<const MapSnapshot> live_points_map;  // the snapshot live_points was last reconciled with
   // Only when the tracker runs ahead of the mapper (a live source, or a replay not in lockstep).
@@ -309,7 +313,10 @@ void Pipeline::TrackingLoop() {
           options_.live_points_below);
       if (live.ok() && live->status == reconstruction::ResectionStatus::kTracking) {
         status = v1::POSE_TRACKING;
+        last_motion.reset();
+        if (last_good && last_good_frame + 1 == mapped.frame_id) last_motion = live->cam_from_world * last_good->Inverse();
         last_good = live->cam_from_world;
+        last_good_frame = mapped.frame_id;
         if (live_triangulation) live_points.AddPosedFrame(*last_good, mapped.observations, *map);
         pose.set_inliers(static_cast<std::uint32_t>(live->inliers));
       } else {
@@ -321,10 +328,11 @@ void Pipeline::TrackingLoop() {
       // Re-finding (5.1.1): lost features with map points, predicted where the current pose
       // projects them; the tracker searches there in the next frame.
       if (status == v1::POSE_TRACKING && options_.refind_map_points) {
+        const Pose next = last_motion ? *last_motion * *last_good : *last_good;
         for (FeatureId id : tracker.RefindableIds()) {
           auto it = map->points.find(id.value());
           if (it == map->points.end()) continue;
-          const Eigen::Vector3d in_camera = *last_good * it->second.position;
+          const Eigen::Vector3d in_camera = next * it->second.position;
           if (in_camera.z() <= 0) continue;
           const Eigen::Vector2d predicted = intrinsics.Project(in_camera);
           if (predicted.x() < 0 || predicted.y() < 0 || predicted.x() > size->first - 1 || predicted.y() > size->second - 1) continue;

@@ -391,6 +391,23 @@ int Mapper::ExtendFromMap(std::size_t first, std::size_t last, MapUpdate* update
   return posed;
 }
 
+double Mapper::MedianDepthSeenFrom(std::size_t last) const {
+  // The newest posed camera before `last` and the depths of the map points it observes.
+  auto camera = cameras_.lower_bound(last);
+  if (camera == cameras_.begin()) return 0;
+  --camera;
+  std::vector<double> depths;
+  for (const TrackObservation& o : frames_[camera->first].observations) {
+    auto it = points_.find(o.track);
+    if (it == points_.end()) continue;
+    const double z = (camera->second * it->second.position).z();
+    if (z > 0) depths.push_back(z);
+  }
+  if (depths.size() < 5) return 0;
+  std::nth_element(depths.begin(), depths.begin() + static_cast<std::ptrdiff_t>(depths.size() / 2), depths.end());
+  return depths[depths.size() / 2];
+}
+
 void Mapper::TriangulateNewPoints(std::size_t first, std::size_t last, MapUpdate* update) {
   // Tracks seen in this window with no point yet, looked up in the posed frames of the recent blocks.
   const std::size_t reach = static_cast<std::size_t>(options_.windows.window * options_.local_blocks + options_.anchor_frames);
@@ -415,12 +432,34 @@ void Mapper::TriangulateNewPoints(std::size_t first, std::size_t last, MapUpdate
       normalized.emplace_back(ray->x(), ray->y());
     }
   }
+  std::optional<double> scene_depth;  // looked up once, when a low-parallax track needs it
   for (auto& [track, views] : rays) {
     if (static_cast<int>(views.first.size()) < options_.min_views_to_triangulate) continue;
     // A short baseline triangulates badly: ask for some angle between the first and last rays.
     const Eigen::Vector3d a = views.first.front().rotation().inverse() * Eigen::Vector3d(views.second.front().x(), views.second.front().y(), 1.0);
     const Eigen::Vector3d b = views.first.back().rotation().inverse() * Eigen::Vector3d(views.second.back().x(), views.second.back().y(), 1.0);
-    if (a.normalized().dot(b.normalized()) > std::cos(0.5 * 3.14159265358979 / 180.0)) continue;
+    if (a.normalized().dot(b.normalized()) > std::cos(0.5 * 3.14159265358979 / 180.0)) {
+      // Too little parallax for a depth: a camera turning in place. The point still fixes the
+      // turn, which is what the next frames' resection needs (without it the map's points run out
+      // and the map is lost): placed on its mean ray at the scene's depth, when every ray agrees.
+      if (!options_.low_parallax_points || static_cast<int>(views.first.size()) < std::max(3, options_.min_views_to_triangulate)) continue;
+      if (!scene_depth) scene_depth = MedianDepthSeenFrom(last);
+      if (!(*scene_depth > 0)) continue;
+      Eigen::Vector3d mean = Eigen::Vector3d::Zero();
+      std::vector<Eigen::Vector3d> world_rays;
+      for (std::size_t v = 0; v < views.first.size(); ++v) {
+        world_rays.push_back((views.first[v].rotation().inverse() * Eigen::Vector3d(views.second[v].x(), views.second[v].y(), 1.0)).normalized());
+        mean += world_rays.back();
+      }
+      mean.normalize();
+      const double spread = options_.low_parallax_max_spread_px / intrinsics_.fx;
+      bool agree = true;
+      for (const Eigen::Vector3d& r : world_rays) agree = agree && r.dot(mean) > std::cos(spread);
+      if (!agree) continue;
+      points_[track].position = views.first.back().Center() + *scene_depth * mean;
+      update->points_added.push_back(track);
+      continue;
+    }
     std::optional<Eigen::Vector3d> x = detail::Triangulate(views.first, views.second);
     if (!x) continue;
     points_[track].position = *x;

@@ -88,6 +88,12 @@ struct MapperOptions {
   int final_iterations = 50;
   // Points are triangulated once seen in this many posed frames.
   int min_views_to_triangulate = 3;
+  // A track whose rays (seen in 3 or more posed frames) meet at under 0.5 deg has no usable depth;
+  // when its rays agree within `low_parallax_max_spread_px` it joins the map anyway, on its mean ray
+  // at the median depth of the points the newest camera sees, so that a camera turning in place
+  // keeps map points to be posed from. The refinements then move it like any other.
+  bool low_parallax_points = true;
+  double low_parallax_max_spread_px = 2.0;
   // A pasted block whose shared cameras and points disagree with the map by more than this share
   // of the map's extent after the similarity is refused (a mirrored or distorted block).
   double max_paste_residual = 0.05;
@@ -156,6 +162,7 @@ class Mapper {
   // Returns how many frames were posed.
   int ExtendFromMap(std::size_t first, std::size_t last, MapUpdate* update);
   void TriangulateNewPoints(std::size_t first, std::size_t last, MapUpdate* update);
+  double MedianDepthSeenFrom(std::size_t last) const;  // 0 when it sees fewer than 5 map points
   // Bundle adjustment of cameras in frames [free_first, frames) and their points; cameras in the
   // `anchor_frames` before held fixed. `whole` = every camera and point, the focal length released.
   Status RefineRange(std::size_t free_first, bool whole, int iterations, MapUpdate* update);

@@ -84,7 +84,10 @@ struct TrackerOptions {
   int loss_hazard_frames = 64;
   // Re-finding.
   int refind_memory_frames = 150;  // how long a lost feature's template is kept
-  int refind_search_radius = 6;    // pixels searched around a predicted position
+  // Pixels searched around a predicted position for a seed; a re-found feature must end within
+  // refind_max_offset of the prediction anyway, so a wider search only costs (each offset is a
+  // window match: 360 proposals a frame on TUM fr1_rpy took 12 ms at 6 px, 6.7 ms at 3).
+  int refind_search_radius = 3;
   // A re-found feature must match its remembered window more closely than a tracked one (a point
   // predicted behind an occluding surface otherwise "re-finds" on that surface), and land near the
   // prediction: the pose that predicted it is good to a pixel or two.
