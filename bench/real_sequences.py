@@ -21,6 +21,9 @@ is scored), and its row is printed beside ours. --no-colmap skips it (COLMAP tak
   .venv/bin/python bench/real_sequences.py --sequences tum-calib --no-colmap
   .venv/bin/python bench/real_sequences.py --markdown docs/real-sequences-results.md
 
+It also plays TUM live (30 fps, --free-running), once on a quiet machine and once with a busy loop
+holding one core, and prints the live pose's figures (--no-live skips that).
+
 Exit code 77 (skipped) when ../shared/data is absent.
 """
 import argparse
@@ -190,6 +193,25 @@ def run_colmap(images, out):
     return poses, seconds, len(models)
 
 
+def run_live(parasight, folder, calib, out, busy):
+    """TUM played at its 30 fps with --free-running (what a webcam user sees); `busy`: a busy loop
+    holds one of the cores meanwhile. Returns the report's live-pose figures and the frames the
+    pipeline received."""
+    spinner = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if busy else None
+    try:
+        command = [str(parasight), "reconstruct", "replay:" + str(folder) + "?rate=realtime", "--free-running",
+                   "--out", str(out), "--calib", str(calib)]
+        result = subprocess.run(command, capture_output=True, text=True)
+    finally:
+        if spinner:
+            spinner.kill()
+            spinner.wait()
+    if result.returncode != 0 or not (out / "report.json").exists():
+        return None
+    report = json.loads((out / "report.json").read_text())
+    return report["live_pose"], report["frames"]
+
+
 def pycolmap_version():
     try:
         import pycolmap
@@ -253,6 +275,8 @@ def main():
     parser.add_argument("--no-colmap", action="store_true", help="do not run COLMAP beside ours")
     parser.add_argument("--markdown", help="also write the table to this file")
     parser.add_argument("--keep", help="keep the outputs in this folder (default: a temporary one)")
+    parser.add_argument("--no-live", action="store_true",
+                        help="skip the live rows (TUM at 30 fps with --free-running, quiet and with one core busy)")
     args = parser.parse_args()
 
     data = Path(args.data)
@@ -299,6 +323,22 @@ def main():
             row = format_row(name, f"COLMAP ({models} models)", len(cpose), total, s, cseconds, seq["fps"], seq["unit"])
             print(row, flush=True)
             table.append(row)
+    live_table = []
+    if not args.no_live and (data / "tum_fr1_rpy").is_dir():
+        tum = data / "tum_fr1_rpy"
+        total = len(list((tum / "rgb").glob("*.png")))
+        live_table = ["| TUM fr1_rpy at 30 fps, --free-running | frames received | POSE_TRACKING | lost | initialising | "
+                      "latency p50 | latency p99 |", "|---|---|---|---|---|---|---|"]
+        for label, busy in (("quiet machine", False), ("one core held by a busy loop", True)):
+            got = run_live(args.parasight, tum / "rgb", tum / "intrinsics.yaml", work / ("tum-live-busy" if busy else "tum-live"), busy)
+            if got is None:
+                print(f"real_sequences: live run ({label}) failed", file=sys.stderr)
+                continue
+            live, frames = got
+            row = (f"| {label} | {frames}/{total} | {live['tracking']} ({100 * live['tracking'] / total:.0f} % of {total}) | "
+                   f"{live['lost']} | {live['initialising']} | {live['latency_p50_ms']:.0f} ms | {live['latency_p99_ms']:.0f} ms |")
+            print(row, flush=True)
+            live_table.append(row)
     if args.markdown:
         import platform
         header = (
@@ -316,8 +356,17 @@ def main():
             "no ground truth). `dinosaur-half`: its images at half size (2x2 box average). COLMAP's multi-threaded "
             "matching and mapping differ from run to run here (on TUM one run registered 298 frames in one model, "
             "the next 73 in the largest of 13); parasight's replays are deterministic.\n\n")
-        Path(args.markdown).write_text(header + "\n".join(table) + "\n")
+        live_text = ""
+        if live_table:
+            live_text = ("\n## Live\n\nThe same 300 TUM frames played at their 30 fps (`?rate=realtime`) with `--free-running` and "
+                         "the published calibration: the tracker does not wait for the mapper, frames the pipeline cannot take "
+                         "in time are dropped, and each frame's live pose is what a webcam user would see. Latency is from a "
+                         "frame's arrival to its pose. Live runs depend on thread timing and differ from run to run.\n\n" +
+                         "\n".join(live_table) + "\n")
+        Path(args.markdown).write_text(header + "\n".join(table) + "\n" + live_text)
     print("\n".join(table))
+    if live_table:
+        print("\n".join(live_table))
     return 0
 
 
