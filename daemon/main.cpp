@@ -9,7 +9,9 @@
 #include <csignal>
 #include <cstdio>
 #include <fstream>
+#include <stdexcept>
 #include <string>
+#include <type_traits>
 #include <thread>
 #include <vector>
 
@@ -56,11 +58,38 @@ struct Config {
   bool start_session = true;  // false: wait for a start_session control request
 };
 
+// A configuration value of the wrong type, named by its key (yaml-cpp itself says only "bad
+// conversion" and a position).
+struct ConfigValueError : std::runtime_error {
+  using std::runtime_error::runtime_error;
+};
+
+template <typename T>
+const char* TypeName() {
+  if constexpr (std::is_same_v<T, bool>) return "true or false";
+  if constexpr (std::is_same_v<T, int>) return "an integer";
+  if constexpr (std::is_same_v<T, double>) return "a number";
+  return "a string";
+}
+
+// `node` (the value of `key`) as a T, or a ConfigValueError naming the key, what it wants and where.
+template <typename T>
+T As(const YAML::Node& node, const std::string& key) {
+  try {
+    return node.as<T>();
+  } catch (const YAML::Exception&) {
+    const YAML::Mark mark = node.Mark();
+    std::string got = node.IsScalar() ? "'" + node.Scalar() + "'" : node.IsSequence() ? "a list" : node.IsMap() ? "a mapping" : "nothing";
+    throw ConfigValueError(key + " must be " + TypeName<T>() + ", not " + got + " (line " + std::to_string(mark.line + 1) +
+                           ", column " + std::to_string(mark.column + 1) + ")");
+  }
+}
+
 // Reads `key` of `node` into `out` when present, checking it lies in [lo, hi].
 template <typename T>
 Status ReadInRange(const YAML::Node& node, const std::string& section, const char* key, T lo, T hi, T* out) {
   if (!node[key]) return Status::Ok();
-  const T value = node[key].as<T>();
+  const T value = As<T>(node[key], section + "." + key);
   if (value < lo || value > hi) {
     return InvalidArgument(section + "." + key + " must be " + std::to_string(lo) + "-" + std::to_string(hi) + ", not " +
                            std::to_string(value));
@@ -72,8 +101,15 @@ Status ReadInRange(const YAML::Node& node, const std::string& section, const cha
 // Refuses keys of `node` not in `known`, naming the ones it knows.
 Status CheckKeys(const YAML::Node& node, const std::string& where, const std::vector<std::string>& known) {
   if (!node.IsMap()) return InvalidArgument(where + " must be a mapping of keys to values");
+  std::vector<std::string> seen;
   for (const auto& item : node) {
     const std::string key = item.first.as<std::string>();
+    const std::string named = where == "top-level" ? key : where + "." + key;
+    if (std::find(seen.begin(), seen.end(), key) != seen.end()) {
+      // yaml-cpp keeps the first and ignores the rest: say so rather than silently take one.
+      return InvalidArgument("'" + named + "' is given twice (line " + std::to_string(item.first.Mark().line + 1) + ")");
+    }
+    seen.push_back(key);
     if (std::find(known.begin(), known.end(), key) != known.end()) continue;
     std::string list;
     for (const std::string& k : known) list += (list.empty() ? "" : ", ") + k;
@@ -98,23 +134,23 @@ Status LoadConfig(const std::string& path, Config* config) {
         !s.ok()) {
       return InvalidArgument(path + ": " + s.message());
     }
-    if (root["source"]) config->source = root["source"].as<std::string>();
+    if (root["source"]) config->source = As<std::string>(root["source"], "source");
     if (root["listen"]) {
       config->listen.clear();
       if (root["listen"].IsSequence()) {
-        for (const auto& l : root["listen"]) config->listen.push_back(l.as<std::string>());
+        for (const auto& l : root["listen"]) config->listen.push_back(As<std::string>(l, "listen"));
       } else {
-        config->listen.push_back(root["listen"].as<std::string>());
+        config->listen.push_back(As<std::string>(root["listen"], "listen"));
       }
     }
-    if (root["token"]) config->token = root["token"].as<std::string>();
+    if (root["token"]) config->token = As<std::string>(root["token"], "token");
     if (root["token_file"]) {
-      std::ifstream in(root["token_file"].as<std::string>());
-      if (!in) return InvalidArgument(path + ": cannot read token_file " + root["token_file"].as<std::string>());
+      std::ifstream in(As<std::string>(root["token_file"], "token_file"));
+      if (!in) return InvalidArgument(path + ": cannot read token_file " + As<std::string>(root["token_file"], "token_file"));
       std::getline(in, config->token);
     }
     if (root["unix_mode"]) {
-      const std::string mode = root["unix_mode"].as<std::string>();
+      const std::string mode = As<std::string>(root["unix_mode"], "unix_mode");
       char* end = nullptr;
       const long value = std::strtol(mode.c_str(), &end, 8);
       if (mode.empty() || *end != '\0' || value < 0 || value > 0777) {
@@ -122,16 +158,16 @@ Status LoadConfig(const std::string& path, Config* config) {
       }
       config->unix_mode = static_cast<mode_t>(value);
     }
-    if (root["group"]) config->group = root["group"].as<std::string>();
+    if (root["group"]) config->group = As<std::string>(root["group"], "group");
     if (const YAML::Node c = root["clients"]) {
       if (Status s = CheckKeys(c, "clients", {"max_clients", "handshake_timeout_s"}); !s.ok()) return InvalidArgument(path + ": " + s.message());
       if (c["max_clients"]) {
-        const int n = c["max_clients"].as<int>();
+        const int n = As<int>(c["max_clients"], "clients.max_clients");
         if (n < 1 || n > 100000) return InvalidArgument(path + ": clients.max_clients must be 1-100000, not " + std::to_string(n));
         config->max_clients = static_cast<std::size_t>(n);
       }
       if (c["handshake_timeout_s"]) {
-        const double t = c["handshake_timeout_s"].as<double>();
+        const double t = As<double>(c["handshake_timeout_s"], "clients.handshake_timeout_s");
         if (!(t > 0 && t <= 3600)) return InvalidArgument(path + ": clients.handshake_timeout_s must be in (0, 3600] seconds");
         config->handshake_timeout_s = t;
       }
@@ -141,23 +177,23 @@ Status LoadConfig(const std::string& path, Config* config) {
           !s.ok()) {
         return InvalidArgument(path + ": " + s.message());
       }
-      if (t["window"]) config->tracker.window = t["window"].as<int>();
-      if (t["levels"]) config->tracker.pyramid_levels = t["levels"].as<int>();
-      if (t["min_features"]) config->tracker.min_features = t["min_features"].as<int>();
-      if (t["max_features"]) config->tracker.max_features = t["max_features"].as<int>();
-      if (t["align_to_reference"]) config->tracker.align_to_reference = t["align_to_reference"].as<bool>();
+      if (t["window"]) config->tracker.window = As<int>(t["window"], "tracker.window");
+      if (t["levels"]) config->tracker.pyramid_levels = As<int>(t["levels"], "tracker.levels");
+      if (t["min_features"]) config->tracker.min_features = As<int>(t["min_features"], "tracker.min_features");
+      if (t["max_features"]) config->tracker.max_features = As<int>(t["max_features"], "tracker.max_features");
+      if (t["align_to_reference"]) config->tracker.align_to_reference = As<bool>(t["align_to_reference"], "tracker.align_to_reference");
     }
-    if (root["session_dir"]) config->session_dir = root["session_dir"].as<std::string>();
-    if (root["calibration"]) config->calibration = root["calibration"].as<std::string>();
-    if (root["refine_calibration"]) config->refine_calibration = root["refine_calibration"].as<bool>();
-    if (root["start_session"]) config->start_session = root["start_session"].as<bool>();
+    if (root["session_dir"]) config->session_dir = As<std::string>(root["session_dir"], "session_dir");
+    if (root["calibration"]) config->calibration = As<std::string>(root["calibration"], "calibration");
+    if (root["refine_calibration"]) config->refine_calibration = As<bool>(root["refine_calibration"], "refine_calibration");
+    if (root["start_session"]) config->start_session = As<bool>(root["start_session"], "start_session");
     if (const YAML::Node m = root["map"]) {
       if (Status s = CheckKeys(m, "map", {"enabled", "window", "overlap", "keyframe_interval", "min_track_survival", "bootstrap_window"}); !s.ok()) {
         return InvalidArgument(path + ": " + s.message());
       }
-      if (m["enabled"]) config->map = m["enabled"].as<bool>();
-      if (m["window"]) config->window = m["window"].as<int>();
-      if (m["overlap"]) config->overlap = m["overlap"].as<int>();
+      if (m["enabled"]) config->map = As<bool>(m["enabled"], "map.enabled");
+      if (m["window"]) config->window = As<int>(m["window"], "map.window");
+      if (m["overlap"]) config->overlap = As<int>(m["overlap"], "map.overlap");
       for (Status s : {ReadInRange(m, "map", "keyframe_interval", 0, 30, &config->keyframe_interval),
                        ReadInRange(m, "map", "min_track_survival", 0.0, 1.0, &config->min_track_survival),
                        ReadInRange(m, "map", "bootstrap_window", 0, 1000, &config->bootstrap_window)}) {
@@ -178,6 +214,8 @@ Status LoadConfig(const std::string& path, Config* config) {
         if (!s.ok()) return InvalidArgument(path + ": " + s.message());
       }
     }
+  } catch (const ConfigValueError& e) {
+    return InvalidArgument(path + ": " + e.what());
   } catch (const YAML::Exception& e) {
     return InvalidArgument(path + ": " + e.what());
   }
@@ -257,6 +295,8 @@ int main(int argc, char** argv) {
       "Stops cleanly on SIGTERM or SIGINT after solving and writing the final map; SIGHUP re-reads\n"
       "the configuration: a new TCP token at once, the other settings from the next session. Tells\n"
       "systemd READY, STATUS and WATCHDOG."};
+  app.footer("Exit codes: 0 done; 1 a runtime failure (a camera, a file, a solver, a source that stopped early);\n"
+             "2 a usage or configuration error (an unknown flag or key, a value of the wrong type or out of range).");
   app.set_version_flag("--version", std::string("parasightd ") + PARASIGHT_VERSION);
   std::string config_path, source, token;
   std::vector<std::string> listen;
@@ -283,7 +323,10 @@ int main(int argc, char** argv) {
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
-    return app.exit(e);
+    // --help and --version exit 0; every usage error (an unknown flag, a missing file, a value out
+    // of range) exits 2, as configuration errors do, instead of CLI11's own numbers (105, 106, ...).
+    const int code = app.exit(e);
+    return code == 0 ? 0 : 2;
   }
   const Overrides flags{source, token, session_dir, calib, listen, no_map, no_start};
   Config config;
@@ -308,7 +351,9 @@ int main(int argc, char** argv) {
   Expected<std::unique_ptr<daemon::Sessions>> sessions = daemon::Sessions::Create(server_options, sessions_options);
   if (!sessions.ok()) {
     std::fprintf(stderr, "parasightd: %s\n", sessions.status().ToString().c_str());
-    return 1;
+    // A listen address or server setting the configuration got wrong is a configuration error;
+    // a socket the system refuses (a path in use, no permission) is a runtime one.
+    return sessions.status().code() == StatusCode::kInvalidArgument ? 2 : 1;
   }
   if (config.start_session) {
     Expected<daemon::SessionInfo> started = (*sessions)->StartSession("");

@@ -16,6 +16,8 @@ int main(int argc, char** argv) {
       "paraperspective factorization. Run 'parasight SUBCOMMAND --help' for each subcommand.\n"
       "Sources are URIs: synthetic:<room|object|terrain>?frames=N&seed=S&noise=SIGMA,\n"
       "v4l2:/dev/videoN (or /dev/v4l/by-id/...), libcamera:<id>, replay:<video|folder|recording>."};
+  app.footer("Exit codes: 0 done; 1 a runtime failure (a camera, a file, a solver, a source that stopped early);\n"
+             "2 a usage or configuration error (an unknown flag or key, a value of the wrong type or out of range).");
   app.set_version_flag("--version", std::string("parasight ") + PARASIGHT_VERSION);
   app.require_subcommand(1);
 
@@ -34,7 +36,10 @@ int main(int argc, char** argv) {
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
-    return app.exit(e);
+    // --help and --version exit 0; every usage error (an unknown flag, a missing file, a value out
+    // of range) exits 2, as configuration errors do, instead of CLI11's own numbers (105, 106, ...).
+    const int code = app.exit(e);
+    return code == 0 ? 0 : 2;
   }
   try {
     for (CLI::App* sub : app.get_subcommands()) {

@@ -186,3 +186,16 @@ def test_the_readme_demo_step_runs_the_built_demo(build_dir):
     result = subprocess.run([str(ROOT / "scripts" / "dev"), "demo"], capture_output=True, text=True, timeout=120, env=env)
     assert result.returncode == 0, result.stderr
     assert "demo: 5/5 frames" in result.stderr
+
+
+def test_usage_errors_exit_2_in_both_programs_and_help_says_so(parasight, parasightd, tmp_path):
+    """One exit code per class: an unknown flag, a missing file or a bad value is a usage error (2),
+    whichever of CLI11's own codes (105, 106, 109) the parser raised; --help exits 0 and lists them."""
+    for command in ([parasight, "reconstruct", "--bogus"], [parasight, "nosuchcommand"],
+                    [parasight, "reconstruct", "--tracks", tmp_path / "missing.txt", "--out", tmp_path / "o"],
+                    [parasightd, "--bogus"], [parasightd, "--config", tmp_path / "missing.yaml"]):
+        result = subprocess.run([str(c) for c in command], capture_output=True, text=True, timeout=30)
+        assert result.returncode == 2, (command, result.returncode, result.stderr)
+    for program in (parasight, parasightd):
+        result = subprocess.run([str(program), "--help"], capture_output=True, text=True, timeout=30)
+        assert result.returncode == 0 and "Exit codes: 0 done; 1 a runtime failure" in result.stdout

@@ -78,7 +78,14 @@ def test_configuration_is_validated_and_sets_the_socket_mode(parasightd, parasig
     for body, named in [("refinement: {final_iterations: 0}\n", "refinement.final_iterations must be 1-1000"),
                         ("refinement: {local_block: 2}\n", "unknown refinement key 'local_block'"),
                         ("map: {min_track_survival: 1.5}\n", "map.min_track_survival"),
-                        ("tracker: 5\n", "tracker must be a mapping")]:
+                        ("tracker: 5\n", "tracker must be a mapping"),
+                        # a wrong type names its key, what it wants and where (not "bad conversion")
+                        ("tracker:\n  window: abc\n", "tracker.window must be an integer, not 'abc' (line 2"),
+                        ("refine_calibration: perhaps\n", "refine_calibration must be true or false"),
+                        # a key given twice is an error, not a silent pick of one of them
+                        ("source: synthetic:object\nsource: synthetic:room\n", "'source' is given twice (line 2)"),
+                        ("map:\n  window: 40\n  window: 20\n", "'map.window' is given twice"),
+                        ("clients: {max_clients: 0}\n", "clients.max_clients must be 1-100000")]:
         bad.write_text(body)
         result = subprocess.run([str(parasightd), "--config", str(bad)], capture_output=True, text=True, timeout=30)
         assert result.returncode == 2 and named in result.stderr, (body, result.stderr)
@@ -122,7 +129,7 @@ def test_tcp_needs_the_token(parasightd, parasight, tmp_path):
         daemon.send_signal(signal.SIGTERM)
         daemon.wait(timeout=30)
     no_token = subprocess.run([str(parasightd), "--listen", "tcp:127.0.0.1:0"], capture_output=True, text=True, timeout=30)
-    assert no_token.returncode == 1 and "token" in no_token.stderr
+    assert no_token.returncode == 2 and "token" in no_token.stderr  # a configuration error
 
 
 def test_sighup_replaces_the_tcp_token_refuses_a_bad_file_and_sets_the_next_session(parasightd, parasight, tmp_path):
