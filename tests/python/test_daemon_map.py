@@ -128,3 +128,24 @@ def test_export_over_the_socket_answers_with_the_current_map(parasightd, parasig
         daemon.send_signal(signal.SIGTERM)
         daemon.wait(timeout=120)
     assert daemon.returncode == 0
+
+
+def test_export_of_a_truncated_map_says_it_is_damaged_not_empty(parasightd, parasight, tmp_path):
+    """map.pb cut to its first 1000 bytes still parses as a (smaller) MapSnapshot; export compares it
+    with session.json's counts for the same version and refuses it as damaged (exit 1)."""
+    sessions = tmp_path / "sessions"
+    result = subprocess.run([str(parasightd), "--source", "synthetic:object?frames=30&width=160&height=120",
+                             "--listen", f"unix:{tmp_path / 'd.sock'}", "--session-dir", str(sessions), "--exit-when-done"],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    session = session_of(sessions)
+    whole = subprocess.run([str(parasight), "export", "--session", str(session), "--out", str(tmp_path / "whole")],
+                           capture_output=True, text=True, timeout=60)
+    assert whole.returncode == 0, whole.stderr
+    data = (session / "map.pb").read_bytes()
+    assert len(data) > 1000
+    (session / "map.pb").write_bytes(data[:1000])
+    cut = subprocess.run([str(parasight), "export", "--session", str(session), "--out", str(tmp_path / "cut")],
+                         capture_output=True, text=True, timeout=60)
+    assert cut.returncode == 1 and "truncated or damaged" in cut.stderr, cut.stderr
+    assert "no block has been solved" not in cut.stderr

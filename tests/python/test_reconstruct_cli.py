@@ -71,6 +71,14 @@ def test_reconstruct_refuses_malformed_tracks(parasight, tmp_path):
     bad.write_text("1 2 3\n")
     result = run(parasight, "reconstruct", "--tracks", bad, "--out", tmp_path / "o")
     assert result.returncode == 2 and "odd number" in result.stderr
+    # A binary file is named as such, and a stray byte is shown escaped, never echoed raw.
+    bad.write_bytes(bytes(range(256)) * 4)
+    result = run(parasight, "reconstruct", "--tracks", bad, "--out", tmp_path / "o")
+    assert result.returncode == 2 and "holds binary data" in result.stderr, result.stderr
+    bad.write_bytes(b"1 2 3 4\n5 \x01\x02zz 7 8\n")
+    result = run(parasight, "reconstruct", "--tracks", bad, "--out", tmp_path / "o")
+    assert result.returncode == 2 and "'\\x01\\x02zz' is not a number" in result.stderr, result.stderr
+    assert all(ch == "\n" or 32 <= ord(ch) < 127 for ch in result.stderr)
 
 
 def test_a_synthetic_source_through_the_pipeline_is_scored_against_its_ground_truth(parasight, tmp_path):

@@ -268,7 +268,27 @@ ColmapModel FormatColmapText(const Intrinsics& k, const std::vector<ColmapImage>
   return model;
 }
 
+// `text` cut to 40 characters with anything unprintable (a binary file's bytes) as \xNN, so that an
+// error message quoting it stays one readable line.
+static std::string Printable(const std::string& text) {
+  std::string out;
+  for (std::size_t i = 0; i < text.size() && i < 40; ++i) {
+    const auto c = static_cast<unsigned char>(text[i]);
+    if (c >= 0x20 && c < 0x7f) {
+      out += static_cast<char>(c);
+    } else {
+      char hex[8];
+      std::snprintf(hex, sizeof(hex), "\\x%02x", c);
+      out += hex;
+    }
+  }
+  return text.size() > 40 ? out + "..." : out;
+}
+
 Expected<TrackTable> ParseTracks(const std::string& text) {
+  if (text.find('\0') != std::string::npos) {
+    return InvalidArgument("this is not a tracks file: it holds binary data (a text file of 'x y' pairs was expected)");
+  }
   std::istringstream in(text);
   std::vector<std::vector<double>> rows;
   std::size_t line_number = 0;
@@ -284,7 +304,7 @@ Expected<TrackTable> ParseTracks(const std::string& text) {
       }
       char* end = nullptr;
       const double x = std::strtod(v.c_str(), &end);
-      if (*end != '\0') return InvalidArgument("tracks line " + std::to_string(line_number) + ": '" + v + "' is not a number");
+      if (*end != '\0') return InvalidArgument("tracks line " + std::to_string(line_number) + ": '" + Printable(v) + "' is not a number");
       values.push_back(x);
     }
     if (values.size() % 2 != 0) return InvalidArgument("tracks line " + std::to_string(line_number) + ": an odd number of values");

@@ -1,6 +1,7 @@
 #include "parasight/io/map_files.h"
 
 #include <cstdio>
+#include <cstdlib>
 
 #include "parasight/io/atomic_file.h"
 #include "parasight/io/formats.h"
@@ -132,6 +133,23 @@ Expected<v1::MapSnapshot> ReadSessionMap(const std::string& dir) {
   if (!bytes.ok()) return NotFound(path + ": no map (not a session directory, or no block solved yet)");
   v1::MapSnapshot map;
   if (!map.ParseFromString(*bytes)) return Corrupt(path + ": not a parasight.v1.MapSnapshot");
+  // A protobuf cut at a field boundary still parses, as a smaller map. session.json beside it
+  // counts what the map of its version held: the same version with fewer cameras or points is a
+  // damaged file, not an early map.
+  if (Expected<std::string> json = ReadWholeFile(dir + "/session.json"); json.ok()) {
+    auto number = [&](const char* key) -> long long {
+      const std::string needle = std::string("\"") + key + "\": ";
+      const auto at = json->find(needle);
+      return at == std::string::npos ? -1 : std::atoll(json->c_str() + at + needle.size());
+    };
+    const long long version = number("map_version"), cameras = number("cameras"), points = number("points");
+    if (version >= 0 && static_cast<long long>(map.version()) == version &&
+        ((cameras >= 0 && map.cameras_size() < cameras) || (points >= 0 && map.points_size() < points))) {
+      return Corrupt(path + ": truncated or damaged (" + std::to_string(map.cameras_size()) + " cameras and " +
+                     std::to_string(map.points_size()) + " points, where session.json counts " + std::to_string(cameras) +
+                     " and " + std::to_string(points) + " for map version " + std::to_string(version) + ")");
+    }
+  }
   return map;
 }
 
