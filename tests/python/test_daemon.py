@@ -3,10 +3,12 @@ frame's pose while subscribed, track batches, stats; bad clients and bad configu
 SIGTERM stops it cleanly."""
 import json
 import os
+import pathlib
 import signal
 import socket
 import stat
 import subprocess
+import sys
 import time
 
 from conftest import ROOT
@@ -179,3 +181,49 @@ def test_sighup_replaces_the_tcp_token_refuses_a_bad_file_and_sets_the_next_sess
         _, err = daemon.communicate(timeout=60)
     assert daemon.returncode == 0
     assert "token replaced" in err and "configuration refused" in err
+
+
+def rss_mb(pid):
+    for line in pathlib.Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def test_memory_held_for_slow_subscribers_is_returned_when_they_leave(parasightd, tmp_path):
+    """200 subscribers to every stream that never read fill their buffers (up to 4 MiB each); once
+    they disconnect the daemon's RSS comes back to within 20 % of what it was before them."""
+    sys.path.insert(0, str(ROOT / "clients" / "python"))
+    from parasight_client import parasight_pb2
+    from parasight_client.client import write_delimited
+    sock = tmp_path / "m.sock"
+    daemon = start(parasightd, "--listen", f"unix:{sock}", "--source",
+                   "synthetic:object?frames=0&rate=realtime&width=320&height=240")
+    try:
+        wait_for(sock)
+        time.sleep(2)
+        before = rss_mb(daemon.pid)
+        clients = []
+        for _ in range(200):
+            s = socket.socket(socket.AF_UNIX)
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+            s.connect(str(sock))
+            hello = parasight_pb2.Envelope()
+            hello.hello.version.major = 1
+            hello.hello.client_name = "slow"
+            write_delimited(s, hello)
+            subscribe = parasight_pb2.Envelope()
+            subscribe.subscribe.streams.extend([1, 2, 3, 4, 5])
+            write_delimited(s, subscribe)
+            clients.append(s)
+        time.sleep(6)
+        during = rss_mb(daemon.pid)
+        for s in clients:
+            s.close()
+        time.sleep(2)
+        after = rss_mb(daemon.pid)
+        assert during > before + 20, f"the slow subscribers did not cost memory ({before:.0f} -> {during:.0f} MB)"
+        assert after <= 1.2 * before, f"RSS {before:.0f} MB before, {during:.0f} with them, {after:.0f} after"
+    finally:
+        daemon.send_signal(signal.SIGTERM)
+        daemon.wait(timeout=60)

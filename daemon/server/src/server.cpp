@@ -2,6 +2,7 @@
 
 #include <arpa/inet.h>
 #include <fcntl.h>
+#include <malloc.h>
 #include <grp.h>
 #include <netdb.h>
 #include <netinet/in.h>
@@ -134,6 +135,7 @@ struct Server::Impl {
 
   mutable std::mutex stats_mutex;
   ServerStats stats;
+  std::size_t released_bytes = 0;  // client buffer capacity freed since the last malloc_trim
 
   void Log(const std::string& line) const {
     if (options.log) {
@@ -348,9 +350,18 @@ struct Server::Impl {
     Log("client " + it->second.peer + " disconnected: " + why);
     ::epoll_ctl(epoll_fd, EPOLL_CTL_DEL, fd, nullptr);
     ::close(fd);
+    released_bytes += it->second.out.capacity();
     clients.erase(it);
     std::lock_guard lock(stats_mutex);
     stats.clients = clients.size();
+  }
+
+  // The allocator keeps what departed clients' buffers held (a thousand slow subscribers' 4 MiB
+  // each); once a few MiB were freed, hand the free pages back to the system.
+  void ReturnFreedMemory() {
+    if (released_bytes < (4u << 20)) return;
+    released_bytes = 0;
+    ::malloc_trim(0);
   }
 
   void Send(Client& client, const v1::Envelope& message) {
@@ -493,6 +504,11 @@ struct Server::Impl {
   bool Flush(Client& client) {
     while (true) {
       if (client.buffered() == 0) {
+        // A buffer that grew for a burst is given back rather than kept at its largest.
+        if (client.out.capacity() > (1u << 20)) {
+          released_bytes += client.out.capacity();
+          std::string().swap(client.out);
+        }
         client.out.clear();
         client.out_offset = 0;
         client.ForgetSentFrameMessages();
@@ -700,6 +716,7 @@ struct Server::Impl {
         buffered += client.buffered();
       }
       for (auto [fd, refused] : done) CloseClient(fd, refused ? "refused" : "connection closed");
+      ReturnFreedMemory();
       std::lock_guard lock(stats_mutex);
       stats.buffered_bytes = buffered;
     }
