@@ -197,7 +197,8 @@ def test_memory_held_for_slow_subscribers_is_returned_when_they_leave(parasightd
     from parasight_client import parasight_pb2
     from parasight_client.client import write_delimited
     sock = tmp_path / "m.sock"
-    daemon = start(parasightd, "--listen", f"unix:{sock}", "--source",
+    # --no-map: the daemon's own memory then stays flat (a growing map would blur the figure).
+    daemon = start(parasightd, "--listen", f"unix:{sock}", "--no-map", "--source",
                    "synthetic:object?frames=0&rate=realtime&width=320&height=240")
     try:
         wait_for(sock)
