@@ -183,7 +183,13 @@ TEST(Server, AClientThatNeverReadsNeitherBlocksPublishingNorGrowsWithoutBound) {
     }
   }
   const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  // A publisher blocked by the stuck client would never finish; 5 s is ample for 20000 frames at
+  // full speed, and AddressSanitizer makes every allocation several times dearer (5.2 s seen).
+#if defined(__SANITIZE_ADDRESS__)
+  EXPECT_LT(seconds, 20.0);
+#else
   EXPECT_LT(seconds, 5.0);
+#endif
   std::this_thread::sleep_for(200ms);
   const ServerStats stats = (*server)->Stats();
   // Output buffer limit plus one pending pose, one pending batch and one map delta.
