@@ -10,19 +10,11 @@
 #include "parasight/capture/v4l2/device_io.h"
 #include "parasight/common/time.h"
 #include "parasight/io/atomic_file.h"
+#include "parasight/io/formats.h"
 #include "parasight/io/map_files.h"
 
 namespace parasight::daemon {
 namespace {
-
-std::string JsonString(const std::string& text) {
-  std::string json = "\"";
-  for (char c : text) {
-    if (c == '"' || c == '\\') json += '\\';
-    json += c;
-  }
-  return json + "\"";
-}
 
 std::string SessionJson(const SessionInfo& session, const v1::MapSnapshot& map, bool final) {
   char b[512];
@@ -32,7 +24,7 @@ std::string SessionJson(const SessionInfo& session, const v1::MapSnapshot& map, 
                 "  \"focal_px\": %.6g,\n  \"final\": %s,\n  \"source\": ",
                 session.id.c_str(), static_cast<unsigned long long>(map.version()), map.cameras_size(),
                 map.points_size(), fx, final ? "true" : "false");
-  return std::string(b) + JsonString(session.source) + "\n}\n";
+  return std::string(b) + io::JsonString(session.source) + "\n}\n";
 }
 
 v1::ErrorCode ErrorCodeFor(const Status& s) {

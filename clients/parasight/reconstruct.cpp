@@ -36,29 +36,11 @@ std::string Json(double v) {
   return b;
 }
 
-// A JSON string literal (quotes, backslashes and control characters escaped).
-std::string JsonString(const std::string& text) {
-  std::string out = "\"";
-  for (const char c : text) {
-    if (c == '"' || c == '\\') {
-      out += '\\';
-      out += c;
-    } else if (static_cast<unsigned char>(c) < 0x20) {
-      char b[8];
-      std::snprintf(b, sizeof(b), "\\u%04x", static_cast<unsigned>(static_cast<unsigned char>(c)));
-      out += b;
-    } else {
-      out += c;
-    }
-  }
-  return out + "\"";
-}
-
 // The frames the source skipped because they could not be decoded, as a JSON list.
 std::string UndecodableJson(const std::vector<capture::SkippedFrame>& skipped) {
   std::string out = "[";
   for (std::size_t i = 0; i < skipped.size(); ++i) {
-    out += (i ? ", " : "") + std::string("{\"frame\": ") + std::to_string(skipped[i].id) + ", \"why\": " + JsonString(skipped[i].why) + "}";
+    out += (i ? ", " : "") + std::string("{\"frame\": ") + std::to_string(skipped[i].id) + ", \"why\": " + io::JsonString(skipped[i].why) + "}";
   }
   return out + "]";
 }
@@ -318,12 +300,12 @@ int ReconstructSource(const SourceArgs& args) {
   const double frames = static_cast<double>(run->stats.frames_tracked);
   const std::string keyframe_choice = run->stats.keyframes.Describe(run->stats.keyframe_options);
   std::ostringstream report;
-  report << "{\n  \"source\": " << JsonString(args.source) << ",\n  \"frames\": " << run->stats.frames_tracked
+  report << "{\n  \"source\": " << io::JsonString(args.source) << ",\n  \"frames\": " << run->stats.frames_tracked
          << ",\n  \"frames_undecodable\": " << UndecodableJson(run->stats.frames_undecodable)
-         << ",\n  \"source_error\": " << (run->stats.last_error.empty() ? std::string("null") : JsonString(run->stats.last_error))
+         << ",\n  \"source_error\": " << (run->stats.last_error.empty() ? std::string("null") : io::JsonString(run->stats.last_error))
          << ",\n  \"frames_posed\": " << map.cameras_size() << ",\n  \"keyframes\": " << keyframes
-         << ",\n  \"keyframe_choice\": \"" << keyframe_choice << "\""
-         << ",\n  \"focal_choice\": " << (run->stats.focal_choice.empty() ? std::string("null") : JsonString(run->stats.focal_choice))
+         << ",\n  \"keyframe_choice\": " << io::JsonString(keyframe_choice)
+         << ",\n  \"focal_choice\": " << (run->stats.focal_choice.empty() ? std::string("null") : io::JsonString(run->stats.focal_choice))
          << ",\n  \"points\": " << map.points_size()
          << ",\n  \"rms_reprojection_px\": " << Json(observations > 0 ? std::sqrt(weighted_sq / observations) : 0.0)
          << ",\n  \"intrinsics\": {\"width\": " << k.width() << ", \"height\": " << k.height() << ", \"fx\": " << Json(k.fx())

@@ -268,6 +268,23 @@ ColmapModel FormatColmapText(const Intrinsics& k, const std::vector<ColmapImage>
   return model;
 }
 
+std::string JsonString(const std::string& text) {
+  std::string out = "\"";
+  for (const char c : text) {
+    if (c == '"' || c == '\\') {
+      out += '\\';
+      out += c;
+    } else if (static_cast<unsigned char>(c) < 0x20) {
+      char b[8];
+      std::snprintf(b, sizeof(b), "\\u%04x", static_cast<unsigned>(static_cast<unsigned char>(c)));
+      out += b;
+    } else {
+      out += c;
+    }
+  }
+  return out + "\"";
+}
+
 // `text` cut to 40 characters with anything unprintable (a binary file's bytes) as \xNN, so that an
 // error message quoting it stays one readable line.
 static std::string Printable(const std::string& text) {

@@ -18,6 +18,10 @@ struct StampedPose {
   Pose cam_from_world;
 };
 
+// A JSON string literal: quotes and backslashes escaped, control characters as \u00XX (report.json,
+// session.json).
+std::string JsonString(const std::string& text);
+
 // TUM RGB-D format: one line `time tx ty tz qx qy qz qw` per pose, camera-to-world
 // (the camera centre and the world_from_cam rotation), with a comment header.
 std::string FormatTum(const std::vector<StampedPose>& poses);
