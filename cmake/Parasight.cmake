@@ -67,7 +67,7 @@ set(PARASIGHT_THIRD_PARTY_capture opencv_core opencv_imgproc opencv_imgcodecs op
 set(PARASIGHT_THIRD_PARTY_tracking opencv_core opencv_imgproc Threads::Threads)
 set(PARASIGHT_THIRD_PARTY_reconstruction Ceres::ceres Threads::Threads)
 set(PARASIGHT_THIRD_PARTY_proto protobuf::libprotobuf)
-set(PARASIGHT_THIRD_PARTY_server Threads::Threads PkgConfig::libsystemd)
+set(PARASIGHT_THIRD_PARTY_server Threads::Threads PkgConfig::libsystemd PkgConfig::libwebsockets)
 set(PARASIGHT_THIRD_PARTY_pipeline Threads::Threads)
 set(PARASIGHT_THIRD_PARTY_programs "*")
 set_property(GLOBAL PROPERTY PARASIGHT_LAYER_TARGETS "")

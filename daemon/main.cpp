@@ -2,6 +2,7 @@
 // tracks, poses and (with the reconstruction stage) the map to clients over parasight.v1.
 
 #include <sys/stat.h>
+#include <unistd.h>
 #include <systemd/sd-daemon.h>
 
 #include <algorithm>
@@ -44,6 +45,7 @@ struct Config {
   std::size_t max_clients = server::ServerOptions{}.max_clients;
   double handshake_timeout_s = server::ServerOptions{}.handshake_timeout_s;
   tracking::TrackerOptions tracker;
+  std::string web_root;      // the viewer's files for http: listeners (empty: the installed ones)
   std::string session_dir;   // sessions are written under it (empty: not persisted)
   std::string calibration;   // OpenCV calibration YAML (empty: synthetic truth or a guess)
   bool refine_calibration = false;  // release the calibration's intrinsics in the map's refinements
@@ -130,11 +132,12 @@ Status LoadConfig(const std::string& path, Config* config) {
   try {
     if (Status s = CheckKeys(root, "top-level", {"source", "listen", "token", "token_file", "unix_mode", "group", "clients", "tracker",
                                                  "session_dir", "calibration", "refine_calibration", "start_session", "map",
-                                                 "refinement"});
+                                                 "refinement", "web_root"});
         !s.ok()) {
       return InvalidArgument(path + ": " + s.message());
     }
     if (root["source"]) config->source = As<std::string>(root["source"], "source");
+    if (root["web_root"]) config->web_root = As<std::string>(root["web_root"], "web_root");
     if (root["listen"]) {
       config->listen.clear();
       if (root["listen"].IsSequence()) {
@@ -232,9 +235,28 @@ Status LoadConfig(const std::string& path, Config* config) {
   return Status::Ok();
 }
 
+// The viewer's files: installed beside the program (BIN/../share/parasight/web), else the build
+// tree's (a program run from build/). Empty when neither has an index.html: http: listeners then
+// serve only the WebSocket.
+std::string DefaultWebRoot() {
+  std::vector<std::string> candidates;
+  char self[4096];
+  const ssize_t n = ::readlink("/proc/self/exe", self, sizeof(self) - 1);
+  if (n > 0) {
+    std::string exe(self, static_cast<std::size_t>(n));
+    const auto slash = exe.rfind('/');
+    if (slash != std::string::npos) candidates.push_back(exe.substr(0, slash) + "/../share/parasight/web");
+  }
+  candidates.push_back(PARASIGHT_WEB_BUILD_DIR);
+  for (const std::string& c : candidates) {
+    if (::access((c + "/index.html").c_str(), R_OK) == 0) return c;
+  }
+  return {};
+}
+
 // What the command line overrides in the file.
 struct Overrides {
-  std::string source, token, session_dir, calibration;
+  std::string source, token, session_dir, calibration, web_root;
   std::vector<std::string> listen;
   bool no_map = false, no_start = false;
 };
@@ -249,6 +271,7 @@ Status ResolveConfig(const std::string& path, const Overrides& flags, Config* co
   if (!flags.token.empty()) config->token = flags.token;
   if (!flags.session_dir.empty()) config->session_dir = flags.session_dir;
   if (!flags.calibration.empty()) config->calibration = flags.calibration;
+  if (!flags.web_root.empty()) config->web_root = flags.web_root;
   if (flags.no_map) config->map = false;
   if (flags.no_start) config->start_session = false;
   return Status::Ok();
@@ -306,10 +329,14 @@ int main(int argc, char** argv) {
                  "calibration, start_session, map, refinement; see systemd/example.yaml)")
       ->check(CLI::ExistingFile);
   app.add_option("--source,-s", source, "source URI; overrides the configuration (default synthetic:object)");
-  app.add_option("--listen,-l", listen, "unix:PATH or tcp:HOST:PORT, repeatable; overrides the configuration");
+  app.add_option("--listen,-l", listen,
+                 "unix:PATH, tcp:HOST:PORT or http:HOST:PORT (the browser viewer and its WebSocket; a token is needed off "
+                 "loopback), repeatable; overrides the configuration");
   app.add_option("--token", token, "token TCP clients must present (overrides the configuration)");
-  std::string session_dir, calib;
+  std::string session_dir, calib, web_root;
   bool no_map = false;
+  app.add_option("--web-root", web_root, "the viewer's files served on http: listeners (default: the installed viewer, "
+                                         "share/parasight/web beside the program, or the build tree's)");
   app.add_flag("--exit-when-done", exit_when_done, "exit once a finite source (replay, synthetic) has been processed and its final map written");
   app.add_option("--session-dir", session_dir,
                  "write each session's map under DIR/<session id>/ after every solved block (map.pb, points.ply, "
@@ -328,7 +355,7 @@ int main(int argc, char** argv) {
     const int code = app.exit(e);
     return code == 0 ? 0 : 2;
   }
-  const Overrides flags{source, token, session_dir, calib, listen, no_map, no_start};
+  const Overrides flags{source, token, session_dir, calib, web_root, listen, no_map, no_start};
   Config config;
   daemon::SessionsOptions sessions_options;
   if (Status s = ResolveConfig(config_path, flags, &config); !s.ok() || !(s = SessionSettings(config, &sessions_options)).ok()) {
@@ -342,6 +369,7 @@ int main(int argc, char** argv) {
   server::ServerOptions server_options;
   server_options.listen = config.listen;
   server_options.token = config.token;
+  server_options.web_root = config.web_root.empty() ? DefaultWebRoot() : config.web_root;
   server_options.unix_mode = config.unix_mode;
   server_options.unix_group = config.group;
   server_options.max_clients = config.max_clients;

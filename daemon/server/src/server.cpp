@@ -27,6 +27,7 @@
 
 #include "parasight/proto/framing.h"
 #include "parasight/proto/validate.h"
+#include "parasight/server/web_gateway.h"
 
 namespace parasight::server {
 namespace {
@@ -131,7 +132,15 @@ struct Server::Impl {
   std::deque<v1::Event> inbox_events;
   std::uint64_t inbox_superseded = 0;
   bool inbox_map_replaced = false;  // ResetMap(): every map subscriber starts again from a snapshot
-  std::vector<int> adopt;  // connected sockets handed in by AdoptClient()
+  struct Adopted {
+    int fd;
+    bool tcp;
+    std::string peer;
+  };
+  std::vector<Adopted> adopt;  // connected sockets handed in by AdoptClient()
+  std::vector<WebListener> web_listeners;  // bound, until the gateway takes them
+  std::vector<std::string> web_addresses;
+  std::unique_ptr<WebGateway> gateway;  // http: listeners
 
   mutable std::mutex stats_mutex;
   ServerStats stats;
@@ -217,19 +226,23 @@ struct Server::Impl {
     return Watch(fd, EPOLLIN);
   }
 
-  Status AddTcpListener(const std::string& host_port) {
-    if (options.token.empty()) {
-      return InvalidArgument("a tcp listener needs a token (clients must present it in Hello)");
-    }
+  // Binds a listening TCP socket for HOST:PORT (what tcp: and http: listeners take). `scheme` names
+  // it in errors and in the returned address, e.g. "tcp:127.0.0.1:40211" for a port-0 request.
+  struct BoundTcp {
+    int fd = -1;
+    std::string address;
+    bool loopback = false;
+  };
+  static Expected<BoundTcp> BindTcp(const std::string& scheme, const std::string& host_port) {
     const auto colon = host_port.rfind(':');
-    if (colon == std::string::npos) return InvalidArgument("tcp listener needs HOST:PORT, got '" + host_port + "'");
+    if (colon == std::string::npos) return InvalidArgument(scheme + " listener needs HOST:PORT, got '" + host_port + "'");
     std::string host = host_port.substr(0, colon);
     const std::string port = host_port.substr(colon + 1);
     // getaddrinfo would take 99999 and wrap it to 16 bits: check the range first.
     char* end = nullptr;
     const long number = std::strtol(port.c_str(), &end, 10);
     if (port.empty() || *end != '\0' || number < 0 || number > 65535) {
-      return InvalidArgument("tcp listener " + host_port + ": the port must be a number from 0 to 65535");
+      return InvalidArgument(scheme + " listener " + host_port + ": the port must be a number from 0 to 65535");
     }
     if (host.size() >= 2 && host.front() == '[' && host.back() == ']') host = host.substr(1, host.size() - 2);
     addrinfo hints{};
@@ -238,45 +251,109 @@ struct Server::Impl {
     hints.ai_flags = AI_PASSIVE | AI_NUMERICSERV;
     addrinfo* found = nullptr;
     if (const int e = ::getaddrinfo(host.empty() ? nullptr : host.c_str(), port.c_str(), &hints, &found); e != 0) {
-      return InvalidArgument("tcp listener " + host_port + ": " + gai_strerror(e));
+      return InvalidArgument(scheme + " listener " + host_port + ": " + gai_strerror(e));
     }
-    Status result = Status(StatusCode::kUnavailable, "cannot bind tcp:" + host_port);
+    Expected<BoundTcp> result = Status(StatusCode::kUnavailable, "cannot bind " + scheme + ":" + host_port);
     for (addrinfo* a = found; a != nullptr; a = a->ai_next) {
       const int fd = ::socket(a->ai_family, a->ai_socktype | SOCK_NONBLOCK | SOCK_CLOEXEC, a->ai_protocol);
       if (fd < 0) continue;
       const int yes = 1;
       ::setsockopt(fd, SOL_SOCKET, SO_REUSEADDR, &yes, sizeof(yes));
       if (::bind(fd, a->ai_addr, a->ai_addrlen) != 0 || ::listen(fd, 64) != 0) {
-        result = Status(StatusCode::kUnavailable, "cannot bind tcp:" + host_port + ": " + ErrnoMessage(errno));
+        result = Status(StatusCode::kUnavailable, "cannot bind " + scheme + ":" + host_port + ": " + ErrnoMessage(errno));
         ::close(fd);
         continue;
       }
-      sockaddr_storage bound{};
-      socklen_t length = sizeof(bound);
-      ::getsockname(fd, reinterpret_cast<sockaddr*>(&bound), &length);
-      char text[INET6_ADDRSTRLEN] = "?";
-      int actual_port = 0;
-      if (bound.ss_family == AF_INET) {
-        const auto* v4 = reinterpret_cast<const sockaddr_in*>(&bound);
-        ::inet_ntop(AF_INET, &v4->sin_addr, text, sizeof(text));
-        actual_port = ntohs(v4->sin_port);
-      } else if (bound.ss_family == AF_INET6) {
-        const auto* v6 = reinterpret_cast<const sockaddr_in6*>(&bound);
-        ::inet_ntop(AF_INET6, &v6->sin6_addr, text, sizeof(text));
-        actual_port = ntohs(v6->sin6_port);
-      }
-      listeners.push_back({fd, true, std::string("tcp:") + text + ":" + std::to_string(actual_port), ""});
-      result = Watch(fd, EPOLLIN);
+      result = Describe(scheme, fd);
       break;
     }
     ::freeaddrinfo(found);
     return result;
   }
 
-  Status AdoptActivatedSockets(int count) {
+  // The address a bound socket listens on, and whether it is a loopback address.
+  static BoundTcp Describe(const std::string& scheme, int fd) {
+    sockaddr_storage bound{};
+    socklen_t length = sizeof(bound);
+    ::getsockname(fd, reinterpret_cast<sockaddr*>(&bound), &length);
+    char text[INET6_ADDRSTRLEN] = "?";
+    int actual_port = 0;
+    bool loopback = false;
+    if (bound.ss_family == AF_INET) {
+      const auto* v4 = reinterpret_cast<const sockaddr_in*>(&bound);
+      ::inet_ntop(AF_INET, &v4->sin_addr, text, sizeof(text));
+      actual_port = ntohs(v4->sin_port);
+      loopback = (ntohl(v4->sin_addr.s_addr) >> 24) == 127;
+    } else if (bound.ss_family == AF_INET6) {
+      const auto* v6 = reinterpret_cast<const sockaddr_in6*>(&bound);
+      ::inet_ntop(AF_INET6, &v6->sin6_addr, text, sizeof(text));
+      actual_port = ntohs(v6->sin6_port);
+      loopback = IN6_IS_ADDR_LOOPBACK(&v6->sin6_addr);
+    }
+    const bool v6 = bound.ss_family == AF_INET6;
+    return {fd, scheme + ":" + (v6 ? "[" : "") + text + (v6 ? "]" : "") + ":" + std::to_string(actual_port), loopback};
+  }
+
+  Status AddTcpListener(const std::string& host_port) {
+    if (options.token.empty()) {
+      return InvalidArgument("a tcp listener needs a token (clients must present it in Hello)");
+    }
+    Expected<BoundTcp> bound = BindTcp("tcp", host_port);
+    if (!bound.ok()) return bound.status();
+    listeners.push_back({bound->fd, true, bound->address, ""});
+    return Watch(bound->fd, EPOLLIN);
+  }
+
+  // An http: listener goes to the web gateway (started once every listener is bound).
+  Status AddWebListener(BoundTcp bound) {
+    if (!bound.loopback && options.token.empty()) {
+      ::close(bound.fd);
+      return InvalidArgument("an http listener off loopback (" + bound.address +
+                             ") needs a token (browsers must present it in Hello)");
+    }
+    web_listeners.push_back({bound.fd, bound.address, !bound.loopback});
+    return Status::Ok();
+  }
+
+  Status StartGateway() {
+    if (web_listeners.empty()) return Status::Ok();
+    WebGatewayOptions web;
+    web.web_root = options.web_root;
+    web.max_message_bytes = options.max_message_bytes;
+    web.log = options.log;
+    Expected<std::unique_ptr<WebGateway>> started = WebGateway::Start(
+        std::move(web_listeners), std::move(web),
+        [this](int fd, bool require_token, const std::string& peer) { return Adopt(fd, require_token, peer); });
+    web_listeners.clear();
+    if (!started.ok()) return started.status();
+    gateway = std::move(*started);
+    return Status::Ok();
+  }
+
+  Status Adopt(int fd, bool tcp, std::string peer) {
+    if (::fcntl(fd, F_SETFL, ::fcntl(fd, F_GETFL) | O_NONBLOCK) != 0) return InvalidArgument("not a descriptor");
+    // The loop owns the clients: hand the descriptor over through the inbox.
+    {
+      std::lock_guard lock(inbox_mutex);
+      adopt.push_back({fd, tcp, std::move(peer)});
+    }
+    Wake();
+    return Status::Ok();
+  }
+
+  // `names`: systemd's FileDescriptorName of each (sd_listen_fds_with_names); "http" marks the
+  // viewer's listener, the rest are told apart by their family.
+  Status AdoptActivatedSockets(int count, char** names) {
     for (int fd = SD_LISTEN_FDS_START; fd < SD_LISTEN_FDS_START + count; ++fd) {
       ::fcntl(fd, F_SETFL, ::fcntl(fd, F_GETFL) | O_NONBLOCK);
       ::fcntl(fd, F_SETFD, FD_CLOEXEC);
+      const bool http = names != nullptr && std::strcmp(names[fd - SD_LISTEN_FDS_START], "http") == 0;
+      if (http && sd_is_socket_inet(fd, AF_UNSPEC, SOCK_STREAM, 1, 0) > 0) {
+        BoundTcp bound = Describe("http", fd);
+        bound.address += " (systemd fd " + std::to_string(fd) + ")";
+        if (Status s = AddWebListener(std::move(bound)); !s.ok()) return s;
+        continue;
+      }
       if (sd_is_socket_unix(fd, SOCK_STREAM, 1, nullptr, 0) > 0) {
         listeners.push_back({fd, false, "unix:(systemd fd " + std::to_string(fd) + ")", ""});
       } else if (sd_is_socket_inet(fd, AF_UNSPEC, SOCK_STREAM, 1, 0) > 0) {
@@ -585,7 +662,7 @@ struct Server::Impl {
     std::deque<v1::Event> events;
     std::uint64_t superseded = 0;
     bool map_replaced = false;
-    std::vector<int> adopted;
+    std::vector<Adopted> adopted;
     {
       std::lock_guard lock(inbox_mutex);
       adopted.swap(adopt);
@@ -603,7 +680,7 @@ struct Server::Impl {
         client.need_snapshot = snapshot != nullptr;
       }
     }
-    for (int fd : adopted) AddClient(fd, false, "adopted fd " + std::to_string(fd));
+    for (const Adopted& a : adopted) AddClient(a.fd, a.tcp, a.peer.empty() ? "adopted fd " + std::to_string(a.fd) : a.peer);
     std::vector<std::string> frame_bytes;
     frame_bytes.reserve(frames.size());
     for (const v1::Envelope& e : frames) frame_bytes.push_back(Serialize(e));
@@ -741,6 +818,7 @@ struct Server::Impl {
 Server::Server(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
 
 Server::~Server() {
+  impl_->gateway.reset();  // no more WebSockets handed in
   impl_->stop = true;
   impl_->Wake();
   if (impl_->thread.joinable()) impl_->thread.join();
@@ -761,9 +839,13 @@ Expected<std::unique_ptr<Server>> Server::Start(ServerOptions options, ControlHa
   impl->wake_fd = ::eventfd(0, EFD_NONBLOCK | EFD_CLOEXEC);
   if (impl->epoll_fd < 0 || impl->wake_fd < 0) return Internal("epoll/eventfd: " + ErrnoMessage(errno));
   if (Status s = impl->Watch(impl->wake_fd, EPOLLIN); !s.ok()) return s;
-  const int activated = impl->options.socket_activation ? sd_listen_fds(1) : 0;
+  char** names = nullptr;
+  const int activated = impl->options.socket_activation ? sd_listen_fds_with_names(1, &names) : 0;
   if (activated > 0) {
-    if (Status s = impl->AdoptActivatedSockets(activated); !s.ok()) return s;
+    Status s = impl->AdoptActivatedSockets(activated, names);
+    for (int i = 0; i < activated && names != nullptr; ++i) std::free(names[i]);
+    std::free(names);
+    if (!s.ok()) return s;
   } else {
     for (const std::string& address : impl->options.listen) {
       Status s;
@@ -771,13 +853,18 @@ Expected<std::unique_ptr<Server>> Server::Start(ServerOptions options, ControlHa
         s = impl->AddUnixListener(address.substr(5));
       } else if (address.rfind("tcp:", 0) == 0) {
         s = impl->AddTcpListener(address.substr(4));
+      } else if (address.rfind("http:", 0) == 0) {
+        Expected<Impl::BoundTcp> bound = Impl::BindTcp("http", address.substr(5));
+        s = bound.ok() ? impl->AddWebListener(std::move(*bound)) : bound.status();
       } else {
-        s = InvalidArgument("unknown listen address '" + address + "' (use unix:PATH or tcp:HOST:PORT)");
+        s = InvalidArgument("unknown listen address '" + address + "' (use unix:PATH, tcp:HOST:PORT or http:HOST:PORT)");
       }
       if (!s.ok()) return s;
     }
   }
   for (const Listener& l : impl->listeners) impl->Log("listening on " + l.address);
+  for (const WebListener& l : impl->web_listeners) impl->web_addresses.push_back(l.address);
+  if (Status s = impl->StartGateway(); !s.ok()) return s;
   Impl* raw = impl.get();
   impl->thread = std::thread([raw] { raw->Loop(); });
   return std::unique_ptr<Server>(new Server(std::move(impl)));
@@ -849,20 +936,14 @@ void Server::PublishEvent(v1::Event event) {
   impl_->Wake();
 }
 
-Status Server::AdoptClient(int fd) {
-  if (::fcntl(fd, F_SETFL, ::fcntl(fd, F_GETFL) | O_NONBLOCK) != 0) return InvalidArgument("not a descriptor");
-  // The loop owns the clients: hand the descriptor over through the inbox.
-  {
-    std::lock_guard lock(impl_->inbox_mutex);
-    impl_->adopt.push_back(fd);
-  }
-  impl_->Wake();
-  return Status::Ok();
+Status Server::AdoptClient(int fd, bool require_token, std::string peer) {
+  return impl_->Adopt(fd, require_token, std::move(peer));
 }
 
 std::vector<std::string> Server::listening() const {
   std::vector<std::string> out;
   for (const Listener& l : impl_->listeners) out.push_back(l.address);
+  out.insert(out.end(), impl_->web_addresses.begin(), impl_->web_addresses.end());
   return out;
 }
 

@@ -28,8 +28,12 @@
 namespace parasight::server {
 
 struct ServerOptions {
-  // "unix:/run/parasightd/parasightd.sock" or "tcp:127.0.0.1:7300" (port 0 = any free port).
+  // "unix:/run/parasightd/parasightd.sock", "tcp:127.0.0.1:7300" (port 0 = any free port) or
+  // "http:127.0.0.1:7301": the browser viewer and a WebSocket carrying the same protocol
+  // (web_gateway.h); Hello must carry the token there unless the address is on loopback.
   std::vector<std::string> listen;
+  // The viewer's static files for http: listeners (empty: only the WebSocket is served).
+  std::string web_root;
   // Use the listening sockets systemd passes (LISTEN_FDS) when there are any, instead of `listen`.
   bool socket_activation = true;
   mode_t unix_mode = 0660;
@@ -100,8 +104,9 @@ class Server {
   // provider returns the new map and before publishing the new map's first delta.
   void ResetMap();
 
-  // Serve an already-connected socket (tests use socketpair(); treated like a Unix-socket peer).
-  Status AdoptClient(int fd);
+  // Serve an already-connected socket (tests use socketpair(); treated like a Unix-socket peer,
+  // or like a TCP peer that must show the token when `require_token`).
+  Status AdoptClient(int fd, bool require_token = false, std::string peer = {});
   // What the listeners are bound to, e.g. "tcp:127.0.0.1:40211" for a port-0 request.
   std::vector<std::string> listening() const;
   ServerStats Stats() const;

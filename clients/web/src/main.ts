@@ -1,0 +1,321 @@
+// The parasight viewer: connects to the daemon that served it over a WebSocket carrying the
+// parasight.v1 protocol, subscribes to poses, tracks, the map, stats and events, and shows the
+// tracked features (2D), the map with its keyframes and the live camera (3D) and the daemon's state.
+//
+// The token for a daemon off loopback is read from the page's fragment (#token=...), which the
+// browser never sends to the server, so it does not appear in any request line or log.
+import { MapView, PoseLike } from "./map_view";
+import { Protocol, Envelope, num, key, PROTOCOL_MAJOR, PROTOCOL_MINOR } from "./protocol";
+
+interface TrackedPoint { x: number; y: number; confidence: number; resumed: boolean; age: number }
+
+// What the page knows, exposed as window.parasight for scripts and tests.
+const state = {
+  connected: false,
+  welcome: null as null | { serverName: string; sessionId: string; sourceUri: string },
+  error: "",
+  sessionId: "",
+  snapshots: 0,          // whole maps received (on subscribing, after a reset, after falling behind)
+  lastSnapshotPoints: 0,
+  frames: 0,
+  features: 0,
+  poseStatus: "",
+  poses: 0,
+  points: 0,
+  cameras: 0,
+  mapVersion: 0,
+  blocksAccepted: 0,
+  blocksRefused: 0,
+  fps: 0,
+  latencyP99: 0,
+  lastEvent: "",
+};
+(window as any).parasight = state;
+
+const $ = (id: string) => document.getElementById(id)!;
+const mapPoints = new Map<string, { x: number; y: number; z: number; colour: number }>();
+const mapCameras = new Map<string, { frame: number; pose: PoseLike }>();
+let tracks = new Map<string, TrackedPoint>();
+const lostMarks: { x: number; y: number; frame: number }[] = [];
+let imageSize = { width: 640, height: 480 };
+let mapDirty = false;
+let latestPose: any = null;
+let tracksQueued = false;  // drawn at the refresh rate, not per frame
+let protocol: Protocol;
+let socket: WebSocket | null = null;
+let requestId = 1;
+const history = { fps: [] as number[], features: [] as number[], latency: [] as number[] };
+
+const view = new MapView($("map"));
+
+function tokenFromFragment(): string {
+  const m = /(?:^|[#&])token=([^&]*)/.exec(location.hash);
+  return m ? decodeURIComponent(m[1]) : "";
+}
+
+function send(message: Envelope) {
+  if (socket && socket.readyState === WebSocket.OPEN) socket.send(protocol.encode(message));
+}
+
+function control(request: object) {
+  send({ controlRequest: { requestId: requestId++, ...request } } as Envelope);
+}
+
+function connect() {
+  const scheme = location.protocol === "https:" ? "wss:" : "ws:";
+  socket = new WebSocket(`${scheme}//${location.host}/ws`, "parasight.v1");
+  socket.binaryType = "arraybuffer";
+  socket.onopen = () => {
+    send({ hello: { version: { major: PROTOCOL_MAJOR, minor: PROTOCOL_MINOR }, clientName: "parasight viewer", token: tokenFromFragment() } });
+  };
+  socket.onmessage = (e) => receive(protocol.decode(e.data as ArrayBuffer));
+  socket.onclose = (e) => {
+    state.connected = false;
+    setStatus(state.error ? `disconnected: ${state.error}` : `disconnected (${e.code}); retrying`);
+    // A refused token is not retried (it would only be refused again).
+    if (!state.error.startsWith("ERROR_UNAUTHENTICATED")) setTimeout(connect, 2000);
+  };
+}
+
+function receive(m: Envelope) {
+  if (m.welcome) {
+    state.connected = true;
+    state.error = "";
+    state.welcome = { serverName: m.welcome.serverName ?? "", sessionId: m.welcome.sessionId ?? "", sourceUri: m.welcome.sourceUri ?? "" };
+    state.sessionId = state.welcome.sessionId;
+    const streams = ["STREAM_POSES", "STREAM_TRACKS", "STREAM_MAP", "STREAM_STATS", "STREAM_EVENTS"].map((s) => protocol.enumValue("Stream", s));
+    send({ subscribe: { streams } } as Envelope);
+    setStatus(`connected to ${state.welcome.serverName}`);
+  } else if (m.trackBatch) {
+    onTracks(m.trackBatch);
+  } else if (m.framePose) {
+    onPose(m.framePose);
+  } else if (m.mapDelta) {
+    onMapDelta(m.mapDelta);
+  } else if (m.mapSnapshot) {
+    onSnapshot(m.mapSnapshot);
+  } else if (m.stats) {
+    onStats(m.stats);
+  } else if (m.event) {
+    onEvent(m.event);
+  } else if (m.error) {
+    state.error = `${protocol.enumName("ErrorCode", m.error.code ?? 0)}: ${m.error.message ?? ""}`;
+    setStatus(state.error);
+  } else if (m.controlReply) {
+    const r = m.controlReply;
+    if (r.session) state.sessionId = r.session.sessionId ?? state.sessionId;
+    if (r.session) setStatus(`session ${r.session.sessionId} ${r.session.running ? "running" : "stopped"} (${r.session.sourceUri})`);
+    if (r.sources) {
+      const list = $("sources") as HTMLSelectElement;
+      list.innerHTML = "";
+      for (const s of r.sources.sources ?? []) {
+        const o = document.createElement("option");
+        o.value = s.uri;
+        o.textContent = `${s.uri} — ${s.name}`;
+        list.appendChild(o);
+      }
+    }
+  }
+}
+
+function onTracks(batch: any) {
+  state.frames++;
+  const resumed = new Set<string>((batch.resumed ?? []).map(key));
+  const next = new Map<string, TrackedPoint>();
+  for (const p of batch.points ?? []) {
+    const id = key(p.featureId);
+    const before = tracks.get(id);
+    next.set(id, { x: p.x, y: p.y, confidence: p.confidence, resumed: resumed.has(id) || (before?.resumed ?? false), age: (before?.age ?? 0) + 1 });
+  }
+  const frame = num(batch.frameId);
+  for (const id of (batch.lost ?? []).map(key)) {
+    const last = tracks.get(id);
+    if (last) lostMarks.push({ x: last.x, y: last.y, frame });
+  }
+  while (lostMarks.length > 0 && frame - lostMarks[0].frame > 10) lostMarks.shift();
+  tracks = next;
+  state.features = next.size;
+  history.features.push(next.size);
+  if (!tracksQueued) {
+    tracksQueued = true;
+    requestAnimationFrame(() => { tracksQueued = false; drawTracks(); });
+  }
+}
+
+function onPose(pose: any) {
+  state.poses++;
+  state.poseStatus = protocol.enumName("PoseStatus", pose.status ?? 0);
+  if (pose.intrinsics?.width) imageSize = { width: pose.intrinsics.width, height: pose.intrinsics.height };
+  history.latency.push(pose.latencyMs ?? 0);
+  latestPose = pose;
+}
+
+function applyPoints(list: any[]) {
+  for (const p of list ?? []) {
+    mapPoints.set(key(p.pointId), { x: p.position?.x ?? 0, y: p.position?.y ?? 0, z: p.position?.z ?? 0, colour: p.colourRgb ?? 0 });
+  }
+}
+function applyCameras(list: any[]) {
+  for (const c of list ?? []) mapCameras.set(key(c.frameId), { frame: num(c.frameId), pose: c.camFromWorld ?? {} });
+}
+
+function onMapDelta(d: any) {
+  applyPoints(d.pointsAdded);
+  applyPoints(d.pointsUpdated);
+  for (const id of d.pointsRemoved ?? []) mapPoints.delete(key(id));
+  applyCameras(d.camerasAdded);
+  applyCameras(d.camerasUpdated);
+  for (const id of d.camerasRemoved ?? []) mapCameras.delete(key(id));
+  state.mapVersion = num(d.version);
+  mapDirty = true;
+}
+
+function onSnapshot(s: any) {
+  mapPoints.clear();
+  mapCameras.clear();
+  applyPoints(s.points);
+  applyCameras(s.cameras);
+  state.snapshots++;
+  state.lastSnapshotPoints = mapPoints.size;
+  state.mapVersion = num(s.version);
+  mapDirty = true;
+}
+
+function onStats(s: any) {
+  state.fps = s.framesPerSecond ?? 0;
+  state.latencyP99 = s.poseLatencyP99Ms ?? 0;
+  history.fps.push(state.fps);
+}
+
+function onEvent(e: any) {
+  if (e.blockSolved) {
+    if (e.blockSolved.accepted) state.blocksAccepted++;
+    else state.blocksRefused++;
+    state.lastEvent = `block ${num(e.blockSolved.firstFrameId)}–${num(e.blockSolved.lastFrameId)}: ` +
+      (e.blockSolved.accepted ? "accepted" : `refused (${e.blockSolved.message})`);
+  } else if (e.warning) {
+    state.lastEvent = `warning: ${e.warning}`;
+  } else if (e.cameraLost) {
+    state.lastEvent = `camera lost: ${e.cameraLost}`;
+  } else if (e.sessionStarted) {
+    state.lastEvent = `session started: ${e.sessionStarted}`;
+    state.sessionId = e.sessionStarted;
+    state.blocksAccepted = state.blocksRefused = 0;
+  } else if (e.sessionStopped) {
+    state.lastEvent = `session stopped: ${e.sessionStopped}`;
+  }
+}
+
+// Features coloured by confidence (gamma, relative within the frame: red low, green high);
+// re-found features drawn as squares, features lost in the last frames as crosses.
+function drawTracks() {
+  const canvas = $("tracks") as HTMLCanvasElement;
+  if (canvas.width !== imageSize.width || canvas.height !== imageSize.height) {
+    canvas.width = imageSize.width;
+    canvas.height = imageSize.height;
+  }
+  const g = canvas.getContext("2d")!;
+  g.fillStyle = "#101418";
+  g.fillRect(0, 0, canvas.width, canvas.height);
+  let best = 1e-9;
+  for (const p of tracks.values()) best = Math.max(best, p.confidence);
+  for (const p of tracks.values()) {
+    const c = Math.min(1, Math.max(0, p.confidence / best));
+    g.strokeStyle = `hsl(${Math.round(120 * c)}, 90%, 55%)`;
+    g.lineWidth = 1.5;
+    if (p.resumed) {
+      g.strokeRect(p.x - 3, p.y - 3, 6, 6);
+    } else {
+      g.beginPath();
+      g.arc(p.x, p.y, 3, 0, 2 * Math.PI);
+      g.stroke();
+    }
+  }
+  g.strokeStyle = "#e53935";
+  for (const l of lostMarks) {
+    g.beginPath();
+    g.moveTo(l.x - 3, l.y - 3); g.lineTo(l.x + 3, l.y + 3);
+    g.moveTo(l.x + 3, l.y - 3); g.lineTo(l.x - 3, l.y + 3);
+    g.stroke();
+  }
+}
+
+function sparkline(id: string, values: number[], label: string, unit: string) {
+  const canvas = $(id) as HTMLCanvasElement;
+  const g = canvas.getContext("2d")!;
+  const v = values.slice(-120);
+  g.clearRect(0, 0, canvas.width, canvas.height);
+  g.fillStyle = "#9aa5b1";
+  g.font = "11px sans-serif";
+  const last = v.length ? v[v.length - 1] : 0;
+  g.fillText(`${label} ${last.toFixed(unit === "ms" ? 1 : 0)} ${unit}`, 4, 12);
+  if (v.length < 2) return;
+  const hi = Math.max(...v, 1e-9);
+  g.strokeStyle = "#4fc3f7";
+  g.beginPath();
+  v.forEach((x, i) => {
+    const px = (i / (v.length - 1)) * canvas.width;
+    const py = canvas.height - 2 - (x / hi) * (canvas.height - 18);
+    if (i === 0) g.moveTo(px, py); else g.lineTo(px, py);
+  });
+  g.stroke();
+}
+
+function setStatus(text: string) { $("status").textContent = text; }
+
+function refresh() {
+  if (latestPose) {
+    const tracking = state.poseStatus === "POSE_TRACKING";
+    view.setLiveCamera(latestPose.camFromWorld && state.poseStatus !== "POSE_INITIALISING" ? latestPose.camFromWorld : null, tracking);
+    latestPose = null;
+  }
+  if (mapDirty) {
+    mapDirty = false;
+    view.setPoints(mapPoints.values());
+    const cameras = [...mapCameras.values()].sort((a, b) => a.frame - b.frame).map((c) => c.pose);
+    view.setCameras(cameras, imageSize.width / imageSize.height);
+  }
+  state.points = mapPoints.size;
+  state.cameras = mapCameras.size;
+  for (const h of Object.values(history)) if (h.length > 600) h.splice(0, h.length - 600);
+  $("stat-session").textContent = state.welcome ? `${state.sessionId} · ${state.welcome.sourceUri}` : "—";
+  $("stat-fps").textContent = state.fps.toFixed(1);
+  $("stat-features").textContent = String(state.features);
+  $("stat-pose").textContent = state.poseStatus.replace("POSE_", "").toLowerCase() || "—";
+  $("stat-latency").textContent = state.latencyP99.toFixed(1);
+  $("stat-blocks").textContent = `${state.blocksAccepted} / ${state.blocksRefused}`;
+  $("stat-points").textContent = String(state.points);
+  $("stat-cameras").textContent = String(state.cameras);
+  $("stat-event").textContent = state.lastEvent;
+  sparkline("plot-fps", history.fps, "fps", "");
+  sparkline("plot-features", history.features, "features", "");
+  sparkline("plot-latency", history.latency, "latency", "ms");
+}
+
+async function main() {
+  try {
+    protocol = await Protocol.load();
+  } catch (e) {
+    setStatus(String(e));
+    return;
+  }
+  $("reset").onclick = () => {
+    // The daemon sends a snapshot of the new (empty) map; clear at once so the click shows.
+    mapPoints.clear();
+    mapCameras.clear();
+    mapDirty = true;
+    view.clear();
+    control({ reset: {} });
+  };
+  $("stop").onclick = () => control({ stopSession: {} });
+  $("start").onclick = () => {
+    const uri = ($("sources") as HTMLSelectElement).value;
+    control({ startSession: { sourceUri: uri } });
+  };
+  $("list").onclick = () => control({ listSources: {} });
+  ($("follow") as HTMLInputElement).onchange = (e) => { view.follow = (e.target as HTMLInputElement).checked; };
+  setInterval(refresh, 250);
+  connect();
+}
+
+main();

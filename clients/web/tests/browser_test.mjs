@@ -1,0 +1,151 @@
+// The viewer in a real browser (Debian's chromium, headless, driven by playwright-core) against a
+// real parasightd on the synthetic camera:
+//   1. the page connects and within 10 s shows >= 200 tracked features and a growing point cloud,
+//      and both views draw something other than background;
+//   2. "reset" makes the daemon start a new session whose map snapshot replaces the old map;
+//   3. on an http: listener off loopback a wrong token is refused and the right one is let in.
+// Screenshots of the page, the 2D and the 3D views are written to --artefacts.
+//
+//   node tests/browser_test.mjs --daemon build/daemon/parasightd --web-root build/clients/web/dist \
+//        [--artefacts DIR] [--chromium /usr/bin/chromium]
+// Exit 0 pass, 1 fail, 77 skipped (no chromium).
+import { spawn } from "node:child_process";
+import { existsSync, mkdirSync } from "node:fs";
+import { join, resolve } from "node:path";
+
+function arg(name, fallback) {
+  const i = process.argv.indexOf(name);
+  return i > 0 ? process.argv[i + 1] : fallback;
+}
+const daemon = arg("--daemon");
+const webRoot = arg("--web-root");
+const artefacts = resolve(arg("--artefacts", "test-artefacts/viewer"));
+const chromiumPath = arg("--chromium", "/usr/bin/chromium");
+if (!daemon || !webRoot) {
+  console.error("usage: browser_test.mjs --daemon PATH --web-root DIR [--artefacts DIR] [--chromium PATH]");
+  process.exit(2);
+}
+if (!existsSync(chromiumPath)) {
+  console.log(`skipped: no chromium at ${chromiumPath} (apt-get install chromium)`);
+  process.exit(77);
+}
+const { chromium } = await import("playwright-core");
+mkdirSync(artefacts, { recursive: true });
+
+let failures = 0;
+const began = Date.now();
+function check(ok, what) {
+  console.log(`${ok ? "ok  " : "FAIL"} ${what} [${((Date.now() - began) / 1000).toFixed(1)} s]`);
+  if (!ok) failures++;
+}
+
+// Starts parasightd and resolves with the http: address it reports once listening.
+function startDaemon(listen, extra = []) {
+  return new Promise((resolveStart, reject) => {
+    const child = spawn(daemon, ["--listen", listen, "--web-root", webRoot,
+      "--source", "synthetic:object?rate=realtime&frames=0", ...extra], { stdio: ["ignore", "ignore", "pipe"] });
+    let log = "";
+    const timer = setTimeout(() => reject(new Error("parasightd did not report its http listener:\n" + log)), 10000);
+    child.stderr.on("data", (chunk) => {
+      log += chunk;
+      const m = /listening on http:(\S+):(\d+)/.exec(log);
+      if (m) {
+        clearTimeout(timer);
+        resolveStart({ child, port: Number(m[2]), log: () => log });
+      }
+    });
+    child.on("exit", (code) => reject(new Error(`parasightd exited with ${code}:\n${log}`)));
+  });
+}
+
+const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
+async function waitFor(page, predicate, timeoutMs, arg) {
+  try {
+    await page.waitForFunction(predicate, arg, { timeout: timeoutMs, polling: 100 });
+    return true;
+  } catch {
+    return false;
+  }
+}
+
+// Pixels of a canvas that differ from its background colour (the 3D canvas keeps its drawing buffer).
+async function drawnPixels(page, selector) {
+  return page.evaluate((sel) => {
+    const source = document.querySelector(sel);
+    const copy = document.createElement("canvas");
+    copy.width = source.width;
+    copy.height = source.height;
+    const g = copy.getContext("2d");
+    g.drawImage(source, 0, 0);
+    const d = g.getImageData(0, 0, copy.width, copy.height).data;
+    const [r0, g0, b0] = [d[0], d[1], d[2]];
+    let n = 0;
+    for (let i = 0; i < d.length; i += 4) {
+      if (Math.abs(d[i] - r0) + Math.abs(d[i + 1] - g0) + Math.abs(d[i + 2] - b0) > 30) n++;
+    }
+    return n;
+  }, selector);
+}
+
+const browser = await chromium.launch({
+  executablePath: chromiumPath,
+  args: ["--no-sandbox", "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"],
+});
+const daemons = [];
+try {
+  // ---- 1. live view on loopback (no token) ----
+  const local = await startDaemon("http:127.0.0.1:0");
+  daemons.push(local.child);
+  const page = await browser.newPage({ viewport: { width: 1400, height: 800 } });
+  page.on("pageerror", (e) => check(false, "page error: " + e.message));
+  const opened = Date.now();
+  await page.goto(`http://127.0.0.1:${local.port}/`);
+  const shown = await waitFor(page, () => window.parasight.connected && window.parasight.features >= 200 && window.parasight.points > 0, 10000);
+  const seconds = (Date.now() - opened) / 1000;
+  const first = await page.evaluate(() => ({ ...window.parasight }));
+  check(shown, `connected, ${first.features} features and ${first.points} map points within ${seconds.toFixed(1)} s (>= 200 features and a map within 10 s)`);
+  const grew = await waitFor(page, (n) => window.parasight.points > n, 10000, first.points);
+  const second = await page.evaluate(() => ({ ...window.parasight }));
+  check(grew, `the point cloud grows: ${first.points} -> ${second.points}`);
+  await sleep(500);
+  const pixels2d = await drawnPixels(page, "#tracks");
+  const pixels3d = await drawnPixels(page, "#map canvas");
+  check(pixels2d > 500, `the 2D view draws features (${pixels2d} pixels off background)`);
+  check(pixels3d > 500, `the 3D view draws the map (${pixels3d} pixels off background)`);
+  await page.screenshot({ path: join(artefacts, "viewer.png") });
+  await page.locator("#tracks").screenshot({ path: join(artefacts, "viewer-2d.png") });
+  await page.locator("#map").screenshot({ path: join(artefacts, "viewer-3d.png") });
+
+  // ---- 2. reset: a new session, its (smaller) map replaces the old one ----
+  const before = await page.evaluate(() => ({ session: window.parasight.welcome.sessionId, points: window.parasight.points, snapshots: window.parasight.snapshots }));
+  await page.click("#reset");
+  const clicked = Date.now();
+  const replaced = await waitFor(page, (b) => window.parasight.sessionId !== b.session && window.parasight.snapshots > b.snapshots &&
+    window.parasight.lastSnapshotPoints < b.points, 10000, before);
+  const after = await page.evaluate(() => ({ ...window.parasight }));
+  check(replaced, `reset: session ${before.session} -> ${after.sessionId}, map snapshot of ${after.lastSnapshotPoints} points ` +
+    `replaces ${before.points} (${((Date.now() - clicked) / 1000).toFixed(1)} s)`);
+  if (!replaced) console.log(local.log().split("\n").slice(-12).join("\n"));
+  await page.close();
+
+  // ---- 3. off loopback: the token is required ----
+  const remote = await startDaemon("http:0.0.0.0:0", ["--token", "s3cret-token"]);
+  daemons.push(remote.child);
+  const wrong = await browser.newPage();
+  await wrong.goto(`http://127.0.0.1:${remote.port}/#token=wrong`);
+  const refused = await waitFor(wrong, () => window.parasight.error.startsWith("ERROR_UNAUTHENTICATED"), 10000);
+  check(refused && !(await wrong.evaluate(() => window.parasight.connected)), "a wrong token on a non-loopback listener is refused");
+  await wrong.close();
+  const right = await browser.newPage();
+  await right.goto(`http://127.0.0.1:${remote.port}/#token=s3cret-token`);
+  check(await waitFor(right, () => window.parasight.connected, 10000), "the right token is let in");
+  await right.close();
+  check(!remote.log().includes("s3cret-token"), "the token appears in no daemon log line");
+} catch (e) {
+  check(false, String(e));
+} finally {
+  await browser.close();
+  for (const d of daemons) d.kill("SIGTERM");
+}
+console.log(failures === 0 ? "PASS" : `${failures} check(s) failed`);
+process.exit(failures === 0 ? 0 : 1);
