@@ -19,6 +19,5 @@ parasight_add_program(parasightd
   SOURCES main.cpp
   LINK parasightd_sessions parasight_pipeline parasight_server parasight_capture parasight_io yaml-cpp CLI11::CLI11 PkgConfig::libsystemd)
 target_include_directories(parasightd PRIVATE ${PROJECT_BINARY_DIR}/clients/parasight)
-target_compile_definitions(parasightd PRIVATE PARASIGHT_WEB_BUILD_DIR="${PROJECT_BINARY_DIR}/clients/web/dist")
 install(TARGETS parasightd RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
 parasight_precompile(parasightd_sessions <Eigen/Core> <Eigen/Geometry> <google/protobuf/message.h> <string> <vector>)

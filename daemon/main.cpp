@@ -2,7 +2,6 @@
 // tracks, poses and (with the reconstruction stage) the map to clients over parasight.v1.
 
 #include <sys/stat.h>
-#include <unistd.h>
 #include <systemd/sd-daemon.h>
 
 #include <algorithm>
@@ -22,6 +21,7 @@
 #include "parasight/capture/open_source.h"
 #include "parasight/io/atomic_file.h"
 #include "parasight/io/formats.h"
+#include "parasight/io/web_root.h"
 #include "parasight/pipeline/pipeline.h"
 #include "parasight/server/server.h"
 #include "parasight_version.h"
@@ -235,25 +235,6 @@ Status LoadConfig(const std::string& path, Config* config) {
   return Status::Ok();
 }
 
-// The viewer's files: installed beside the program (BIN/../share/parasight/web), else the build
-// tree's (a program run from build/). Empty when neither has an index.html: http: listeners then
-// serve only the WebSocket.
-std::string DefaultWebRoot() {
-  std::vector<std::string> candidates;
-  char self[4096];
-  const ssize_t n = ::readlink("/proc/self/exe", self, sizeof(self) - 1);
-  if (n > 0) {
-    std::string exe(self, static_cast<std::size_t>(n));
-    const auto slash = exe.rfind('/');
-    if (slash != std::string::npos) candidates.push_back(exe.substr(0, slash) + "/../share/parasight/web");
-  }
-  candidates.push_back(PARASIGHT_WEB_BUILD_DIR);
-  for (const std::string& c : candidates) {
-    if (::access((c + "/index.html").c_str(), R_OK) == 0) return c;
-  }
-  return {};
-}
-
 // What the command line overrides in the file.
 struct Overrides {
   std::string source, token, session_dir, calibration, web_root;
@@ -369,7 +350,7 @@ int main(int argc, char** argv) {
   server::ServerOptions server_options;
   server_options.listen = config.listen;
   server_options.token = config.token;
-  server_options.web_root = config.web_root.empty() ? DefaultWebRoot() : config.web_root;
+  server_options.web_root = config.web_root.empty() ? io::FindWebRoot() : config.web_root;
   server_options.unix_mode = config.unix_mode;
   server_options.unix_group = config.group;
   server_options.max_clients = config.max_clients;

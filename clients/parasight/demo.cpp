@@ -15,11 +15,14 @@ namespace {
 struct DemoArgs {
   std::string source = "synthetic:object?frames=300&noise=0.5&rate=realtime";
   std::string out;
+  std::string viewer = "http:127.0.0.1:7301";
+  bool no_viewer = false;
 };
 
 int RunDemo(const DemoArgs& args) {
   LiveRunOptions options;
   options.label = "demo";
+  if (!args.no_viewer) options.viewer_listen = args.viewer;
   Expected<LiveRunResult> run = RunLive(args.source, options);
   if (!run.ok()) {
     std::fprintf(stderr, "parasight demo: %s\n", run.status().ToString().c_str());
@@ -61,6 +64,12 @@ Runner RegisterDemo(CLI::App& app) {
       "building, paced at 30 fps (give a URI's frames=N to change the length).");
   sub->add_option("--source", args->source, "source URI")->capture_default_str();
   sub->add_option("--out,-o", args->out, "write the final map here (points.ply, poses.tum, colmap/)");
+  sub->add_option("--viewer", args->viewer,
+                  "serve the browser viewer here while the demo runs (http:HOST:PORT; loopback needs no token; a port in "
+                  "use falls back to a free one). With a browser still connected at the end, the demo waits until it is "
+                  "closed (or Ctrl-C)")
+      ->capture_default_str();
+  sub->add_flag("--no-viewer", args->no_viewer, "do not serve the viewer");
   return [args] { return RunDemo(*args); };
 }
 

@@ -4,7 +4,13 @@
 #include <cstdio>
 #include <mutex>
 
+#include <csignal>
+#include <thread>
+
 #include "parasight/capture/open_source.h"
+#include "parasight/io/web_root.h"
+#include "parasight/pipeline/server_publisher.h"
+#include "parasight/server/server.h"
 #include "progress.h"
 
 namespace parasight::cli {
@@ -13,19 +19,25 @@ namespace {
 // Keeps everything the pipeline publishes; prints block lines as they come.
 class CollectingPublisher final : public pipeline::Publisher {
  public:
-  CollectingPublisher(bool print_blocks, bool collect_tracks) : print_blocks_(print_blocks), collect_tracks_(collect_tracks) {}
+  CollectingPublisher(bool print_blocks, bool collect_tracks, pipeline::Publisher* also)
+      : print_blocks_(print_blocks), collect_tracks_(collect_tracks), also_(also) {}
   void Pose(v1::FramePose pose) override {
+    if (also_ != nullptr) also_->Pose(pose);
     std::lock_guard lock(mutex_);
     poses_.push_back(std::move(pose));
     last_pose_ = std::chrono::steady_clock::now();
   }
   void Tracks(v1::TrackBatch tracks) override {
+    if (also_ != nullptr) also_->Tracks(collect_tracks_ ? tracks : std::move(tracks));
     if (!collect_tracks_) return;
     std::lock_guard lock(mutex_);
     tracks_.push_back(std::move(tracks));
   }
-  void Stats(v1::Stats) override {}
+  void Stats(v1::Stats stats) override {
+    if (also_ != nullptr) also_->Stats(std::move(stats));
+  }
   void Event(v1::Event event) override {
+    if (also_ != nullptr) also_->Event(event);
     std::lock_guard lock(mutex_);
     if (event.has_block_solved()) {
       const v1::BlockSummary& b = event.block_solved();
@@ -40,7 +52,8 @@ class CollectingPublisher final : public pipeline::Publisher {
       warnings_.push_back(event.warning());
     }
   }
-  void Map(v1::MapDelta, std::shared_ptr<const v1::MapSnapshot> snapshot, bool) override {
+  void Map(v1::MapDelta delta, std::shared_ptr<const v1::MapSnapshot> snapshot, bool final) override {
+    if (also_ != nullptr) also_->Map(std::move(delta), snapshot, final);
     std::lock_guard lock(mutex_);
     map_ = std::move(snapshot);
   }
@@ -60,6 +73,7 @@ class CollectingPublisher final : public pipeline::Publisher {
 
  private:
   const bool print_blocks_, collect_tracks_;
+  pipeline::Publisher* also_;
   mutable std::mutex mutex_;
   std::vector<v1::FramePose> poses_;
   std::vector<v1::TrackBatch> tracks_;
@@ -69,6 +83,30 @@ class CollectingPublisher final : public pipeline::Publisher {
   std::chrono::steady_clock::time_point last_pose_;
 };
 
+volatile std::sig_atomic_t g_interrupted = 0;
+void OnInterrupt(int) { g_interrupted = 1; }
+
+// The viewer's server: the daemon's protocol server with one http: listener, its snapshots from
+// the newest map. A port in use falls back to any free port (two demos at once).
+Expected<std::unique_ptr<server::Server>> StartViewer(const std::string& listen, pipeline::MapBoard* board, const std::string& source) {
+  server::ServerOptions options;
+  options.listen = {listen};
+  options.socket_activation = false;
+  options.web_root = io::FindWebRoot();
+  options.server_name = "parasight (in-process)";
+  options.session_id = "in-process";
+  options.source_uri = source;
+  options.log = [](const std::string&) {};  // connections are not the run's news
+  auto snapshot = [board] { return *board->Get(); };
+  Expected<std::unique_ptr<server::Server>> started = server::Server::Start(options, nullptr, snapshot);
+  if (!started.ok() && started.status().code() == StatusCode::kUnavailable) {
+    const auto colon = listen.rfind(':');
+    options.listen = {listen.substr(0, colon) + ":0"};
+    started = server::Server::Start(options, nullptr, snapshot);
+  }
+  return started;
+}
+
 }  // namespace
 
 Expected<LiveRunResult> RunLive(const std::string& uri, const LiveRunOptions& options) {
@@ -76,7 +114,21 @@ Expected<LiveRunResult> RunLive(const std::string& uri, const LiveRunOptions& op
   if (!source.ok()) return source.status();
   LiveRunResult result;
   result.source = (*source)->Info();
-  CollectingPublisher publisher(options.print_blocks, options.collect_tracks);
+  pipeline::MapBoard board;
+  std::unique_ptr<server::Server> viewer;
+  std::unique_ptr<pipeline::ServerPublisher> to_viewer;
+  if (!options.viewer_listen.empty()) {
+    Expected<std::unique_ptr<server::Server>> started = StartViewer(options.viewer_listen, &board, uri);
+    if (!started.ok()) return started.status();
+    viewer = std::move(*started);
+    to_viewer = std::make_unique<pipeline::ServerPublisher>(viewer.get(), &board);
+    for (const std::string& address : viewer->listening()) {
+      if (address.rfind("http:", 0) == 0) result.viewer_url = "http://" + address.substr(5) + "/";
+    }
+    std::fprintf(stderr, "%s: watch it in a browser at %s%s\n", options.label.c_str(), result.viewer_url.c_str(),
+                 io::FindWebRoot().empty() ? " (the viewer is not built: only its WebSocket is served)" : "");
+  }
+  CollectingPublisher publisher(options.print_blocks, options.collect_tracks, to_viewer.get());
   pipeline::Pipeline pipeline(std::move(*source), options.pipeline, &publisher);
   const auto start = std::chrono::steady_clock::now();
   if (Status s = pipeline.Start(); !s.ok()) return s;
@@ -95,6 +147,15 @@ Expected<LiveRunResult> RunLive(const std::string& uri, const LiveRunOptions& op
   progress.Finish(static_cast<std::int64_t>(result.stats.frames_tracked), "done");
   publisher.MoveInto(&result, start);
   if (!result.stats.last_error.empty()) result.warnings.push_back(result.stats.last_error);
+  if (viewer && options.linger_while_watched && viewer->Stats().clients > 0) {
+    std::fprintf(stderr, "%s: the viewer keeps showing the final map while it is open (close it, or Ctrl-C, to end)\n",
+                 options.label.c_str());
+    auto* previous_int = std::signal(SIGINT, OnInterrupt);
+    auto* previous_term = std::signal(SIGTERM, OnInterrupt);
+    while (!g_interrupted && viewer->Stats().clients > 0) std::this_thread::sleep_for(std::chrono::milliseconds(200));
+    std::signal(SIGINT, previous_int);
+    std::signal(SIGTERM, previous_term);
+  }
   return result;
 }
 

@@ -24,6 +24,7 @@ struct LiveRunResult {
   capture::SourceInfo source;
   double seconds = 0;             // from the start to the final map
   double seconds_to_last_pose = 0;  // from the start to the live pose of the last frame
+  std::string viewer_url;           // where the viewer was served (empty: none)
 };
 
 struct LiveRunOptions {
@@ -31,6 +32,12 @@ struct LiveRunOptions {
   std::string label = "reconstruct";  // progress line
   bool print_blocks = true;           // a line per solved block on stderr
   bool collect_tracks = false;
+  // When set (e.g. "http:127.0.0.1:7301"), everything the pipeline publishes is also served there,
+  // as parasightd serves it: the browser viewer and its WebSocket (server/web_gateway.h).
+  std::string viewer_listen;
+  // With a viewer: once the run is over, keep serving the final map while a browser is connected
+  // (until it disconnects or SIGINT/SIGTERM), so that whoever is watching can look around.
+  bool linger_while_watched = true;
 };
 
 // kInvalidArgument for a bad URI, other errors when the source cannot start.
