@@ -8,6 +8,7 @@ parasight_add_layer_library(capture parasight_capture
   SOURCES
     src/frame.cpp
     src/decode.cpp
+    src/preview.cpp
     src/source_uri.cpp
     src/open_source.cpp
     src/list_sources.cpp

@@ -52,6 +52,10 @@ class CollectingPublisher final : public pipeline::Publisher {
       warnings_.push_back(event.warning());
     }
   }
+  bool WantsPreview() const override { return also_ != nullptr && also_->WantsPreview(); }
+  void Preview(v1::Preview preview) override {
+    if (also_ != nullptr) also_->Preview(std::move(preview));
+  }
   void Map(v1::MapDelta delta, std::shared_ptr<const v1::MapSnapshot> snapshot, bool final) override {
     if (also_ != nullptr) also_->Map(std::move(delta), snapshot, final);
     std::lock_guard lock(mutex_);

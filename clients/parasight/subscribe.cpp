@@ -36,7 +36,7 @@ Runner RegisterSubscribe(CLI::App& app) {
   auto* tcp = sub->add_option("--tcp", args->tcp, "HOST:PORT of a TCP listener (needs --token)");
   socket->excludes(tcp);
   sub->add_option("--token", args->token, "token for TCP listeners");
-  sub->add_option("--streams", args->streams, "comma-separated: poses, tracks, map, stats, events")->capture_default_str();
+  sub->add_option("--streams", args->streams, "comma-separated: poses, tracks, map, stats, events, preview")->capture_default_str();
   sub->add_option("--count,-n", args->count, "exit after N streamed messages (0 = until the daemon closes)")
       ->check(CLI::NonNegativeNumber);
   sub->add_option("--idle", args->idle_seconds, "exit 0 after this many seconds without a message")
@@ -53,10 +53,10 @@ Runner RegisterSubscribe(CLI::App& app) {
     for (std::string name; std::getline(names, name, ',');) {
       static const std::map<std::string, v1::Stream> kStreams = {{"poses", v1::STREAM_POSES}, {"tracks", v1::STREAM_TRACKS},
                                                                  {"map", v1::STREAM_MAP},     {"stats", v1::STREAM_STATS},
-                                                                 {"events", v1::STREAM_EVENTS}};
+                                                                 {"events", v1::STREAM_EVENTS}, {"preview", v1::STREAM_PREVIEW}};
       auto it = kStreams.find(name);
       if (it == kStreams.end()) {
-        std::fprintf(stderr, "parasight subscribe: unknown stream '%s' (poses, tracks, map, stats, events)\n", name.c_str());
+        std::fprintf(stderr, "parasight subscribe: unknown stream '%s' (poses, tracks, map, stats, events, preview)\n", name.c_str());
         return kExitUsage;
       }
       subscribe.mutable_subscribe()->add_streams(it->second);

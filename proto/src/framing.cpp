@@ -157,6 +157,7 @@ std::string_view MessageKind(const v1::Envelope& message) {
     case v1::Envelope::kError: return "error";
     case v1::Envelope::kControlRequest: return "control_request";
     case v1::Envelope::kControlReply: return "control_reply";
+    case v1::Envelope::kPreview: return "preview";
     case v1::Envelope::MESSAGE_NOT_SET: break;
   }
   return "empty";

@@ -273,6 +273,89 @@ TEST(Server, ALargeMapDeltaWaitingInTheBufferCostsASubscriberNoPoses) {
   EXPECT_EQ((*server)->Stats().superseded, 0u);
 }
 
+v1::Preview PreviewOf(std::size_t bytes, std::uint64_t frame) {
+  v1::Preview p;
+  p.set_frame_id(frame);
+  p.set_jpeg(std::string(bytes, 'j'));
+  return p;
+}
+
+TEST(Server, PreviewsAreWantedOnlyWhileAClientSubscribesToThem) {
+  Expected<std::unique_ptr<Server>> server = Server::Start(Quiet());
+  ASSERT_TRUE(server.ok());
+  EXPECT_FALSE((*server)->WantsPreviews());
+  {
+    Peer peer(**server);
+    ASSERT_TRUE(peer.Hello().has_welcome());
+    peer.Subscribe({v1::STREAM_PREVIEW});
+    EXPECT_TRUE(Eventually([&] {
+      (*server)->PublishStats(v1::Stats());  // the loop recounts when it drains its inbox
+      return (*server)->WantsPreviews();
+    }));
+  }
+  EXPECT_TRUE(Eventually([&] {
+    (*server)->PublishStats(v1::Stats());
+    return !(*server)->WantsPreviews();
+  }));
+}
+
+TEST(Server, APreviewSubscriberGetsNoMoreBytesPerSecondThanItsLimit) {
+  auto options = Quiet();
+  options.max_preview_bytes_per_second = 20000;
+  Expected<std::unique_ptr<Server>> server = Server::Start(options);
+  ASSERT_TRUE(server.ok());
+  Peer peer(**server);
+  ASSERT_TRUE(peer.Hello().has_welcome());
+  peer.Subscribe({v1::STREAM_PREVIEW});
+  ASSERT_TRUE(Eventually([&] {
+    (*server)->PublishStats(v1::Stats());
+    return (*server)->WantsPreviews();
+  }));
+  // 4000-byte previews at 100 per second (400 KB/s offered) for one second.
+  const auto start = std::chrono::steady_clock::now();
+  for (std::uint64_t i = 0; i < 100; ++i) {
+    (*server)->PublishPreview(PreviewOf(4000, i));
+    std::this_thread::sleep_for(10ms);
+  }
+  const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  std::size_t received = 0, bytes = 0;
+  v1::Envelope e;
+  while (peer.Receive(&e, 200).ok()) {
+    if (!e.has_preview()) continue;
+    ++received;
+    bytes += e.preview().jpeg().size();
+  }
+  EXPECT_GT(received, 0u);
+  // The bucket is one second deep and starts empty: at most rate x elapsed.
+  EXPECT_LE(static_cast<double>(bytes), 20000.0 * seconds + 4000.0) << received << " previews in " << seconds << " s";
+  EXPECT_GT((*server)->Stats().previews_dropped, 50u);
+}
+
+TEST(Server, APreviewIsTheFirstThingASlowClientLoses) {
+  auto options = Quiet();
+  options.max_preview_bytes_per_second = 1u << 30;  // only the busy buffer can hold it back
+  Expected<std::unique_ptr<Server>> server = Server::Start(options);
+  ASSERT_TRUE(server.ok());
+  Peer peer(**server);
+  ASSERT_TRUE(peer.Hello().has_welcome());
+  peer.Subscribe({v1::STREAM_PREVIEW, v1::STREAM_TRACKS});
+  ASSERT_TRUE(Eventually([&] {
+    (*server)->PublishStats(v1::Stats());
+    return (*server)->WantsPreviews();
+  }));
+  // The client does not read: large track batches fill the socket and then the server's buffer.
+  for (std::uint64_t i = 0; i < 200; ++i) {
+    v1::TrackBatch batch;
+    batch.set_frame_id(i);
+    for (int k = 0; k < 500; ++k) batch.add_points()->set_feature_id(static_cast<std::uint64_t>(k));
+    (*server)->PublishTracks(batch);
+  }
+  ASSERT_TRUE(Eventually([&] { return (*server)->Stats().buffered_bytes > 0; }));
+  const std::uint64_t dropped = (*server)->Stats().previews_dropped;
+  (*server)->PublishPreview(PreviewOf(1000, 7));
+  EXPECT_TRUE(Eventually([&] { return (*server)->Stats().previews_dropped > dropped; }));
+}
+
 TEST(Server, ControlRequestsAreAnsweredWithTheirRequestId) {
   Expected<std::unique_ptr<Server>> server = Server::Start(
       Quiet(),

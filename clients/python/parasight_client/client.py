@@ -19,6 +19,7 @@ class Stream(enum.IntEnum):
     MAP = parasight_pb2.STREAM_MAP
     STATS = parasight_pb2.STREAM_STATS
     EVENTS = parasight_pb2.STREAM_EVENTS
+    PREVIEW = parasight_pb2.STREAM_PREVIEW
 
 
 def _varint(value):

@@ -18,6 +18,7 @@ const state = {
   snapshots: 0,          // whole maps received (on subscribing, after a reset, after falling behind)
   lastSnapshotPoints: 0,
   frames: 0,
+  previews: 0,           // camera images received
   features: 0,
   poseStatus: "",
   poses: 0,
@@ -40,7 +41,8 @@ const lostMarks: { x: number; y: number; frame: number }[] = [];
 let imageSize = { width: 640, height: 480 };
 let mapDirty = false;
 let latestPose: any = null;
-let tracksQueued = false;  // drawn at the refresh rate, not per frame
+let tracksQueued = false;
+let previewImage: ImageBitmap | null = null;  // drawn at the refresh rate, not per frame
 let protocol: Protocol;
 let socket: WebSocket | null = null;
 let requestId = 1;
@@ -83,7 +85,7 @@ function receive(m: Envelope) {
     state.error = "";
     state.welcome = { serverName: m.welcome.serverName ?? "", sessionId: m.welcome.sessionId ?? "", sourceUri: m.welcome.sourceUri ?? "" };
     state.sessionId = state.welcome.sessionId;
-    const streams = ["STREAM_POSES", "STREAM_TRACKS", "STREAM_MAP", "STREAM_STATS", "STREAM_EVENTS"].map((s) => protocol.enumValue("Stream", s));
+    const streams = ["STREAM_POSES", "STREAM_TRACKS", "STREAM_MAP", "STREAM_STATS", "STREAM_EVENTS", "STREAM_PREVIEW"].map((s) => protocol.enumValue("Stream", s));
     send({ subscribe: { streams } } as Envelope);
     setStatus(`connected to ${state.welcome.serverName}`);
   } else if (m.trackBatch) {
@@ -94,6 +96,8 @@ function receive(m: Envelope) {
     onMapDelta(m.mapDelta);
   } else if (m.mapSnapshot) {
     onSnapshot(m.mapSnapshot);
+  } else if (m.preview) {
+    onPreview(m.preview);
   } else if (m.stats) {
     onStats(m.stats);
   } else if (m.event) {
@@ -140,6 +144,15 @@ function onTracks(batch: any) {
     tracksQueued = true;
     requestAnimationFrame(() => { tracksQueued = false; drawTracks(); });
   }
+}
+
+function onPreview(p: any) {
+  state.previews++;
+  if (p.sourceWidth) imageSize = { width: p.sourceWidth, height: p.sourceHeight };
+  createImageBitmap(new Blob([p.jpeg], { type: "image/jpeg" })).then((bitmap) => {
+    previewImage?.close();
+    previewImage = bitmap;
+  }).catch(() => { /* a bad JPEG: keep the previous image */ });
 }
 
 function onPose(pose: any) {
@@ -217,6 +230,12 @@ function drawTracks() {
   const g = canvas.getContext("2d")!;
   g.fillStyle = "#101418";
   g.fillRect(0, 0, canvas.width, canvas.height);
+  if (previewImage) {
+    // The camera image, scaled up from the preview's size and dimmed so the features stand out.
+    g.globalAlpha = 0.75;
+    g.drawImage(previewImage, 0, 0, canvas.width, canvas.height);
+    g.globalAlpha = 1;
+  }
   let best = 1e-9;
   for (const p of tracks.values()) best = Math.max(best, p.confidence);
   for (const p of tracks.values()) {

@@ -23,6 +23,7 @@ export interface Envelope {
   mapDelta?: any;
   mapSnapshot?: any;
   stats?: any;
+  preview?: any;
   event?: any;
   error?: { code?: number; message?: string; requestId?: Long };
   controlReply?: any;

@@ -112,6 +112,7 @@ try {
   const pixels3d = await drawnPixels(page, "#map canvas");
   check(pixels2d > 500, `the 2D view draws features (${pixels2d} pixels off background)`);
   check(pixels3d > 500, `the 3D view draws the map (${pixels3d} pixels off background)`);
+  check(second.previews > 0, `camera images arrive on the preview stream (${second.previews})`);
   await page.screenshot({ path: join(artefacts, "viewer.png") });
   await page.locator("#tracks").screenshot({ path: join(artefacts, "viewer-2d.png") });
   await page.locator("#map").screenshot({ path: join(artefacts, "viewer-3d.png") });

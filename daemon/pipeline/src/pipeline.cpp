@@ -228,6 +228,24 @@ void Pipeline::CaptureLoop() {
   frames_.Close();  // the tracker drains what is queued, then finishes
 }
 
+void Pipeline::MaybePublishPreview(const capture::Frame& frame) {
+  if (!(options_.preview_fps > 0) || !publisher_->WantsPreview()) return;
+  const auto now = std::chrono::steady_clock::now();
+  if (last_preview_ && now - *last_preview_ < std::chrono::duration<double>(1.0 / options_.preview_fps)) return;
+  Expected<capture::EncodedPreview> encoded = capture::EncodePreview(frame.grey, options_.preview);
+  if (!encoded.ok()) return;
+  last_preview_ = now;
+  v1::Preview preview;
+  preview.set_frame_id(frame.id.value());
+  preview.set_device_time_ns(frame.device_time.nanoseconds());
+  preview.set_width(static_cast<std::uint32_t>(encoded->width));
+  preview.set_height(static_cast<std::uint32_t>(encoded->height));
+  preview.set_source_width(static_cast<std::uint32_t>(frame.grey.cols));
+  preview.set_source_height(static_cast<std::uint32_t>(frame.grey.rows));
+  preview.set_jpeg(std::move(encoded->jpeg));
+  publisher_->Preview(std::move(preview));
+}
+
 void Pipeline::TrackingLoop() {
   tracking::Tracker tracker(options_.tracker);
   auto window_start = std::chrono::steady_clock::now();
@@ -273,6 +291,7 @@ void Pipeline::TrackingLoop() {
     }
     size = std::make_pair(frame->grey.cols, frame->grey.rows);
     const tracking::TrackedFrame tracked = tracker.Track(frame->grey, frame->id, frame->device_time);
+    MaybePublishPreview(*frame);
 
     v1::TrackBatch batch;
     batch.set_frame_id(frame->id.value());

@@ -73,6 +73,9 @@ struct Client {
   std::size_t out_offset = 0;
   bool want_write = false;
   std::optional<std::string> pending_pose, pending_tracks;
+  // Preview byte budget (a token bucket refilled at max_preview_bytes_per_second, one second deep).
+  double preview_budget = 0;
+  std::chrono::steady_clock::time_point preview_refilled = std::chrono::steady_clock::now();
   std::uint64_t map_version = 0;  // the map version this client holds
   bool need_snapshot = false;
   // Where each unsent pose or track batch ends in `out`, and their total size: whether a client
@@ -129,6 +132,8 @@ struct Server::Impl {
   std::deque<v1::Envelope> inbox_frames;
   std::deque<v1::MapDelta> inbox_deltas;
   std::optional<v1::Stats> inbox_stats;
+  std::optional<v1::Preview> inbox_preview;
+  std::atomic<int> preview_subscribers{0};  // greeted clients subscribed to STREAM_PREVIEW (loop writes)
   std::deque<v1::Event> inbox_events;
   std::uint64_t inbox_superseded = 0;
   bool inbox_map_replaced = false;  // ResetMap(): every map subscriber starts again from a snapshot
@@ -659,6 +664,7 @@ struct Server::Impl {
     std::deque<v1::Envelope> frames;
     std::deque<v1::MapDelta> deltas;
     std::optional<v1::Stats> latest_stats;
+    std::optional<v1::Preview> preview;
     std::deque<v1::Event> events;
     std::uint64_t superseded = 0;
     bool map_replaced = false;
@@ -669,6 +675,7 @@ struct Server::Impl {
       frames.swap(inbox_frames);
       deltas.swap(inbox_deltas);
       latest_stats.swap(inbox_stats);
+      preview.swap(inbox_preview);
       events.swap(inbox_events);
       std::swap(superseded, inbox_superseded);
       std::swap(map_replaced, inbox_map_replaced);
@@ -702,9 +709,34 @@ struct Server::Impl {
       *e.mutable_event() = std::move(event);
       events_bytes += Serialize(e);
     }
+    std::string preview_bytes;
+    if (preview) {
+      v1::Envelope e;
+      *e.mutable_preview() = std::move(*preview);
+      preview_bytes = Serialize(e);
+    }
+    std::uint64_t previews_sent = 0, previews_dropped = 0;
+    int preview_subscribers_now = 0;
+    const auto now = std::chrono::steady_clock::now();
     const std::size_t limit = options.max_buffered_bytes_per_client;
     for (auto& [fd, client] : clients) {
       if (!client.greeted || client.closing) continue;
+      if (client.Subscribed(v1::STREAM_PREVIEW)) {
+        ++preview_subscribers_now;
+        const double rate = static_cast<double>(options.max_preview_bytes_per_second);
+        client.preview_budget = std::min(rate, client.preview_budget + rate * std::chrono::duration<double>(now - client.preview_refilled).count());
+        client.preview_refilled = now;
+        if (!preview_bytes.empty()) {
+          // First to go: a client with anything else waiting, or with its byte rate spent, skips it.
+          if (client.buffered() == 0 && client.preview_budget >= static_cast<double>(preview_bytes.size())) {
+            client.out += preview_bytes;
+            client.preview_budget -= static_cast<double>(preview_bytes.size());
+            ++previews_sent;
+          } else {
+            ++previews_dropped;
+          }
+        }
+      }
       for (std::size_t i = 0; i < frames.size(); ++i) {
         if (frames[i].has_frame_pose()) {
           if (client.Subscribed(v1::STREAM_POSES) && client.pose_count++ % client.decimation == 0) {
@@ -734,8 +766,11 @@ struct Server::Impl {
         client.out += events_bytes;
       }
     }
+    preview_subscribers = preview_subscribers_now;
     std::lock_guard lock(stats_mutex);
     stats.superseded += superseded;
+    stats.previews_sent += previews_sent;
+    stats.previews_dropped += previews_dropped;
   }
 
   // Connections that have not sent Hello within the handshake deadline are refused.
@@ -926,6 +961,16 @@ void Server::PublishStats(v1::Stats stats) {
   }
   impl_->Wake();
 }
+
+void Server::PublishPreview(v1::Preview preview) {
+  {
+    std::lock_guard lock(impl_->inbox_mutex);
+    impl_->inbox_preview = std::move(preview);
+  }
+  impl_->Wake();
+}
+
+bool Server::WantsPreviews() const { return impl_->preview_subscribers.load() > 0; }
 
 void Server::PublishEvent(v1::Event event) {
   {

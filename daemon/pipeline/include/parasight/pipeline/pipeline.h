@@ -27,6 +27,7 @@
 #include "parasight/reconstruction/keyframes.h"
 #include "parasight/reconstruction/mapper.h"
 #include "parasight/tracking/reobserver.h"
+#include "parasight/capture/preview.h"
 #include "parasight/tracking/tracker.h"
 
 namespace parasight::pipeline {
@@ -42,6 +43,9 @@ class Publisher {
   // After each block that changed the map (on the recon thread): what changed, and the whole map
   // after the change (snapshot->version() == delta.version()). `final`: the end-of-session map.
   virtual void Map(v1::MapDelta delta, std::shared_ptr<const v1::MapSnapshot> snapshot, bool final) = 0;
+  // Preview images are encoded only while someone wants them (a viewer subscribed to them).
+  virtual bool WantsPreview() const { return false; }
+  virtual void Preview(v1::Preview /*preview*/) {}
 };
 
 struct PipelineOptions {
@@ -94,6 +98,11 @@ struct PipelineOptions {
   double reobserve_max_angle_deg = 25.0;
   tracking::ReobserverOptions reobserver;
 
+  // Preview images for viewers (STREAM_PREVIEW), encoded on the tracking thread only while the
+  // publisher wants them: at most `preview_fps` per second (0: never).
+  double preview_fps = 5.0;
+  capture::PreviewOptions preview;
+
   static reconstruction::MapperOptions DefaultMapperOptions();
 };
 
@@ -145,6 +154,7 @@ class Pipeline {
  private:
   void CaptureLoop();
   void TrackingLoop();
+  void MaybePublishPreview(const capture::Frame& frame);  // tracking thread
   void ReconstructionLoop();
   void PublishUpdate(const reconstruction::MapUpdate& update, bool final);
   // reobserve_after_replay: re-observation rounds on the final map; returns the last update.
@@ -154,6 +164,7 @@ class Pipeline {
   std::unique_ptr<capture::FrameSource> source_;
   PipelineOptions options_;
   Publisher* publisher_;
+  std::optional<std::chrono::steady_clock::time_point> last_preview_;  // tracking thread
   capture::SourceInfo info_;
   BoundedQueue<capture::Frame> frames_;
   BoundedQueue<reconstruction::MapperFrame> mapper_frames_;

@@ -56,6 +56,10 @@ class ServerPublisher : public Publisher {
     server_->PublishMapDelta(std::move(delta));
     if (on_map_) on_map_(*snapshot, final);
   }
+  bool WantsPreview() const override { return !muted_ && server_->WantsPreviews(); }
+  void Preview(v1::Preview preview) override {
+    if (!muted_) server_->PublishPreview(std::move(preview));
+  }
   // From now on nothing reaches the server, the board or the listener: a session being dropped
   // (reset) while its pipeline winds down must not overwrite the next session's map.
   void Mute() { muted_ = true; }

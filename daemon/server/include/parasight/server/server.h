@@ -52,6 +52,9 @@ struct ServerOptions {
   // (latest-wins), so a slow client sees fresh poses rather than a growing backlog. Map deltas and
   // snapshots in the buffer do not count here: one large delta does not make a client "slow".
   std::size_t lossless_buffer_bytes = 256u << 10;
+  // Preview images (STREAM_PREVIEW) a subscriber is sent at most this many bytes of per second, and
+  // only while nothing else waits in its buffer: the preview is the first thing a slow client loses.
+  std::size_t max_preview_bytes_per_second = 256u << 10;
   std::string server_name = "parasightd";
   std::string session_id;
   std::string source_uri;
@@ -68,6 +71,8 @@ struct ServerStats {
   std::uint64_t bytes_sent = 0;
   std::uint64_t superseded = 0;        // poses/track batches replaced before they were sent
   std::uint64_t snapshots_sent = 0;    // to subscribers that fell behind or asked
+  std::uint64_t previews_sent = 0;
+  std::uint64_t previews_dropped = 0;  // not sent to a subscriber: its buffer was busy or its byte rate spent
   std::uint64_t buffered_bytes = 0;    // across all clients, now
 };
 
@@ -92,6 +97,10 @@ class Server {
   void PublishMapDelta(v1::MapDelta delta);
   void PublishStats(v1::Stats stats);
   void PublishEvent(v1::Event event);
+  // Newest only: a preview not yet taken by the loop is replaced by the next.
+  void PublishPreview(v1::Preview preview);
+  // Whether any greeted client subscribes to previews (so the pipeline can skip encoding them).
+  bool WantsPreviews() const;
 
   // Replaces the token TCP clients must present from their next Hello on (SIGHUP); connected
   // clients stay. kInvalidArgument for an empty token while TCP listeners exist.
