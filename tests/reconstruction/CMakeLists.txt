@@ -9,3 +9,4 @@ parasight_add_test(reconstruction live_points live_points_test.cpp LINK parasigh
 parasight_add_test(reconstruction track_merging track_merging_test.cpp LINK parasight_reconstruction)
 parasight_add_test(reconstruction keyframes keyframes_test.cpp LINK parasight_reconstruction)
 parasight_add_test(reconstruction rotation_focal rotation_focal_test.cpp LINK parasight_reconstruction)
+parasight_add_test(reconstruction view_control view_control_test.cpp LINK parasight_reconstruction)
