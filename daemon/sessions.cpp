@@ -343,6 +343,12 @@ v1::ControlReply Sessions::Answer(const v1::ControlRequest& request, v1::Error* 
     case v1::ControlRequest::kGetMapSnapshot:
       *reply.mutable_snapshot() = *board_.Get();
       return reply;
+    case v1::ControlRequest::kSolveView: {
+      Expected<v1::ControlReply::SolvedView> solved = pipeline::AnswerSolveView(request.solve_view());
+      if (!solved.ok()) return fail(solved.status());
+      *reply.mutable_solved_view() = std::move(*solved);
+      return reply;
+    }
     case v1::ControlRequest::REQUEST_NOT_SET:
       break;
   }

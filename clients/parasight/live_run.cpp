@@ -102,11 +102,31 @@ Expected<std::unique_ptr<server::Server>> StartViewer(const std::string& listen,
   options.source_uri = source;
   options.log = [](const std::string&) {};  // connections are not the run's news
   auto snapshot = [board] { return *board->Get(); };
-  Expected<std::unique_ptr<server::Server>> started = server::Server::Start(options, nullptr, snapshot);
+  // The viewer's camera control and map requests; sessions belong to parasightd, not to this run.
+  auto control = [board](const v1::ControlRequest& request, v1::Error* error) {
+    v1::ControlReply reply;
+    reply.set_request_id(request.request_id());
+    if (request.has_solve_view()) {
+      Expected<v1::ControlReply::SolvedView> solved = pipeline::AnswerSolveView(request.solve_view());
+      if (solved.ok()) {
+        *reply.mutable_solved_view() = std::move(*solved);
+      } else {
+        error->set_code(v1::ERROR_INVALID_ARGUMENT);
+        error->set_message(solved.status().message());
+      }
+    } else if (request.has_get_map_snapshot()) {
+      *reply.mutable_snapshot() = *board->Get();
+    } else {
+      error->set_code(v1::ERROR_UNAVAILABLE);
+      error->set_message("this is an in-process run, not parasightd: it has no sessions to start, stop, reset or export");
+    }
+    return reply;
+  };
+  Expected<std::unique_ptr<server::Server>> started = server::Server::Start(options, control, snapshot);
   if (!started.ok() && started.status().code() == StatusCode::kUnavailable) {
     const auto colon = listen.rfind(':');
     options.listen = {listen.substr(0, colon) + ":0"};
-    started = server::Server::Start(options, nullptr, snapshot);
+    started = server::Server::Start(options, control, snapshot);
   }
   return started;
 }

@@ -38,6 +38,12 @@ Status ValidateFromClient(const v1::Envelope& message) {
             return InvalidArgument("control_request.start_session.source_uri is longer than 4096 bytes");
           }
           return Status::Ok();
+        case v1::ControlRequest::kSolveView: {
+          const v1::ControlRequest::SolveView& v = request.solve_view();
+          if (v.goals_size() < 1 || v.goals_size() > 64) return InvalidArgument("control_request.solve_view needs 1 to 64 goals");
+          if (v.max_iterations() > 100) return InvalidArgument("control_request.solve_view.max_iterations is above 100");
+          return Status::Ok();
+        }
         case v1::ControlRequest::kListSources:
         case v1::ControlRequest::kStopSession:
         case v1::ControlRequest::kReset:

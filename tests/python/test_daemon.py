@@ -228,3 +228,42 @@ def test_memory_held_for_slow_subscribers_is_returned_when_they_leave(parasightd
     finally:
         daemon.send_signal(signal.SIGTERM)
         daemon.wait(timeout=60)
+
+
+def test_solve_view_moves_a_virtual_camera_through_the_lens(parasightd, tmp_path):
+    """The viewer's camera control over the protocol: a map point dragged 40 px to the right ends
+    within 0.05 px of its goal; a goal behind the camera is an INVALID_ARGUMENT error."""
+    sys.path.insert(0, str(ROOT / "clients" / "python"))
+    from parasight_client import parasight_pb2
+    from parasight_client.client import Client
+    sock = tmp_path / "v.sock"
+    daemon = start(parasightd, "--listen", f"unix:{sock}", "--no-start")
+    try:
+        wait_for(sock)
+        client = Client.connect_unix(sock)
+        envelope = parasight_pb2.Envelope()
+        request = envelope.control_request
+        request.request_id = 7
+        view = request.solve_view
+        view.start.rotation.w = 1
+        view.intrinsics.width, view.intrinsics.height = 1280, 720
+        view.intrinsics.fx = view.intrinsics.fy = 900
+        view.intrinsics.cx, view.intrinsics.cy = 640, 360
+        goal = view.goals.add()
+        goal.point.x, goal.point.y, goal.point.z = 0.5, 0.2, 3.0
+        goal.x, goal.y = 640 + 900 * 0.5 / 3 + 40, 360 + 900 * 0.2 / 3
+        client.send(envelope)
+        reply = next(m for m in client.messages(timeout=10) if m.HasField("control_reply") or m.HasField("error"))
+        assert reply.HasField("control_reply"), reply
+        solved = reply.control_reply.solved_view
+        assert reply.control_reply.request_id == 7
+        assert solved.reached and solved.under_constrained and solved.max_error_px <= 0.05, solved
+        goal.point.z = -3.0
+        request.request_id = 8
+        client.send(envelope)
+        error = next(m for m in client.messages(timeout=10) if m.HasField("control_reply") or m.HasField("error"))
+        assert error.HasField("error") and error.error.code == parasight_pb2.ERROR_INVALID_ARGUMENT, error
+        assert error.error.request_id == 8
+    finally:
+        daemon.send_signal(signal.SIGTERM)
+        daemon.wait(timeout=60)

@@ -130,6 +130,10 @@ class Client:
                 setattr(getattr(message.control_request, name), key, v)
         write_delimited(self._sock, message)
 
+    def send(self, envelope):
+        """Sends any Envelope a client may send (e.g. a ControlRequest with nested messages)."""
+        write_delimited(self._sock, envelope)
+
     def messages(self, timeout=None):
         """Yields Envelopes until the daemon closes the connection (or `timeout` seconds of silence)."""
         self._sock.settimeout(timeout)

@@ -7,6 +7,7 @@
 #include <unordered_map>
 
 #include "parasight/reconstruction/track_merging.h"
+#include "parasight/reconstruction/view_control.h"
 
 namespace parasight::pipeline {
 namespace {
@@ -103,6 +104,40 @@ v1::Intrinsics ToMessage(const Intrinsics& k) {
   m.set_k6(k.k6);
   m.set_kappa(k.kappa);
   return m;
+}
+
+Expected<v1::ControlReply::SolvedView> AnswerSolveView(const v1::ControlRequest::SolveView& request) {
+  Intrinsics k;
+  k.width = static_cast<int>(request.intrinsics().width());
+  k.height = static_cast<int>(request.intrinsics().height());
+  k.fx = request.intrinsics().fx();
+  k.fy = request.intrinsics().fy();
+  k.cx = request.intrinsics().cx();
+  k.cy = request.intrinsics().cy();
+  const v1::Quaternion& q = request.start().rotation();
+  const Eigen::Quaterniond rotation(q.w(), q.x(), q.y(), q.z());
+  if (!(rotation.norm() > 1e-9)) return InvalidArgument("solve_view: the start pose has no rotation");
+  const v1::Vector3& t = request.start().translation();
+  const Pose start(rotation.normalized(), Eigen::Vector3d(t.x(), t.y(), t.z()));
+  std::vector<reconstruction::ViewGoal> goals;
+  for (const v1::ViewGoal& g : request.goals()) {
+    goals.push_back({Eigen::Vector3d(g.point().x(), g.point().y(), g.point().z()), Eigen::Vector2d(g.x(), g.y()),
+                     g.weight() > 0 ? g.weight() : 1.0});
+  }
+  reconstruction::ViewControlOptions options;
+  if (request.max_iterations() > 0) options.max_iterations = static_cast<int>(request.max_iterations());
+  Expected<reconstruction::ViewControlSummary> solved = reconstruction::SolveView(k, start, goals, options);
+  if (!solved.ok()) return solved.status();
+  v1::ControlReply::SolvedView reply;
+  *reply.mutable_cam_from_world() = ToMessage(solved->cam_from_world);
+  reply.set_fx(solved->focal_px);
+  reply.set_fy(solved->focal_px * k.fy / k.fx);
+  reply.set_iterations(static_cast<std::uint32_t>(solved->iterations));
+  reply.set_max_error_px(solved->max_error_px);
+  reply.set_reached(solved->reached);
+  reply.set_under_constrained(solved->under_constrained);
+  reply.set_focal_released(solved->focal_released);
+  return reply;
 }
 
 v1::MapSnapshot ToMessage(const MapSnapshot& map, std::uint64_t version) {

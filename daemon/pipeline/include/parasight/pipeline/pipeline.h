@@ -202,4 +202,8 @@ v1::MapSnapshot ToMessage(const reconstruction::MapSnapshot& map, std::uint64_t 
 v1::Pose ToMessage(const Pose& pose);
 v1::Intrinsics ToMessage(const Intrinsics& intrinsics);
 
+// A solve_view control request answered (reconstruction/view_control.h): what parasightd and the
+// demo's viewer server reply. kInvalidArgument for a goal behind the camera or bad intrinsics.
+Expected<v1::ControlReply::SolvedView> AnswerSolveView(const v1::ControlRequest::SolveView& request);
+
 }  // namespace parasight::pipeline
