@@ -30,6 +30,9 @@ const state = {
   fps: 0,
   latencyP99: 0,
   lastEvent: "",
+  solves: 0,             // through-the-lens solves answered
+  lastSolve: null as null | { iterations: number; maxErrorPx: number; reached: boolean; ms: number },
+  solveMs: [] as number[],  // round trip of each solve (the newest 200)
 };
 (window as any).parasight = state;
 
@@ -42,13 +45,15 @@ let imageSize = { width: 640, height: 480 };
 let mapDirty = false;
 let latestPose: any = null;
 let tracksQueued = false;
-let previewImage: ImageBitmap | null = null;  // drawn at the refresh rate, not per frame
+let previewImage: ImageBitmap | null = null;
+const lensRequests = new Map<number, number>();  // solve_view request id -> when it was sent  // drawn at the refresh rate, not per frame
 let protocol: Protocol;
 let socket: WebSocket | null = null;
 let requestId = 1;
 const history = { fps: [] as number[], features: [] as number[], latency: [] as number[] };
 
 const view = new MapView($("map"));
+(window as any).parasightView = view;  // for scripts and the browser test (project, pickedCount)
 
 function tokenFromFragment(): string {
   const m = /(?:^|[#&])token=([^&]*)/.exec(location.hash);
@@ -102,9 +107,25 @@ function receive(m: Envelope) {
     onStats(m.stats);
   } else if (m.event) {
     onEvent(m.event);
+  } else if (m.error && lensRequests.has(num(m.error.requestId))) {
+    lensRequests.delete(num(m.error.requestId));
+    state.lastEvent = `camera control: ${m.error.message}`;
+    view.solveAnswered();
   } else if (m.error) {
     state.error = `${protocol.enumName("ErrorCode", m.error.code ?? 0)}: ${m.error.message ?? ""}`;
     setStatus(state.error);
+  } else if (m.controlReply && m.controlReply.solvedView) {
+    const r = m.controlReply;
+    const sent = lensRequests.get(num(r.requestId));
+    lensRequests.delete(num(r.requestId));
+    const v = r.solvedView;
+    view.applySolvedView(v.camFromWorld ?? {}, v.fy ?? 0);
+    state.solves++;
+    state.lastSolve = { iterations: v.iterations ?? 0, maxErrorPx: v.maxErrorPx ?? 0, reached: !!v.reached,
+      ms: sent ? performance.now() - sent : 0 };
+    state.solveMs.push(state.lastSolve.ms);
+    if (state.solveMs.length > 200) state.solveMs.shift();
+    view.solveAnswered();
   } else if (m.controlReply) {
     const r = m.controlReply;
     if (r.session) state.sessionId = r.session.sessionId ?? state.sessionId;
@@ -332,6 +353,17 @@ async function main() {
     control({ startSession: { sourceUri: uri } });
   };
   $("list").onclick = () => control({ listSources: {} });
+  view.onSolveView = (request) => {
+    const id = requestId++;
+    lensRequests.set(id, performance.now());
+    send({ controlRequest: { requestId: id, solveView: request } } as Envelope);
+  };
+  ($("lens") as HTMLInputElement).onchange = (e) => {
+    const on = (e.target as HTMLInputElement).checked;
+    view.setThroughTheLens(on);
+    setStatus(on ? "through the lens: click map points to pick them, drag one to move the camera (the others stay put)" : "orbit: drag to turn, right-drag to pan, wheel to zoom");
+  };
+  $("clear-picks").onclick = () => view.clearPicks();
   ($("follow") as HTMLInputElement).onchange = (e) => { view.follow = (e.target as HTMLInputElement).checked; };
   setInterval(refresh, 250);
   connect();

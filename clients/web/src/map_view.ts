@@ -33,6 +33,19 @@ function frustumGeometry(size: number, aspect: number): THREE.BufferGeometry {
   return g;
 }
 
+// Through-the-lens camera control (Kyung, Kim & Hong 1996) in the 3D view: map points are picked
+// by clicking near them; dragging one moves the virtual camera so that it follows the mouse while
+// the other picked points stay where they are on screen. The daemon solves each step (solve_view).
+export interface ViewGoalMessage { point: { x: number; y: number; z: number }; x: number; y: number }
+export interface SolveViewMessage {
+  start: { rotation: { w: number; x: number; y: number; z: number }; translation: { x: number; y: number; z: number } };
+  intrinsics: { width: number; height: number; fx: number; fy: number; cx: number; cy: number };
+  goals: ViewGoalMessage[];
+}
+
+// The computer-vision camera frame from three.js's (x right, y up, looking down -z): flip y and z.
+const FLIP = new THREE.Matrix4().makeScale(1, -1, -1);
+
 export class MapView {
   readonly renderer: THREE.WebGLRenderer;
   private scene = new THREE.Scene();
@@ -47,6 +60,17 @@ export class MapView {
   private framed = false;
   private dirty = true;  // render on demand: software GL (no GPU) must not redraw 60 times a second
   follow = false;
+  // Through-the-lens mode: picked map points (CV world coordinates) and the one being dragged.
+  private lens = false;
+  private picked: { x: number; y: number; z: number }[] = [];
+  private pickedMarks: THREE.Points;
+  private dragging = -1;
+  private pinned: { x: number; y: number }[] = [];
+  private mouse = { x: 0, y: 0 };
+  private awaiting = false;      // a solve_view is in flight: send the next when it is answered
+  private mouseMoved = false;
+  private cloud: { x: number; y: number; z: number }[] = [];
+  onSolveView: ((request: SolveViewMessage) => void) | null = null;
 
   constructor(private container: HTMLElement) {
     this.renderer = new THREE.WebGLRenderer({ antialias: true, preserveDrawingBuffer: true });
@@ -68,12 +92,21 @@ export class MapView {
     this.live = new THREE.LineSegments(frustumGeometry(1, 4 / 3), new THREE.LineBasicMaterial({ color: 0xffb300 }));
     this.live.visible = false;
     this.root.add(this.live);
+    this.pickedMarks = new THREE.Points(new THREE.BufferGeometry(),
+      new THREE.PointsMaterial({ size: 9, sizeAttenuation: false, color: 0xff5252 }));
+    this.root.add(this.pickedMarks);
+    const canvas = this.renderer.domElement;
+    canvas.addEventListener("pointerdown", (e) => this.onPointerDown(e));
+    canvas.addEventListener("pointermove", (e) => this.onPointerMove(e));
+    window.addEventListener("pointerup", () => { this.dragging = -1; });
     this.scene.add(new THREE.AxesHelper(0.1));
     new ResizeObserver(() => this.resize()).observe(container);
     this.resize();
     this.controls.addEventListener("change", () => { this.dirty = true; });
     const loop = () => {
-      this.controls.update();
+      // (OrbitControls.update re-aims the camera at its target with its up vector: not while the
+      // camera is being moved through the lens, which may also roll it.)
+      if (!this.lens) this.controls.update();
       if (this.dirty) {
         this.dirty = false;
         this.renderer.render(this.scene, this.camera);
@@ -93,9 +126,11 @@ export class MapView {
 
   setPoints(points: Iterable<{ x: number; y: number; z: number; colour: number }>) {
     const p: number[] = [], c: number[] = [];
+    this.cloud = [];
     const box = new THREE.Box3();
     for (const q of points) {
       p.push(q.x, q.y, q.z);
+      this.cloud.push({ x: q.x, y: q.y, z: q.z });
       const rgb = q.colour || 0xd0d0d0;
       c.push(((rgb >> 16) & 255) / 255, ((rgb >> 8) & 255) / 255, (rgb & 255) / 255);
       box.expandByPoint(new THREE.Vector3(q.x, q.y, q.z));
@@ -160,6 +195,139 @@ export class MapView {
       this.controls.target.copy(world);
       this.camera.position.copy(world.clone().add(offset));
     }
+  }
+
+  // ---- through-the-lens control ----
+
+  setThroughTheLens(on: boolean) {
+    this.lens = on;
+    this.controls.enabled = !on;
+    if (!on) {
+      this.clearPicks();
+      // Orbiting resumes about the point ahead, with the camera's own up as up.
+      this.camera.up.copy(new THREE.Vector3(0, 1, 0).applyQuaternion(this.camera.quaternion));
+    }
+  }
+
+  clearPicks() {
+    this.picked = [];
+    this.dragging = -1;
+    this.updatePickedMarks();
+  }
+
+  get pickedCount() { return this.picked.length; }
+
+  // Where a CV-world point appears in the view, in CSS pixels of the canvas (null: behind).
+  project(p: { x: number; y: number; z: number }): { x: number; y: number } | null {
+    const v = new THREE.Vector3(p.x, p.y, p.z).applyMatrix4(this.root.matrixWorld);
+    const inCamera = v.clone().applyMatrix4(this.camera.matrixWorldInverse);
+    if (inCamera.z >= 0) return null;
+    v.project(this.camera);
+    const w = this.renderer.domElement.clientWidth, h = this.renderer.domElement.clientHeight;
+    return { x: (v.x + 1) / 2 * w, y: (1 - v.y) / 2 * h };
+  }
+
+  // The virtual camera as the protocol describes cameras: cam_from_world in the CV frame, pinhole.
+  virtualCamera(): SolveViewMessage["start"] & { intrinsics: SolveViewMessage["intrinsics"] } {
+    this.root.updateMatrixWorld();
+    this.camera.updateMatrixWorld();
+    const m = FLIP.clone().multiply(this.camera.matrixWorldInverse).multiply(this.root.matrixWorld);
+    const q = new THREE.Quaternion().setFromRotationMatrix(m);
+    const t = new THREE.Vector3().setFromMatrixPosition(m);
+    const w = this.renderer.domElement.clientWidth, h = this.renderer.domElement.clientHeight;
+    const f = (h / 2) / Math.tan(THREE.MathUtils.degToRad(this.camera.fov) / 2);
+    return {
+      rotation: { w: q.w, x: q.x, y: q.y, z: q.z },
+      translation: { x: t.x, y: t.y, z: t.z },
+      intrinsics: { width: w, height: h, fx: f, fy: f, cx: w / 2, cy: h / 2 },
+    };
+  }
+
+  // Applies a solved cam_from_world (CV frame) and focal length to the virtual camera.
+  applySolvedView(pose: PoseLike, fy: number) {
+    const r = pose.rotation ?? {};
+    const m = new THREE.Matrix4().compose(
+      new THREE.Vector3(pose.translation?.x ?? 0, pose.translation?.y ?? 0, pose.translation?.z ?? 0),
+      new THREE.Quaternion(r.x ?? 0, r.y ?? 0, r.z ?? 0, r.w ?? 1).normalize(), new THREE.Vector3(1, 1, 1));
+    // view = FLIP^-1 * cam_from_world * root^-1 (FLIP is its own inverse).
+    const view = FLIP.clone().multiply(m).multiply(this.root.matrixWorld.clone().invert());
+    const world = view.invert();
+    const distance = this.camera.position.distanceTo(this.controls.target);
+    world.decompose(this.camera.position, this.camera.quaternion, new THREE.Vector3());
+    const h = this.renderer.domElement.clientHeight;
+    if (fy > 0) this.camera.fov = THREE.MathUtils.clamp(THREE.MathUtils.radToDeg(2 * Math.atan((h / 2) / fy)), 5, 150);
+    this.camera.updateProjectionMatrix();
+    this.camera.updateMatrixWorld();
+    // The orbit target stays in front of the camera at the distance it had.
+    const forward = new THREE.Vector3(0, 0, -1).applyQuaternion(this.camera.quaternion);
+    this.controls.target.copy(this.camera.position.clone().add(forward.multiplyScalar(distance)));
+    this.dirty = true;
+  }
+
+  // Called when the daemon answered the last solve_view: the next one may go.
+  solveAnswered() {
+    this.awaiting = false;
+    if (this.mouseMoved && this.dragging >= 0) this.requestSolve();
+  }
+
+  private updatePickedMarks() {
+    const p: number[] = [];
+    for (const q of this.picked) p.push(q.x, q.y, q.z);
+    const g = new THREE.BufferGeometry();
+    g.setAttribute("position", new THREE.Float32BufferAttribute(p, 3));
+    this.pickedMarks.geometry.dispose();
+    this.pickedMarks.geometry = g;
+    this.dirty = true;
+  }
+
+  private localMouse(e: PointerEvent) {
+    const rect = this.renderer.domElement.getBoundingClientRect();
+    return { x: e.clientX - rect.left, y: e.clientY - rect.top };
+  }
+
+  private onPointerDown(e: PointerEvent) {
+    if (!this.lens) return;
+    const at = this.localMouse(e);
+    // A picked point near the pointer starts a drag; otherwise the nearest map point is picked.
+    let best = -1, bestDistance = 12;
+    this.picked.forEach((p, i) => {
+      const s = this.project(p);
+      if (s && Math.hypot(s.x - at.x, s.y - at.y) < bestDistance) { best = i; bestDistance = Math.hypot(s.x - at.x, s.y - at.y); }
+    });
+    if (best < 0) {
+      let nearest = -1; bestDistance = 10;
+      this.cloud.forEach((p, i) => {
+        const s = this.project(p);
+        if (s && Math.hypot(s.x - at.x, s.y - at.y) < bestDistance) { nearest = i; bestDistance = Math.hypot(s.x - at.x, s.y - at.y); }
+      });
+      if (nearest < 0) return;
+      if (this.picked.length >= 8) this.picked.shift();
+      this.picked.push(this.cloud[nearest]);
+      this.updatePickedMarks();
+      best = this.picked.length - 1;
+    }
+    this.dragging = best;
+    this.pinned = this.picked.map((p) => this.project(p) ?? { x: 0, y: 0 });
+    this.mouse = at;
+  }
+
+  private onPointerMove(e: PointerEvent) {
+    if (!this.lens || this.dragging < 0) return;
+    this.mouse = this.localMouse(e);
+    this.mouseMoved = true;
+    if (!this.awaiting) this.requestSolve();
+  }
+
+  private requestSolve() {
+    if (!this.onSolveView) return;
+    const camera = this.virtualCamera();
+    const goals = this.picked.map((p, i) => {
+      const at = i === this.dragging ? this.mouse : this.pinned[i];
+      return { point: p, x: at.x, y: at.y };
+    });
+    this.awaiting = true;
+    this.mouseMoved = false;
+    this.onSolveView({ start: { rotation: camera.rotation, translation: camera.translation }, intrinsics: camera.intrinsics, goals });
   }
 
   clear() {

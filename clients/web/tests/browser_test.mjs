@@ -117,7 +117,56 @@ try {
   await page.locator("#tracks").screenshot({ path: join(artefacts, "viewer-2d.png") });
   await page.locator("#map").screenshot({ path: join(artefacts, "viewer-3d.png") });
 
-  // ---- 2. reset: a new session, its (smaller) map replaces the old one ----
+  // ---- 2. through the lens: pick three map points, drag one; the camera follows ----
+  await page.check("#lens");
+  const canvasBox = await page.locator("#map canvas").boundingBox();
+  const targets = await page.evaluate(() => {
+    const v = window.parasightView;
+    const chosen = [];
+    for (const p of v.cloud) {
+      const s = v.project(p);
+      if (!s || s.x < 80 || s.y < 80 || s.x > v.renderer.domElement.clientWidth - 80 || s.y > v.renderer.domElement.clientHeight - 80) continue;
+      if (chosen.every((c) => Math.hypot(c.s.x - s.x, c.s.y - s.y) > 120)) chosen.push({ p, s });
+      if (chosen.length === 3) break;
+    }
+    return chosen;
+  });
+  check(targets.length === 3, `three map points to pick in view (${targets.length})`);
+  if (targets.length === 3) {
+    for (const t of targets) await page.mouse.click(canvasBox.x + t.s.x, canvasBox.y + t.s.y);
+    check(await page.evaluate(() => window.parasightView.pickedCount) === 3, "three points picked");
+    // What was picked (the map point nearest each click) and where it is on screen now.
+    const picked = await page.evaluate(() => window.parasightView.picked.map((p) => ({ p, s: window.parasightView.project(p) })));
+    const solvesBefore = await page.evaluate(() => window.parasight.solves);
+    const drag = picked[2].s, goal = { x: drag.x + 40, y: drag.y + 25 };
+    await page.mouse.move(canvasBox.x + drag.x, canvasBox.y + drag.y);
+    await page.mouse.down();
+    for (let i = 1; i <= 30; i++) {
+      await page.mouse.move(canvasBox.x + drag.x + (goal.x - drag.x) * i / 30, canvasBox.y + drag.y + (goal.y - drag.y) * i / 30);
+      await sleep(15);
+    }
+    await sleep(300);  // the last answer
+    await page.mouse.up();
+    const after = await page.evaluate((ts) => {
+      const v = window.parasightView;
+      return { solves: window.parasight.solves, last: window.parasight.lastSolve, ms: [...window.parasight.solveMs],
+               at: ts.map((t) => v.project(t.p)) };
+    }, picked);
+    const solves = after.solves - solvesBefore;
+    const ms = after.ms.slice(-solves).sort((a, b) => a - b);
+    const median = ms.length ? ms[Math.floor(ms.length / 2)] : NaN;
+    const draggedError = Math.hypot(after.at[2].x - goal.x, after.at[2].y - goal.y);
+    const pinnedError = Math.max(...[0, 1].map((i) => Math.hypot(after.at[i].x - picked[i].s.x, after.at[i].y - picked[i].s.y)));
+    check(solves >= 5 && after.last && after.last.reached, `the drag was solved ${solves} times, the last in ${after.last?.iterations} ` +
+      `iterations to ${after.last?.maxErrorPx.toFixed(3)} px (median round trip ${median.toFixed(1)} ms, ${(1000 / median).toFixed(0)} solves/s)`);
+    check(draggedError < 1.0 && pinnedError < 1.0, `the dragged point follows the mouse (${draggedError.toFixed(2)} px off) ` +
+      `and the pinned ones stay (${pinnedError.toFixed(2)} px)`);
+    check(1000 / median >= 30, `at least 30 solves a second (${(1000 / median).toFixed(0)})`);
+    await page.locator("#map").screenshot({ path: join(artefacts, "viewer-through-the-lens.png") });
+  }
+  await page.uncheck("#lens");
+
+  // ---- 3. reset: a new session, its (smaller) map replaces the old one ----
   const before = await page.evaluate(() => ({ session: window.parasight.welcome.sessionId, points: window.parasight.points, snapshots: window.parasight.snapshots }));
   await page.click("#reset");
   const clicked = Date.now();
@@ -129,7 +178,7 @@ try {
   if (!replaced) console.log(local.log().split("\n").slice(-12).join("\n"));
   await page.close();
 
-  // ---- 3. off loopback: the token is required ----
+  // ---- 4. off loopback: the token is required ----
   const remote = await startDaemon("http:0.0.0.0:0", ["--token", "s3cret-token"]);
   daemons.push(remote.child);
   const wrong = await browser.newPage();
