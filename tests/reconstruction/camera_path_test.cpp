@@ -45,7 +45,7 @@ Eigen::Vector2d Project(const Intrinsics& k, const PathCamera& c, const Eigen::V
 }
 
 // The third keyframe is zoomed in and rolled 25 degrees: the forward and backward controls then
-X
+// disagree and the blend alone bends the control points' traces by more than a pixel.
 std::vector<PathKeyframe> ThreeKeyframes() {
   PathCamera zoomed = Orbit(90, 1.5);
   zoomed.focal_px = 1200;
