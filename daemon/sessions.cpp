@@ -349,6 +349,12 @@ v1::ControlReply Sessions::Answer(const v1::ControlRequest& request, v1::Error* 
       *reply.mutable_solved_view() = std::move(*solved);
       return reply;
     }
+    case v1::ControlRequest::kBuildCameraPath: {
+      Expected<v1::CameraPath> path = pipeline::BuildCameraPath(request.build_camera_path().path());
+      if (!path.ok()) return fail(path.status());
+      *reply.mutable_camera_path() = std::move(*path);
+      return reply;
+    }
     case v1::ControlRequest::REQUEST_NOT_SET:
       break;
   }

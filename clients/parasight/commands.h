@@ -27,5 +27,6 @@ Runner RegisterSubscribe(CLI::App& app);
 Runner RegisterReconstruct(CLI::App& app);
 Runner RegisterExport(CLI::App& app);
 Runner RegisterSession(CLI::App& app);
+Runner RegisterRenderPath(CLI::App& app);
 
 }  // namespace parasight::cli

@@ -114,6 +114,14 @@ Expected<std::unique_ptr<server::Server>> StartViewer(const std::string& listen,
         error->set_code(v1::ERROR_INVALID_ARGUMENT);
         error->set_message(solved.status().message());
       }
+    } else if (request.has_build_camera_path()) {
+      Expected<v1::CameraPath> path = pipeline::BuildCameraPath(request.build_camera_path().path());
+      if (path.ok()) {
+        *reply.mutable_camera_path() = std::move(*path);
+      } else {
+        error->set_code(v1::ERROR_INVALID_ARGUMENT);
+        error->set_message(path.status().message());
+      }
     } else if (request.has_get_map_snapshot()) {
       *reply.mutable_snapshot() = *board->Get();
     } else {

@@ -33,6 +33,7 @@ int main(int argc, char** argv) {
   runners["subscribe"] = parasight::cli::RegisterSubscribe(app);
   runners["export"] = parasight::cli::RegisterExport(app);
   runners["session"] = parasight::cli::RegisterSession(app);
+  runners["render-path"] = parasight::cli::RegisterRenderPath(app);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

@@ -44,6 +44,18 @@ Status ValidateFromClient(const v1::Envelope& message) {
           if (v.max_iterations() > 100) return InvalidArgument("control_request.solve_view.max_iterations is above 100");
           return Status::Ok();
         }
+        case v1::ControlRequest::kBuildCameraPath: {
+          const v1::CameraPath& path = request.build_camera_path().path();
+          if (path.keyframes_size() < 2 || path.keyframes_size() > 256) {
+            return InvalidArgument("control_request.build_camera_path needs 2 to 256 keyframes");
+          }
+          if (path.control_points_size() > 64) return InvalidArgument("control_request.build_camera_path: at most 64 control points");
+          const std::uint32_t span = path.keyframes(path.keyframes_size() - 1).frame() - path.keyframes(0).frame();
+          if (path.keyframes(path.keyframes_size() - 1).frame() < path.keyframes(0).frame() || span > 100000) {
+            return InvalidArgument("control_request.build_camera_path: keyframes must span 1 to 100000 frames");
+          }
+          return Status::Ok();
+        }
         case v1::ControlRequest::kListSources:
         case v1::ControlRequest::kStopSession:
         case v1::ControlRequest::kReset:

@@ -7,6 +7,7 @@
 #include <unordered_map>
 
 #include "parasight/reconstruction/track_merging.h"
+#include "parasight/reconstruction/camera_path.h"
 #include "parasight/reconstruction/view_control.h"
 
 namespace parasight::pipeline {
@@ -106,19 +107,56 @@ v1::Intrinsics ToMessage(const Intrinsics& k) {
   return m;
 }
 
-Expected<v1::ControlReply::SolvedView> AnswerSolveView(const v1::ControlRequest::SolveView& request) {
+namespace {
+
+Intrinsics PinholeFrom(const v1::Intrinsics& m) {
   Intrinsics k;
-  k.width = static_cast<int>(request.intrinsics().width());
-  k.height = static_cast<int>(request.intrinsics().height());
-  k.fx = request.intrinsics().fx();
-  k.fy = request.intrinsics().fy();
-  k.cx = request.intrinsics().cx();
-  k.cy = request.intrinsics().cy();
-  const v1::Quaternion& q = request.start().rotation();
-  const Eigen::Quaterniond rotation(q.w(), q.x(), q.y(), q.z());
-  if (!(rotation.norm() > 1e-9)) return InvalidArgument("solve_view: the start pose has no rotation");
-  const v1::Vector3& t = request.start().translation();
-  const Pose start(rotation.normalized(), Eigen::Vector3d(t.x(), t.y(), t.z()));
+  k.width = static_cast<int>(m.width());
+  k.height = static_cast<int>(m.height());
+  k.fx = m.fx();
+  k.fy = m.fy();
+  k.cx = m.cx();
+  k.cy = m.cy();
+  return k;
+}
+
+Expected<Pose> PoseFrom(const v1::Pose& m, const char* what) {
+  const Eigen::Quaterniond rotation(m.rotation().w(), m.rotation().x(), m.rotation().y(), m.rotation().z());
+  if (!(rotation.norm() > 1e-9)) return InvalidArgument(std::string(what) + ": a pose without a rotation");
+  return Pose(rotation.normalized(), Eigen::Vector3d(m.translation().x(), m.translation().y(), m.translation().z()));
+}
+
+}  // namespace
+
+Expected<v1::CameraPath> BuildCameraPath(const v1::CameraPath& path) {
+  const Intrinsics k = PinholeFrom(path.intrinsics());
+  std::vector<reconstruction::PathKeyframe> keyframes;
+  for (const v1::PathKeyframe& kf : path.keyframes()) {
+    Expected<Pose> pose = PoseFrom(kf.cam_from_world(), "camera path keyframe");
+    if (!pose.ok()) return pose.status();
+    keyframes.push_back({static_cast<int>(kf.frame()), {*pose, kf.fx()}});
+  }
+  reconstruction::CameraPathOptions options;
+  for (const v1::Vector3& p : path.control_points()) options.control_points.emplace_back(p.x(), p.y(), p.z());
+  Expected<reconstruction::CameraPathSummary> built = reconstruction::BuildCameraPath(k, keyframes, options);
+  if (!built.ok()) return built.status();
+  v1::CameraPath out = path;
+  out.clear_frames();
+  for (const reconstruction::PathCamera& c : built->frames) {
+    v1::PathFrame* f = out.add_frames();
+    *f->mutable_cam_from_world() = ToMessage(c.cam_from_world);
+    f->set_fx(c.focal_px);
+  }
+  out.set_max_trace_error_px(built->max_trace_error_px);
+  if (!(out.frames_per_second() > 0)) out.set_frames_per_second(30);
+  return out;
+}
+
+Expected<v1::ControlReply::SolvedView> AnswerSolveView(const v1::ControlRequest::SolveView& request) {
+  const Intrinsics k = PinholeFrom(request.intrinsics());
+  Expected<Pose> start_pose = PoseFrom(request.start(), "solve_view");
+  if (!start_pose.ok()) return start_pose.status();
+  const Pose start = *start_pose;
   std::vector<reconstruction::ViewGoal> goals;
   for (const v1::ViewGoal& g : request.goals()) {
     goals.push_back({Eigen::Vector3d(g.point().x(), g.point().y(), g.point().z()), Eigen::Vector2d(g.x(), g.y()),

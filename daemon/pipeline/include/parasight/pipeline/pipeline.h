@@ -205,5 +205,8 @@ v1::Intrinsics ToMessage(const Intrinsics& intrinsics);
 // A solve_view control request answered (reconstruction/view_control.h): what parasightd and the
 // demo's viewer server reply. kInvalidArgument for a goal behind the camera or bad intrinsics.
 Expected<v1::ControlReply::SolvedView> AnswerSolveView(const v1::ControlRequest::SolveView& request);
+// A camera path's frames from its keyframes and control points (reconstruction/camera_path.h): the
+// build_camera_path answer, and what `parasight render-path` renders.
+Expected<v1::CameraPath> BuildCameraPath(const v1::CameraPath& path);
 
 }  // namespace parasight::pipeline
