@@ -4,7 +4,7 @@
 //
 // The token for a daemon off loopback is read from the page's fragment (#token=...), which the
 // browser never sends to the server, so it does not appear in any request line or log.
-import { MapView, PoseLike } from "./map_view";
+import { MapView, PoseLike, cameraInWorld } from "./map_view";
 import { Protocol, Envelope, num, key, PROTOCOL_MAJOR, PROTOCOL_MINOR } from "./protocol";
 
 interface TrackedPoint { x: number; y: number; confidence: number; resumed: boolean; age: number }
@@ -33,6 +33,10 @@ const state = {
   solves: 0,             // through-the-lens solves answered
   lastSolve: null as null | { iterations: number; maxErrorPx: number; reached: boolean; ms: number },
   solveMs: [] as number[],  // round trip of each solve (the newest 200)
+  pathKeyframes: 0,
+  pathFrames: 0,         // frames of the last path built
+  pathTraceErrorPx: 0,
+  pathPlayedFrames: 0,   // frames shown by the last play
 };
 (window as any).parasight = state;
 
@@ -114,6 +118,8 @@ function receive(m: Envelope) {
   } else if (m.error) {
     state.error = `${protocol.enumName("ErrorCode", m.error.code ?? 0)}: ${m.error.message ?? ""}`;
     setStatus(state.error);
+  } else if (m.controlReply && m.controlReply.cameraPath) {
+    onCameraPath(m.controlReply.cameraPath);
   } else if (m.controlReply && m.controlReply.solvedView) {
     const r = m.controlReply;
     const sent = lensRequests.get(num(r.requestId));
@@ -301,6 +307,79 @@ function sparkline(id: string, values: number[], label: string, unit: string) {
   g.stroke();
 }
 
+// ---- keyframed camera paths (KKH section 7): keyframes are views set by orbiting or through the
+// lens; the daemon builds the frames between them; the page plays and exports them. ----
+const keyframes: { frame: number; camFromWorld: any; fx: number }[] = [];
+let lastPath: any = null;
+let pathIntrinsics: any = null;
+
+function addKeyframe() {
+  const v = view.virtualCamera();
+  pathIntrinsics = v.intrinsics;
+  keyframes.push({ frame: keyframes.length === 0 ? 0 : keyframes[keyframes.length - 1].frame + 60,
+    camFromWorld: { rotation: v.rotation, translation: v.translation }, fx: v.intrinsics.fx });
+  state.pathKeyframes = keyframes.length;
+  setStatus(`${keyframes.length} keyframe(s), 2 s apart; the picked points are the path's control points`);
+}
+
+function pathMessage() {
+  return {
+    intrinsics: pathIntrinsics, keyframes,
+    controlPoints: view.pickedPoints, framesPerSecond: 30,
+  };
+}
+
+function playPath() {
+  if (keyframes.length < 2) {
+    setStatus("a path needs two keyframes or more");
+    return;
+  }
+  control({ buildCameraPath: { path: pathMessage() } });
+}
+
+function onCameraPath(path: any) {
+  lastPath = path;
+  state.pathFrames = (path.frames ?? []).length;
+  state.pathTraceErrorPx = path.maxTraceErrorPx ?? 0;
+  setStatus(`path of ${state.pathFrames} frames; control points within ${state.pathTraceErrorPx.toFixed(2)} px of their lines`);
+  let i = 0;
+  state.pathPlayedFrames = 0;
+  const fps = path.framesPerSecond || 30;
+  const timer = setInterval(() => {
+    const f = path.frames[i];
+    if (!f) {
+      clearInterval(timer);
+      return;
+    }
+    view.applySolvedView(f.camFromWorld ?? {}, (f.fx ?? 0) * (pathIntrinsics.fy / pathIntrinsics.fx));
+    state.pathPlayedFrames = ++i;
+  }, 1000 / fps);
+}
+
+function download(name: string, text: string, type: string) {
+  const a = document.createElement("a");
+  a.href = URL.createObjectURL(new Blob([text], { type }));
+  a.download = name;
+  a.click();
+  setTimeout(() => URL.revokeObjectURL(a.href), 1000);
+}
+
+// path.json: the CameraPath message in protobuf's JSON mapping (what `parasight render-path` reads);
+// path.tum: its frames as camera-to-world TUM lines.
+function exportPath() {
+  const path = lastPath ?? pathMessage();
+  download("path.json", JSON.stringify(path, (k, v) => (v && typeof v === "object" && "low" in v && "high" in v ? Number(v) : v), 2), "application/json");
+  if (lastPath) {
+    const fps = lastPath.framesPerSecond || 30;
+    const lines = ["# parasight viewer camera path: time tx ty tz qx qy qz qw (camera-to-world)"];
+    lastPath.frames.forEach((f: any, i: number) => {
+      const { centre, orientation } = cameraInWorld(f.camFromWorld ?? {});
+      lines.push(`${(i / fps).toFixed(6)} ${centre.x} ${centre.y} ${centre.z} ${orientation.x} ${orientation.y} ${orientation.z} ${orientation.w}`);
+    });
+    download("path.tum", lines.join("\n") + "\n", "text/plain");
+  }
+}
+
 function setStatus(text: string) { $("status").textContent = text; }
 
 function refresh() {
@@ -364,6 +443,10 @@ async function main() {
     setStatus(on ? "through the lens: click map points to pick them, drag one to move the camera (the others stay put)" : "orbit: drag to turn, right-drag to pan, wheel to zoom");
   };
   $("clear-picks").onclick = () => view.clearPicks();
+  $("add-keyframe").onclick = addKeyframe;
+  $("clear-path").onclick = () => { keyframes.length = 0; lastPath = null; state.pathKeyframes = 0; setStatus("path cleared"); };
+  $("play-path").onclick = playPath;
+  $("export-path").onclick = exportPath;
   ($("follow") as HTMLInputElement).onchange = (e) => { view.follow = (e.target as HTMLInputElement).checked; };
   setInterval(refresh, 250);
   connect();

@@ -216,6 +216,7 @@ export class MapView {
   }
 
   get pickedCount() { return this.picked.length; }
+  get pickedPoints() { return [...this.picked]; }
 
   // Where a CV-world point appears in the view, in CSS pixels of the canvas (null: behind).
   project(p: { x: number; y: number; z: number }): { x: number; y: number } | null {

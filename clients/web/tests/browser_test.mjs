@@ -134,6 +134,9 @@ try {
   check(targets.length === 3, `three map points to pick in view (${targets.length})`);
   if (targets.length === 3) {
     for (const t of targets) await page.mouse.click(canvasBox.x + t.s.x, canvasBox.y + t.s.y);
+    const box = await page.locator("#map canvas").boundingBox();
+    check(box.x === canvasBox.x && box.y === canvasBox.y && box.width === canvasBox.width && box.height === canvasBox.height,
+      "the 3D view keeps its place and size while the page's text changes");
     check(await page.evaluate(() => window.parasightView.pickedCount) === 3, "three points picked");
     // What was picked (the map point nearest each click) and where it is on screen now.
     const picked = await page.evaluate(() => window.parasightView.picked.map((p) => ({ p, s: window.parasightView.project(p) })));
@@ -164,9 +167,33 @@ try {
     check(1000 / median >= 30, `at least 30 solves a second (${(1000 / median).toFixed(0)})`);
     await page.locator("#map").screenshot({ path: join(artefacts, "viewer-through-the-lens.png") });
   }
+  // ---- 3. a keyframed path: two views, the picked points as control points, played and exported ----
+  await page.click("#add-keyframe");
+  await page.evaluate(() => {
+    // A second view: the current one turned 20 degrees about the map's vertical, through the API
+    // the lens control uses (cam_from_world in the map's frame).
+    const v = window.parasightView.virtualCamera();
+    const a = 20 * Math.PI / 180, c = Math.cos(a / 2), s = Math.sin(a / 2);
+    const q = v.rotation;  // q' = q * (rotation about y)
+    const r = { w: q.w * c - q.y * s, x: q.x * c - q.z * s, y: q.y * c + q.w * s, z: q.z * c + q.x * s };
+    window.parasightView.applySolvedView({ rotation: r, translation: v.translation }, v.intrinsics.fy);
+  });
+  await page.click("#add-keyframe");
+  await page.click("#play-path");
+  const played = await waitFor(page, () => window.parasight.pathFrames === 61 && window.parasight.pathPlayedFrames === 61, 10000);
+  const pathState = await page.evaluate(() => ({ ...window.parasight }));
+  check(played, `a path of ${pathState.pathFrames} frames through 2 keyframes was built and played ` +
+    `(control points within ${pathState.pathTraceErrorPx.toFixed(3)} px of their lines)`);
+  const downloads = [];
+  page.on("download", (d) => downloads.push(d));
+  await page.click("#export-path");
+  await sleep(1000);
+  const names = downloads.map((d) => d.suggestedFilename()).sort();
+  check(names.join(",") === "path.json,path.tum", `export downloads ${names.join(", ")}`);
+  for (const d of downloads) await d.saveAs(join(artefacts, d.suggestedFilename()));
   await page.uncheck("#lens");
 
-  // ---- 3. reset: a new session, its (smaller) map replaces the old one ----
+  // ---- 4. reset: a new session, its (smaller) map replaces the old one ----
   const before = await page.evaluate(() => ({ session: window.parasight.welcome.sessionId, points: window.parasight.points, snapshots: window.parasight.snapshots }));
   await page.click("#reset");
   const clicked = Date.now();
@@ -178,7 +205,7 @@ try {
   if (!replaced) console.log(local.log().split("\n").slice(-12).join("\n"));
   await page.close();
 
-  // ---- 4. off loopback: the token is required ----
+  // ---- 5. off loopback: the token is required ----
   const remote = await startDaemon("http:0.0.0.0:0", ["--token", "s3cret-token"]);
   daemons.push(remote.child);
   const wrong = await browser.newPage();
