@@ -28,7 +28,7 @@ ALLOWED = {
     "tracking": {"opencv_core", "opencv_imgproc", "Threads::Threads"},
     "reconstruction": {"Ceres::ceres", "Threads::Threads"},
     "proto": {"protobuf::libprotobuf"},
-    "server": {"Threads::Threads", "PkgConfig::libsystemd"},
+    "server": {"Threads::Threads", "PkgConfig::libsystemd", "PkgConfig::libwebsockets"},
     "pipeline": {"Threads::Threads"},
     "programs": None,
 }
