@@ -21,7 +21,8 @@ if(PARASIGHT_NODE AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/node_modules/esbuild/pa
              COMMAND ${PARASIGHT_NODE} ${CMAKE_CURRENT_SOURCE_DIR}/tests/browser_test.mjs
                      --daemon $<TARGET_FILE:parasightd> --web-root ${PARASIGHT_VIEWER_DIR}
                      --artefacts ${PROJECT_BINARY_DIR}/test-artefacts/viewer)
-    set_tests_properties(web/browser PROPERTIES SKIP_RETURN_CODE 77)
+    # Alone: chromium and a live daemon take both cores, and timed suites beside it would time out.
+    set_tests_properties(web/browser PROPERTIES SKIP_RETURN_CODE 77 RUN_SERIAL TRUE)
     parasight_test_properties(web/browser e2e 90)
   endif()
 else()

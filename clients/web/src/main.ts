@@ -37,6 +37,9 @@ const state = {
   pathFrames: 0,         // frames of the last path built
   pathTraceErrorPx: 0,
   pathPlayedFrames: 0,   // frames shown by the last play
+  timelineVersions: 0,   // map versions the timeline can show
+  shownVersion: 0,       // the version shown while scrubbing
+  shownPoints: 0,
 };
 (window as any).parasight = state;
 
@@ -199,7 +202,52 @@ function applyCameras(list: any[]) {
   for (const c of list ?? []) mapCameras.set(key(c.frameId), { frame: num(c.frameId), pose: c.camFromWorld ?? {} });
 }
 
+// The timeline: the last snapshot and every delta since, so that the map as it stood after any
+// block can be rebuilt (scrubbing); while the slider is not at its end the view shows that version
+// and the live map keeps growing behind it.
+let timelineBase: any = { points: [], cameras: [], version: 0 };
+const timelineDeltas: any[] = [];
+let scrubbedTo: number | null = null;  // index into timelineDeltas (-1: the base), null: live
+
+function updateTimeline() {
+  const slider = $("timeline") as HTMLInputElement;
+  slider.max = String(timelineDeltas.length);
+  if (scrubbedTo === null) slider.value = slider.max;
+  state.timelineVersions = timelineDeltas.length + 1;
+}
+
+function showVersion(index: number | null) {
+  scrubbedTo = index !== null && index >= timelineDeltas.length ? null : index;
+  if (scrubbedTo === null) {
+    mapDirty = true;
+    $("timeline-label").textContent = "live";
+    return;
+  }
+  // Rebuild the chosen version from the base and the deltas up to it.
+  const points = new Map<string, { x: number; y: number; z: number; colour: number }>();
+  const cameras = new Map<string, { frame: number; pose: PoseLike }>();
+  const put = (list: any[]) => { for (const p of list ?? []) points.set(key(p.pointId), { x: p.position?.x ?? 0, y: p.position?.y ?? 0, z: p.position?.z ?? 0, colour: p.colourRgb ?? 0 }); };
+  const putCameras = (list: any[]) => { for (const c of list ?? []) cameras.set(key(c.frameId), { frame: num(c.frameId), pose: c.camFromWorld ?? {} }); };
+  put(timelineBase.points);
+  putCameras(timelineBase.cameras);
+  for (let i = 0; i <= scrubbedTo && i < timelineDeltas.length; i++) {
+    const d = timelineDeltas[i];
+    put(d.pointsAdded); put(d.pointsUpdated);
+    for (const id of d.pointsRemoved ?? []) points.delete(key(id));
+    putCameras(d.camerasAdded); putCameras(d.camerasUpdated);
+    for (const id of d.camerasRemoved ?? []) cameras.delete(key(id));
+  }
+  const version = scrubbedTo < 0 ? num(timelineBase.version) : num(timelineDeltas[scrubbedTo].version);
+  view.setPoints(points.values());
+  view.setCameras([...cameras.values()].sort((a, b) => a.frame - b.frame).map((c) => c.pose), imageSize.width / imageSize.height);
+  state.shownPoints = points.size;
+  state.shownVersion = version;
+  $("timeline-label").textContent = `map v${version}: ${points.size} points, ${cameras.size} keyframes`;
+}
+
 function onMapDelta(d: any) {
+  timelineDeltas.push(d);
+  updateTimeline();
   applyPoints(d.pointsAdded);
   applyPoints(d.pointsUpdated);
   for (const id of d.pointsRemoved ?? []) mapPoints.delete(key(id));
@@ -211,6 +259,10 @@ function onMapDelta(d: any) {
 }
 
 function onSnapshot(s: any) {
+  timelineBase = s;
+  timelineDeltas.length = 0;
+  scrubbedTo = null;
+  updateTimeline();
   mapPoints.clear();
   mapCameras.clear();
   applyPoints(s.points);
@@ -388,7 +440,7 @@ function refresh() {
     view.setLiveCamera(latestPose.camFromWorld && state.poseStatus !== "POSE_INITIALISING" ? latestPose.camFromWorld : null, tracking);
     latestPose = null;
   }
-  if (mapDirty) {
+  if (mapDirty && scrubbedTo === null) {
     mapDirty = false;
     view.setPoints(mapPoints.values());
     const cameras = [...mapCameras.values()].sort((a, b) => a.frame - b.frame).map((c) => c.pose);
@@ -443,6 +495,11 @@ async function main() {
     setStatus(on ? "through the lens: click map points to pick them, drag one to move the camera (the others stay put)" : "orbit: drag to turn, right-drag to pan, wheel to zoom");
   };
   $("clear-picks").onclick = () => view.clearPicks();
+  ($("timeline") as HTMLInputElement).oninput = (e) => {
+    // 0: the snapshot the history starts from; k: after its k-th delta; the right end: live.
+    const value = Number((e.target as HTMLInputElement).value);
+    showVersion(value >= timelineDeltas.length ? null : value - 1);
+  };
   $("add-keyframe").onclick = addKeyframe;
   $("clear-path").onclick = () => { keyframes.length = 0; lastPath = null; state.pathKeyframes = 0; setStatus("path cleared"); };
   $("play-path").onclick = playPath;

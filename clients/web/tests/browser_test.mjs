@@ -117,6 +117,19 @@ try {
   await page.locator("#tracks").screenshot({ path: join(artefacts, "viewer-2d.png") });
   await page.locator("#map").screenshot({ path: join(artefacts, "viewer-3d.png") });
 
+  // ---- the timeline: the first version of the map has fewer points than the live one ----
+  const versions = await page.evaluate(() => window.parasight.timelineVersions);
+  check(versions >= 2, `the timeline holds ${versions} map versions`);
+  if (versions >= 2) {
+    await page.locator("#timeline").fill("1");  // after the first block
+    const early = await page.evaluate(() => ({ ...window.parasight }));
+    check(early.shownPoints > 0 && early.shownPoints < early.points,
+      `scrubbed back to map v${early.shownVersion}: ${early.shownPoints} points (live: ${early.points})`);
+    await page.locator("#map").screenshot({ path: join(artefacts, "viewer-timeline.png") });
+    await page.locator("#timeline").fill(String(versions));
+    check(await page.evaluate(() => document.getElementById("timeline-label").textContent) === "live", "back to the live map");
+  }
+
   // ---- 2. through the lens: pick three map points, drag one; the camera follows ----
   await page.check("#lens");
   const canvasBox = await page.locator("#map canvas").boundingBox();

@@ -30,6 +30,7 @@ v1::MapPoint PointMessage(std::uint64_t id, const reconstruction::MapPointEstima
   m.mutable_position()->set_z(p.position.z());
   m.set_observations(static_cast<std::uint32_t>(p.observations));
   m.set_rms_error_px(static_cast<float>(p.rms_px));
+  m.set_colour_rgb(p.colour_rgb);
   return m;
 }
 
@@ -40,6 +41,21 @@ v1::MapCamera CameraMessage(std::uint64_t frame, const reconstruction::MapCamera
   *m.mutable_cam_from_world() = ToMessage(c.cam_from_world);
   *m.mutable_intrinsics() = ToMessage(k);
   return m;
+}
+
+// The image's colour at a tracked pixel (the grey level on all three channels for a grey camera),
+// for the map's points; never 0, which means unknown.
+std::uint32_t ColourAt(const capture::Frame& frame, double x, double y) {
+  const int u = static_cast<int>(std::lround(x)), v = static_cast<int>(std::lround(y));
+  if (u < 0 || v < 0 || u >= frame.grey.cols || v >= frame.grey.rows) return 0;
+  std::uint32_t r, g, b;
+  if (!frame.colour.empty() && frame.colour.type() == CV_8UC3 && frame.colour.size() == frame.grey.size()) {
+    const cv::Vec3b bgr = frame.colour.at<cv::Vec3b>(v, u);
+    b = bgr[0], g = bgr[1], r = bgr[2];
+  } else {
+    r = g = b = frame.grey.at<std::uint8_t>(v, u);
+  }
+  return std::max<std::uint32_t>(1, (r << 16) | (g << 8) | b);
 }
 
 }  // namespace
@@ -380,7 +396,7 @@ void Pipeline::TrackingLoop() {
       p->set_x(static_cast<float>(o.x));
       p->set_y(static_cast<float>(o.y));
       p->set_confidence(static_cast<float>(o.confidence));
-      mapped.observations.push_back({o.id.value(), Eigen::Vector2d(o.x, o.y), o.confidence});
+      mapped.observations.push_back({o.id.value(), Eigen::Vector2d(o.x, o.y), o.confidence, ColourAt(*frame, o.x, o.y)});
     }
     for (FeatureId id : tracked.born) batch.add_born(id.value());
     for (const tracking::LostFeature& l : tracked.lost) batch.add_lost(l.id.value());

@@ -45,6 +45,9 @@ Status Mapper::AddFrame(MapperFrame frame) {
     return InvalidArgument("frame " + std::to_string(frame.frame_id) + " does not follow frame " +
                            std::to_string(frames_.back().frame_id));
   }
+  for (const TrackObservation& o : frame.observations) {
+    if (o.colour_rgb != 0) colours_.try_emplace(o.track, o.colour_rgb);
+  }
   frames_.push_back(std::move(frame));
   return Status::Ok();
 }
@@ -557,7 +560,10 @@ void Mapper::Publish(double rms_px) {
   next->rms_px = rms_px;
   for (const auto& [index, pose] : cameras_) next->cameras[frames_[index].frame_id] = {frames_[index].time_ns, pose};
   next->points.reserve(points_.size());
-  for (const auto& [track, state] : points_) next->points[track] = {state.position, state.observations, state.rms_px};
+  for (const auto& [track, state] : points_) {
+    const auto colour = colours_.find(track);
+    next->points[track] = {state.position, state.observations, state.rms_px, colour == colours_.end() ? 0u : colour->second};
+  }
   snapshot_ = std::move(next);
 }
 

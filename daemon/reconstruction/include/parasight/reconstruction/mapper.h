@@ -32,6 +32,7 @@ struct TrackObservation {
   std::uint64_t track = 0;
   Eigen::Vector2d pixel = Eigen::Vector2d::Zero();  // distorted pixels, as tracked
   double confidence = 1.0;
+  std::uint32_t colour_rgb = 0;  // 0xRRGGBB of the image where the track is (0: unknown)
 };
 
 struct MapperFrame {
@@ -44,6 +45,7 @@ struct MapPointEstimate {
   Eigen::Vector3d position = Eigen::Vector3d::Zero();
   int observations = 0;  // in the frames the map holds
   double rms_px = 0;     // reprojection RMS over them at the last refinement that moved it
+  std::uint32_t colour_rgb = 0;  // the image's colour where its track was first seen (0: unknown)
 };
 
 struct MapCameraEstimate {
@@ -173,6 +175,7 @@ class Mapper {
   std::vector<MapperFrame> frames_;
   std::map<std::size_t, Pose> cameras_;  // by frame index
   std::unordered_map<std::uint64_t, PointState> points_;
+  std::unordered_map<std::uint64_t, std::uint32_t> colours_;  // by track: where it was first seen
   std::size_t next_first_ = 0;      // first frame index of the next window
   std::size_t bootstrap_tried_ = 0;  // length of the last bootstrap window tried (map still empty)
   std::size_t solved_until_ = 0;    // frames [0, solved_until_) have been in a window
