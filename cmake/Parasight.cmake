@@ -202,5 +202,8 @@ function(parasight_add_test layer name source)
   else()
     parasight_test_properties(${layer}/${name} unit ${ARG_TIMEOUT})
   endif()
+  # The slowest suites first (a fresh tree has no timings yet): with two cores, a long suite started
+  # last would run alone at the end.
+  set_tests_properties(${layer}/${name} PROPERTIES COST ${ARG_TIMEOUT})
   set_property(GLOBAL APPEND PROPERTY PARASIGHT_TEST_SUITES ${_exe})
 endfunction()

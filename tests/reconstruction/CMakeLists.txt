@@ -1,4 +1,4 @@
-parasight_add_test(reconstruction low_rank low_rank_test.cpp LINK parasight_reconstruction parasight_io)
+parasight_add_test(reconstruction low_rank low_rank_test.cpp TIMEOUT 15 LINK parasight_reconstruction parasight_io)
 parasight_add_test(reconstruction paraperspective paraperspective_test.cpp LINK parasight_reconstruction)
 parasight_add_test(reconstruction resection resection_test.cpp LINK parasight_reconstruction)
 parasight_add_test(reconstruction similarity similarity_test.cpp LINK parasight_reconstruction)
