@@ -8,3 +8,8 @@ add_executable(fuzz_web web_fuzz.cpp)
 target_link_libraries(fuzz_web PRIVATE parasight_server)
 target_compile_options(fuzz_web PRIVATE -fsanitize=fuzzer,address,undefined)
 target_link_options(fuzz_web PRIVATE -fsanitize=fuzzer,address,undefined)
+
+add_executable(fuzz_server server_fuzz.cpp)
+target_link_libraries(fuzz_server PRIVATE parasight_server)
+target_compile_options(fuzz_server PRIVATE -fsanitize=fuzzer,address,undefined)
+target_link_options(fuzz_server PRIVATE -fsanitize=fuzzer,address,undefined)

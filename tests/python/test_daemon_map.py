@@ -131,8 +131,9 @@ def test_export_over_the_socket_answers_with_the_current_map(parasightd, parasig
 
 
 def test_export_of_a_truncated_map_says_it_is_damaged_not_empty(parasightd, parasight, tmp_path):
-    """map.pb cut to its first 1000 bytes still parses as a (smaller) MapSnapshot; export compares it
-    with session.json's counts for the same version and refuses it as damaged (exit 1)."""
+    """map.pb cut to its first 1000 bytes either still parses as a (smaller) MapSnapshot, which export
+    finds short of session.json's counts for the same version, or does not parse at all: either way
+    export refuses it as truncated or damaged (exit 1), not as an empty session."""
     sessions = tmp_path / "sessions"
     result = subprocess.run([str(parasightd), "--source", "synthetic:object?frames=30&width=160&height=120",
                              "--listen", f"unix:{tmp_path / 'd.sock'}", "--session-dir", str(sessions), "--exit-when-done"],

@@ -132,7 +132,7 @@ Expected<v1::MapSnapshot> ReadSessionMap(const std::string& dir) {
   Expected<std::string> bytes = ReadWholeFile(path);
   if (!bytes.ok()) return NotFound(path + ": no map (not a session directory, or no block solved yet)");
   v1::MapSnapshot map;
-  if (!map.ParseFromString(*bytes)) return Corrupt(path + ": not a parasight.v1.MapSnapshot");
+  if (!map.ParseFromString(*bytes)) return Corrupt(path + ": truncated or damaged (it does not parse as a parasight.v1.MapSnapshot)");
   // A protobuf cut at a field boundary still parses, as a smaller map. session.json beside it
   // counts what the map of its version held: the same version with fewer cameras or points is a
   // damaged file, not an early map.
