@@ -193,13 +193,25 @@ function onPose(pose: any) {
   latestPose = pose;
 }
 
-function applyPoints(list: any[]) {
+type PointMap = Map<string, { x: number; y: number; z: number; colour: number }>;
+type CameraMap = Map<string, { frame: number; pose: PoseLike }>;
+
+function applyPoints(list: any[], into: PointMap = mapPoints) {
   for (const p of list ?? []) {
-    mapPoints.set(key(p.pointId), { x: p.position?.x ?? 0, y: p.position?.y ?? 0, z: p.position?.z ?? 0, colour: p.colourRgb ?? 0 });
+    into.set(key(p.pointId), { x: p.position?.x ?? 0, y: p.position?.y ?? 0, z: p.position?.z ?? 0, colour: p.colourRgb ?? 0 });
   }
 }
-function applyCameras(list: any[]) {
-  for (const c of list ?? []) mapCameras.set(key(c.frameId), { frame: num(c.frameId), pose: c.camFromWorld ?? {} });
+function applyCameras(list: any[], into: CameraMap = mapCameras) {
+  for (const c of list ?? []) into.set(key(c.frameId), { frame: num(c.frameId), pose: c.camFromWorld ?? {} });
+}
+// One MapDelta applied to a map (the live one, or one the timeline rebuilds).
+function applyDelta(d: any, points: PointMap, cameras: CameraMap) {
+  applyPoints(d.pointsAdded, points);
+  applyPoints(d.pointsUpdated, points);
+  for (const id of d.pointsRemoved ?? []) points.delete(key(id));
+  applyCameras(d.camerasAdded, cameras);
+  applyCameras(d.camerasUpdated, cameras);
+  for (const id of d.camerasRemoved ?? []) cameras.delete(key(id));
 }
 
 // The timeline: the last snapshot and every delta since, so that the map as it stood after any
@@ -224,19 +236,11 @@ function showVersion(index: number | null) {
     return;
   }
   // Rebuild the chosen version from the base and the deltas up to it.
-  const points = new Map<string, { x: number; y: number; z: number; colour: number }>();
-  const cameras = new Map<string, { frame: number; pose: PoseLike }>();
-  const put = (list: any[]) => { for (const p of list ?? []) points.set(key(p.pointId), { x: p.position?.x ?? 0, y: p.position?.y ?? 0, z: p.position?.z ?? 0, colour: p.colourRgb ?? 0 }); };
-  const putCameras = (list: any[]) => { for (const c of list ?? []) cameras.set(key(c.frameId), { frame: num(c.frameId), pose: c.camFromWorld ?? {} }); };
-  put(timelineBase.points);
-  putCameras(timelineBase.cameras);
-  for (let i = 0; i <= scrubbedTo && i < timelineDeltas.length; i++) {
-    const d = timelineDeltas[i];
-    put(d.pointsAdded); put(d.pointsUpdated);
-    for (const id of d.pointsRemoved ?? []) points.delete(key(id));
-    putCameras(d.camerasAdded); putCameras(d.camerasUpdated);
-    for (const id of d.camerasRemoved ?? []) cameras.delete(key(id));
-  }
+  const points: PointMap = new Map();
+  const cameras: CameraMap = new Map();
+  applyPoints(timelineBase.points, points);
+  applyCameras(timelineBase.cameras, cameras);
+  for (let i = 0; i <= scrubbedTo && i < timelineDeltas.length; i++) applyDelta(timelineDeltas[i], points, cameras);
   const version = scrubbedTo < 0 ? num(timelineBase.version) : num(timelineDeltas[scrubbedTo].version);
   view.setPoints(points.values());
   view.setCameras([...cameras.values()].sort((a, b) => a.frame - b.frame).map((c) => c.pose), imageSize.width / imageSize.height);
@@ -248,12 +252,7 @@ function showVersion(index: number | null) {
 function onMapDelta(d: any) {
   timelineDeltas.push(d);
   updateTimeline();
-  applyPoints(d.pointsAdded);
-  applyPoints(d.pointsUpdated);
-  for (const id of d.pointsRemoved ?? []) mapPoints.delete(key(id));
-  applyCameras(d.camerasAdded);
-  applyCameras(d.camerasUpdated);
-  for (const id of d.camerasRemoved ?? []) mapCameras.delete(key(id));
+  applyDelta(d, mapPoints, mapCameras);
   state.mapVersion = num(d.version);
   mapDirty = true;
 }

@@ -8,14 +8,6 @@
 namespace parasight::reconstruction {
 namespace {
 
-Eigen::Quaterniond ExpHalf(const Eigen::Vector3d& omega) {
-  // exp(omega / 2) as a unit quaternion: (cos |omega|/2, sin |omega|/2 * omega / |omega|).
-  const double angle = omega.norm();
-  if (angle < 1e-12) return Eigen::Quaterniond(1, 0.5 * omega.x(), 0.5 * omega.y(), 0.5 * omega.z()).normalized();
-  const double s = std::sin(0.5 * angle) / angle;
-  return Eigen::Quaterniond(std::cos(0.5 * angle), s * omega.x(), s * omega.y(), s * omega.z());
-}
-
 struct State {
   double f;
   Eigen::Vector3d u;
@@ -23,6 +15,14 @@ struct State {
 };
 
 }  // namespace
+
+Eigen::Quaterniond ExpHalf(const Eigen::Vector3d& omega) {
+  // (cos |omega|/2, sin |omega|/2 * omega / |omega|).
+  const double angle = omega.norm();
+  if (angle < 1e-12) return Eigen::Quaterniond(1, 0.5 * omega.x(), 0.5 * omega.y(), 0.5 * omega.z()).normalized();
+  const double s = std::sin(0.5 * angle) / angle;
+  return Eigen::Quaterniond(std::cos(0.5 * angle), s * omega.x(), s * omega.y(), s * omega.z());
+}
 
 Eigen::Matrix<double, 2, 7> ThroughTheLensJacobian(double f, double aspect, const Eigen::Matrix3d& rotation,
                                                    const Eigen::Vector3d& u, const Eigen::Vector3d& point) {

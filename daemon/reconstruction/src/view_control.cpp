@@ -11,13 +11,6 @@
 namespace parasight::reconstruction {
 namespace {
 
-Eigen::Quaterniond ExpHalf(const Eigen::Vector3d& omega) {
-  const double angle = omega.norm();
-  if (angle < 1e-12) return Eigen::Quaterniond(1, 0.5 * omega.x(), 0.5 * omega.y(), 0.5 * omega.z()).normalized();
-  const double s = std::sin(0.5 * angle) / angle;
-  return Eigen::Quaterniond(std::cos(0.5 * angle), s * omega.x(), s * omega.y(), s * omega.z());
-}
-
 // The paper's parameters: p^ = R_q (p + u), so u is minus the camera centre.
 struct Camera {
   double f;

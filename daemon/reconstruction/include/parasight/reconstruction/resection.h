@@ -16,6 +16,7 @@
 #include <vector>
 
 #include <Eigen/Core>
+#include <Eigen/Geometry>
 
 #include "parasight/common/intrinsics.h"
 #include "parasight/common/pose.h"
@@ -56,6 +57,10 @@ struct ResectionProblem {
 // kInvalidArgument for mismatched sizes or invalid intrinsics.
 Expected<ResectionSummary> Resect(const ResectionProblem& problem, const Intrinsics& intrinsics,
                                   const Pose& initial_cam_from_world, const ResectionOptions& options = {});
+
+// exp(omega / 2) as a unit quaternion: the rotation update q <- exp(omega / 2) q of the
+// through-the-lens step (shared with view_control.h).
+Eigen::Quaterniond ExpHalf(const Eigen::Vector3d& omega);
 
 // Eq. (22) for one point at camera parameters (f, a, R, u): the 2x7 block of J, columns
 // (f, u_x, u_y, u_z, omega_x, omega_y, omega_z). Exposed for the finite-difference test.
