@@ -296,7 +296,12 @@ int ReconstructSource(const SourceArgs& args) {
   const v1::Intrinsics& k = map.cameras(map.cameras_size() - 1).intrinsics();
   const auto pasted = std::count_if(run->blocks.begin(), run->blocks.end(), [](const v1::BlockSummary& b) { return b.accepted(); });
   double solve_ms = 0;
-  for (const v1::BlockSummary& b : run->blocks) solve_ms += b.solve_ms();
+  double factorize_ms = 0, refine_ms = 0;
+  for (const v1::BlockSummary& b : run->blocks) {
+    solve_ms += b.solve_ms();
+    factorize_ms += b.factorize_ms();
+    refine_ms += b.refine_ms();
+  }
   const double frames = static_cast<double>(run->stats.frames_tracked);
   const std::string keyframe_choice = run->stats.keyframes.Describe(run->stats.keyframe_options);
   std::ostringstream report;
@@ -317,7 +322,9 @@ int ReconstructSource(const SourceArgs& args) {
          << ", \"latency_p99_ms\": " << Json(PercentileOf(latency, 0.99)) << "},\n  \"frames_per_second\": "
          << Json(frames / run->seconds) << ",\n  \"live_frames_per_second\": "
          << Json(run->seconds_to_last_pose > 0 ? frames / run->seconds_to_last_pose : 0.0)
-         << ",\n  \"seconds\": {\"blocks\": " << Json(solve_ms / 1e3) << ", \"reobserve\": " << Json(run->stats.reobserve_seconds)
+         << ",\n  \"seconds\": {\"blocks\": " << Json(solve_ms / 1e3) << ", \"blocks_factorize\": " << Json(factorize_ms / 1e3)
+         << ", \"blocks_refine\": " << Json(refine_ms / 1e3) << ", \"final_refinement\": " << Json(run->stats.final_seconds)
+         << ", \"reobserve\": " << Json(run->stats.reobserve_seconds)
          << ", \"to_last_pose\": " << Json(run->seconds_to_last_pose) << ", \"total\": " << Json(run->seconds) << "},\n  \"ground_truth\": " << EvaluateSynthetic(args.source, map, live_tracking) << "\n}\n";
   files.push_back({"report.json", report.str()});
   if (Status s = io::WriteNamedFiles(args.out, files); !s.ok()) {

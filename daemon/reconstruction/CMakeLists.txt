@@ -18,6 +18,7 @@ parasight_add_layer_library(reconstruction parasight_reconstruction
     src/live_points.cpp
     src/keyframes.cpp
     src/rotation_focal.cpp
+    src/rotation_only.cpp
     src/view_control.cpp
     src/camera_path.cpp
   LINK parasight_common Ceres::ceres)

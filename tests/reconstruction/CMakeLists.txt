@@ -9,5 +9,6 @@ parasight_add_test(reconstruction live_points live_points_test.cpp LINK parasigh
 parasight_add_test(reconstruction track_merging track_merging_test.cpp LINK parasight_reconstruction)
 parasight_add_test(reconstruction keyframes keyframes_test.cpp LINK parasight_reconstruction)
 parasight_add_test(reconstruction rotation_focal rotation_focal_test.cpp LINK parasight_reconstruction)
+parasight_add_test(reconstruction rotation_only rotation_only_test.cpp LINK parasight_reconstruction)
 parasight_add_test(reconstruction view_control view_control_test.cpp LINK parasight_reconstruction)
 parasight_add_test(reconstruction camera_path camera_path_test.cpp LINK parasight_reconstruction)

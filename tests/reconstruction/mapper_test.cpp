@@ -274,7 +274,10 @@ std::pair<std::size_t, double> MapTurnInPlace(const TurnInPlace& t, MapperOption
   Mapper mapper(t.intrinsics, options);
   for (const MapperFrame& frame : t.frames) {
     EXPECT_TRUE(mapper.AddFrame(frame).ok());
-    while (mapper.HasBlockReady()) EXPECT_TRUE(mapper.SolveNextBlock().ok());
+    while (mapper.HasBlockReady()) {
+      const Expected<MapUpdate> update = mapper.SolveNextBlock();
+      EXPECT_TRUE(update.ok()) << update.status().ToString();
+    }
   }
   if (!mapper.Finish().ok()) return {0, 180.0};
   const auto map = mapper.snapshot();
@@ -297,10 +300,25 @@ TEST(Mapper, ACameraThatStopsAndTurnsInPlaceKeepsBeingPosedFromLowParallaxPoints
   const auto [posed, worst_deg] = MapTurnInPlace(t, {});
   EXPECT_EQ(posed, 60u);
   EXPECT_LT(worst_deg, 1.0);
-  // Without the low-parallax points the turn runs out of map points and the map stops.
+  // Without the low-parallax points (and without the rotation-only poses, below) the turn runs
+  // out of map points and the map stops.
   MapperOptions without;
   without.low_parallax_points = false;
+  without.rotation_only_fallback = false;
   EXPECT_LT(MapTurnInPlace(t, without).first, 60u);
+}
+
+TEST(Mapper, FramesTheMapCannotResectArePosedByTheTurnTheirTracksShowFromTheFrameBefore) {
+  // No low-parallax points: once the turn has left the triangulated points behind, resection has
+  // nothing to work with, and only the rotation from the previous frame's shared tracks poses.
+  const TurnInPlace t = MakeTurnInPlace();
+  MapperOptions options;
+  options.low_parallax_points = false;
+  const auto [posed, worst_deg] = MapTurnInPlace(t, options);
+  EXPECT_EQ(posed, 60u);
+  EXPECT_LT(worst_deg, 1.0);
+  options.rotation_only_fallback = false;
+  EXPECT_LT(MapTurnInPlace(t, options).first, 60u);
 }
 
 TEST(Mapper, AnEmptyMapCannotLocalizeAndOutOfOrderFramesAreRefused) {

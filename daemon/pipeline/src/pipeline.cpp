@@ -584,6 +584,10 @@ void Pipeline::ReconstructionLoop() {
     if (!discard_map_) {
       Expected<reconstruction::MapUpdate> final_update = mapper.Finish();
       if (final_update.ok()) {
+        {
+          std::lock_guard lock(stats_mutex_);
+          stats_.final_seconds = final_update->seconds;
+        }
         if (std::optional<reconstruction::MapUpdate> again = Reobserve(&mapper)) {
           reconstruction::MergeUpdates(&*final_update, *again);
         }
@@ -715,6 +719,8 @@ void Pipeline::PublishUpdate(const reconstruction::MapUpdate& update, bool final
     b->set_points(static_cast<std::uint32_t>(update.block.points));
     b->set_rms_error_px(update.block.rms_px);
     b->set_solve_ms(update.seconds * 1e3);
+    b->set_factorize_ms(update.block.factorize_seconds * 1e3);
+    b->set_refine_ms(update.refine_seconds * 1e3);
     b->set_accepted(update.block.accepted);
     b->set_message(update.block.message);
     publisher_->Event(event);

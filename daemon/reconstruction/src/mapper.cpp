@@ -5,13 +5,16 @@
 #include <cmath>
 #include <cstdio>
 #include <limits>
+#include <map>
 #include <set>
+#include <thread>
 
 #include <Eigen/Geometry>
 
 #include "block_steps.h"
 #include "parasight/reconstruction/factorizer.h"
 #include "parasight/reconstruction/refiner.h"
+#include "parasight/reconstruction/rotation_only.h"
 
 namespace parasight::reconstruction {
 namespace {
@@ -110,6 +113,7 @@ Expected<MapUpdate> Mapper::SolveNextBlock() {
 Expected<MapUpdate> Mapper::Finish() {
   const auto start = Clock::now();
   MapUpdate update;
+  finishing_ = true;
   const std::size_t window = static_cast<std::size_t>(options_.windows.window);
   if (solved_until_ < frames_.size() && frames_.size() >= 4) {
     const std::size_t first = frames_.size() > window ? frames_.size() - window : 0;
@@ -366,10 +370,15 @@ Expected<MapUpdate> Mapper::SolveWindow(std::size_t first, std::size_t last, boo
 int Mapper::ExtendFromMap(std::size_t first, std::size_t last, MapUpdate* update) {
   int posed = 0;
   std::optional<Pose> previous;
-  if (auto before = cameras_.lower_bound(first); before != cameras_.begin()) previous = std::prev(before)->second;
+  std::size_t previous_index = 0;
+  if (auto before = cameras_.lower_bound(first); before != cameras_.begin()) {
+    previous = std::prev(before)->second;
+    previous_index = std::prev(before)->first;
+  }
   for (std::size_t f = first; f < last; ++f) {
     if (auto known = cameras_.find(f); known != cameras_.end()) {
       previous = known->second;
+      previous_index = f;
       ++posed;
       continue;
     }
@@ -383,15 +392,45 @@ int Mapper::ExtendFromMap(std::size_t first, std::size_t last, MapUpdate* update
       problem.confidences.push_back(o.confidence);
     }
     Expected<ResectionSummary> r = Resect(problem, intrinsics_, *previous, options_.resection);
-    if (!r.ok() || r->status != ResectionStatus::kTracking) continue;
-    cameras_[f] = r->cam_from_world;
-    previous = r->cam_from_world;
+    std::optional<Pose> pose;
+    if (r.ok() && r->status == ResectionStatus::kTracking) {
+      pose = r->cam_from_world;
+    } else if (options_.rotation_only_fallback) {
+      pose = TurnFrom(previous_index, *previous, f);
+      if (pose) ++rotation_only_frames_;
+    }
+    if (!pose) continue;
+    cameras_[f] = *pose;
+    previous = *pose;
+    previous_index = f;
     update->cameras_added.push_back(frames_[f].frame_id);
     ++posed;
     // Points seen from here and from earlier cameras can join before the next frame is resected.
     if ((f - first) % 4 == 3) TriangulateNewPoints(first, f + 1, update);
   }
   return posed;
+}
+
+std::optional<Pose> Mapper::TurnFrom(std::size_t from, const Pose& from_pose, std::size_t to) const {
+  // The tracks both frames see (map points or not), as rays.
+  std::unordered_map<std::uint64_t, Eigen::Vector2d> earlier;
+  for (const TrackObservation& o : frames_[from].observations) {
+    if (o.confidence > 0) earlier.emplace(o.track, o.pixel);
+  }
+  std::vector<Eigen::Vector3d> first, second;
+  for (const TrackObservation& o : frames_[to].observations) {
+    auto it = earlier.find(o.track);
+    if (it == earlier.end() || !(o.confidence > 0)) continue;
+    std::optional<Eigen::Vector3d> a = intrinsics_.Unproject(it->second), b = intrinsics_.Unproject(o.pixel);
+    if (!a || !b) continue;
+    first.push_back(*a);
+    second.push_back(*b);
+  }
+  const RotationOnlySummary turn = EstimateRotationOnly(first, second, intrinsics_.fx, options_.rotation_only);
+  if (!turn.found) return std::nullopt;
+  // Turned about the earlier camera's centre.
+  const Eigen::Matrix3d rotation = turn.second_from_first * from_pose.rotation().toRotationMatrix();
+  return Pose(rotation, -(rotation * from_pose.Center()));
 }
 
 double Mapper::MedianDepthSeenFrom(std::size_t last) const {
@@ -465,6 +504,13 @@ void Mapper::TriangulateNewPoints(std::size_t first, std::size_t last, MapUpdate
     }
     std::optional<Eigen::Vector3d> x = detail::Triangulate(views.first, views.second);
     if (!x) continue;
+    const double max_normalized = options_.triangulation_max_px / intrinsics_.fx;
+    bool consistent = true;
+    for (std::size_t v = 0; v < views.first.size() && consistent; ++v) {
+      const Eigen::Vector3d c = views.first[v] * *x;
+      consistent = c.z() > 0 && (c.head<2>() / c.z() - views.second[v]).norm() <= max_normalized;
+    }
+    if (!consistent) continue;
     points_[track].position = *x;
     update->points_added.push_back(track);
   }
@@ -504,15 +550,56 @@ Status Mapper::RefineRange(std::size_t free_first, bool whole, int iterations, M
       track_of_point.push_back(o.track);
     }
   }
-  for (std::size_t c = 0; c < problem.cameras.size(); ++c) {
+  const std::size_t window_cameras = problem.cameras.size();
+  for (std::size_t c = 0; c < window_cameras; ++c) {
     for (const TrackObservation& o : frames_[frame_of_camera[c]].observations) {
       auto it = point_index.find(o.track);
       if (it == point_index.end() || !(o.confidence > 0)) continue;
       problem.observations.push_back({static_cast<int>(c), it->second, o.pixel, o.confidence, false});
     }
   }
+  if (!whole && options_.old_views_per_free_point > 0) {
+    // Older cameras that see a free point join, held fixed: without their views a point seen long
+    // ago and again now (a camera turning back) is dragged to suit the new cameras alone, and the
+    // map disagrees with its own old views by tens of pixels until the final refinement, which then
+    // drops those views as outliers, and with them the loop they close. A few views spread over
+    // its history hold a point as well as all of them, at a fraction of the cost.
+    std::vector<std::vector<std::pair<std::size_t, Eigen::Vector2d>>> old_views(problem.points.size());
+    std::vector<std::vector<double>> confidences(problem.points.size());
+    for (auto it = cameras_.begin(); it != cameras_.end() && it->first < anchor_first; ++it) {
+      for (const TrackObservation& o : frames_[it->first].observations) {
+        auto p = point_index.find(o.track);
+        if (p == point_index.end() || !(o.confidence > 0)) continue;
+        // A view that already disagrees with the point (drift since, or a slipped track) would
+        // fight the window's views instead of holding the point: left out.
+        const Eigen::Vector3d in_camera = it->second * problem.points[static_cast<std::size_t>(p->second)].position;
+        if (!(in_camera.z() > 0) || !((intrinsics_.Project(in_camera) - o.pixel).norm() <= options_.old_view_max_px)) continue;
+        old_views[static_cast<std::size_t>(p->second)].emplace_back(it->first, o.pixel);
+        confidences[static_cast<std::size_t>(p->second)].push_back(o.confidence);
+      }
+    }
+    std::map<std::size_t, int> old_camera_index;  // frame index -> problem camera
+    const std::size_t keep = static_cast<std::size_t>(options_.old_views_per_free_point);
+    for (std::size_t p = 0; p < old_views.size(); ++p) {
+      const auto& views = old_views[p];
+      for (std::size_t k = 0; k < std::min(keep, views.size()); ++k) {
+        // Evenly spread from the oldest to the newest view (both always kept when two or more).
+        const std::size_t v = keep == 1 ? 0 : k * (views.size() - 1) / std::max<std::size_t>(1, std::min(keep, views.size()) - 1);
+        const std::size_t frame = views[v].first;
+        auto [slot, inserted] = old_camera_index.emplace(frame, static_cast<int>(problem.cameras.size()));
+        if (inserted) {
+          problem.cameras.push_back({cameras_.at(frame), 0, true});
+          frame_of_camera.push_back(frame);
+        }
+        problem.observations.push_back({slot->second, static_cast<int>(p), views[v].second, confidences[p][v], false});
+      }
+    }
+  }
   RefinerOptions refine = options_.windows.refiner;
   refine.max_iterations = iterations;
+  if (finishing_) {
+    refine.threads = options_.final_threads > 0 ? options_.final_threads : static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
+  }
   refine.refine_focal = whole && options_.windows.refine_focal;
   refine.refine_distortion = whole && options_.windows.refine_distortion;
   Expected<RefinerSummary> summary = Refine(&problem, refine);

@@ -185,7 +185,7 @@ Expected<RefinerSummary> Refine(BundleProblem* problem, const RefinerOptions& op
       camera_used[ci] = true;
       intrinsics_used[ki] = true;
     }
-    if (ceres_problem.NumResidualBlocks() == 0) return false;
+    if (ceres_problem.NumResidualBlocks() == 0) return true;  // nothing seen: nothing to move
     for (std::size_t i = 0; i < problem->cameras.size(); ++i) {
       if (!camera_used[i]) continue;
       ceres_problem.SetManifold(blocks.poses[i].data(), new ceres::ProductManifold<ceres::EigenQuaternionManifold, ceres::EuclideanManifold<3>>(
@@ -242,6 +242,11 @@ Expected<RefinerSummary> Refine(BundleProblem* problem, const RefinerOptions& op
     ceres::Solve(solver, &ceres_problem, &report);
     summary.iterations += static_cast<int>(report.iterations.size());
     summary.converged = report.termination_type == ceres::CONVERGENCE;
+    summary.termination = ceres::TerminationTypeToString(report.termination_type);
+    summary.termination_message = report.message;
+    summary.linear_solver = ceres::LinearSolverTypeToString(report.linear_solver_type_used);
+    if (summary.solves++ == 0) summary.initial_cost = report.initial_cost;
+    summary.final_cost = report.final_cost;
     return report.IsSolutionUsable();
   };
 

@@ -118,6 +118,7 @@ struct PipelineStats {
   std::uint64_t refinds_proposed = 0;
   std::uint64_t reobservations = 0;  // observations added after the replay (reobserve_after_replay)
   double reobserve_seconds = 0;      // the re-observation rounds, refinements included
+  double final_seconds = 0;          // the mapper's Finish(): the tail block and the whole-map refinement
   std::uint64_t blocks_solved = 0, blocks_accepted = 0;
   std::uint64_t frames_skipped_by_mapper = 0;
   // Frames the source could not decode (each also an Event warning), by frame id and why.

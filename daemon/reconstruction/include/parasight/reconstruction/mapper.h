@@ -24,6 +24,7 @@
 #include "parasight/common/pose.h"
 #include "parasight/common/status.h"
 #include "parasight/reconstruction/resection.h"
+#include "parasight/reconstruction/rotation_only.h"
 #include "parasight/reconstruction/windowed.h"
 
 namespace parasight::reconstruction {
@@ -84,12 +85,30 @@ struct MapperOptions {
   int local_iterations = 15;
   // The frames before the local blocks whose cameras anchor the local refinement (held fixed).
   int anchor_frames = 8;
+  // The local refinement also holds fixed up to this many older cameras (spread over its history)
+  // that see each of its free points, so old views keep the points where they were, as in the
+  // usual local bundle adjustment; 0: only the anchor frames.
+  int old_views_per_free_point = 4;
+  double old_view_max_px = 4.0;  // ... those whose view already disagrees by more are left out
+  // A frame the map cannot resect (too few of its tracks are map points, as after a fast whip) is
+  // posed by the rotation its tracks show from the frame before, about that camera's centre
+  // (hand-held footage turns far more than it translates); the refinements then move it.
+  bool rotation_only_fallback = true;
+  RotationOnlyOptions rotation_only;
   // Release the focal length in one refinement of the whole map after this many accepted blocks
   // (a webcam's focal length is usually a guess); 0 = only in Finish().
   int release_focal_after_blocks = 4;
   int final_iterations = 50;
+  // Ceres threads from Finish() on (the tail block, the whole-map refinement and any later
+  // re-observation refinements): the frames have all been tracked by then, so the cores are free.
+  // 0 = one per hardware thread. Until Finish() the refinements use `windows.refiner.threads`.
+  int final_threads = 0;
   // Points are triangulated once seen in this many posed frames.
   int min_views_to_triangulate = 3;
+  // A triangulated point joins the map only when it reprojects within this many pixels in every
+  // view it was triangulated from: one bad view (a feature that slipped onto a neighbour) otherwise
+  // puts a point near a camera, whose error then dominates every refinement it is in.
+  double triangulation_max_px = 4.0;
   // A track whose rays (seen in 3 or more posed frames) meet at under 0.5 deg has no usable depth;
   // when its rays agree within `low_parallax_max_spread_px` it joins the map anyway, on its mean ray
   // at the median depth of the points the newest camera sees, so that a camera turning in place
@@ -164,6 +183,10 @@ class Mapper {
   // Returns how many frames were posed.
   int ExtendFromMap(std::size_t first, std::size_t last, MapUpdate* update);
   void TriangulateNewPoints(std::size_t first, std::size_t last, MapUpdate* update);
+  bool finishing_ = false;  // Finish() has been called: refinements use final_threads
+  // rotation_only_fallback: `to` posed by the turn its tracks show from frame `from`.
+  std::optional<Pose> TurnFrom(std::size_t from, const Pose& from_pose, std::size_t to) const;
+  int rotation_only_frames_ = 0;
   double MedianDepthSeenFrom(std::size_t last) const;  // 0 when it sees fewer than 5 map points
   // Bundle adjustment of cameras in frames [free_first, frames) and their points; cameras in the
   // `anchor_frames` before held fixed. `whole` = every camera and point, the focal length released.

@@ -91,6 +91,15 @@ struct RefinerSummary {
   std::string release_refused;
   double solve_seconds = 0;
   bool converged = false;
+  // Ceres's own account of the last solve: "CONVERGENCE", "NO_CONVERGENCE" (the iteration limit),
+  // ..., its message, the linear solver it used and the costs (half the weighted squared residuals)
+  // before and after it; `solves` counts the solves (held, released, after dropping outliers).
+  std::string termination;
+  std::string termination_message;
+  std::string linear_solver;
+  double initial_cost = 0;
+  double final_cost = 0;
+  int solves = 0;
 };
 
 // Refines `problem` in place. kInvalidArgument for indices out of range or invalid intrinsics.
