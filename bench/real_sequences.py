@@ -327,8 +327,8 @@ def main():
     if not args.no_live and (data / "tum_fr1_rpy").is_dir():
         tum = data / "tum_fr1_rpy"
         total = len(list((tum / "rgb").glob("*.png")))
-        live_table = ["| TUM fr1_rpy at 30 fps, --free-running | frames received | POSE_TRACKING | lost | initialising | "
-                      "latency p50 | latency p99 |", "|---|---|---|---|---|---|---|"]
+        live_table = ["| TUM fr1_rpy at 30 fps, --free-running | frames received | POSE_TRACKING | POSE_ROTATION_ONLY | lost | initialising | "
+                      "latency p50 | latency p99 |", "|---|---|---|---|---|---|---|---|"]
         for label, busy in (("quiet machine", False), ("one core held by a busy loop", True)):
             got = run_live(args.parasight, tum / "rgb", tum / "intrinsics.yaml", work / ("tum-live-busy" if busy else "tum-live"), busy)
             if got is None:
@@ -336,7 +336,7 @@ def main():
                 continue
             live, frames = got
             row = (f"| {label} | {frames}/{total} | {live['tracking']} ({100 * live['tracking'] / total:.0f} % of {total}) | "
-                   f"{live['lost']} | {live['initialising']} | {live['latency_p50_ms']:.0f} ms | {live['latency_p99_ms']:.0f} ms |")
+                   f"{live.get('rotation_only', 0)} | {live['lost']} | {live['initialising']} | {live['latency_p50_ms']:.0f} ms | {live['latency_p99_ms']:.0f} ms |")
             print(row, flush=True)
             live_table.append(row)
     if args.markdown:

@@ -279,13 +279,14 @@ int ReconstructSource(const SourceArgs& args) {
   }
   // Live pose figures over the frames after the first map.
   std::vector<double> latency;
-  std::uint64_t tracking = 0, lost = 0, initialising = 0;
+  std::uint64_t tracking = 0, lost = 0, initialising = 0, rotation_only = 0;
   std::vector<std::pair<std::uint64_t, Pose>> live_tracking;
   for (const v1::FramePose& p : run->poses) {
     if (p.status() == v1::POSE_TRACKING) live_tracking.emplace_back(p.frame_id(), io::FromMessage(p.cam_from_world()));
     latency.push_back(p.latency_ms());
     tracking += p.status() == v1::POSE_TRACKING;
     lost += p.status() == v1::POSE_LOST;
+    rotation_only += p.status() == v1::POSE_ROTATION_ONLY;
     initialising += p.status() == v1::POSE_INITIALISING;
   }
   double weighted_sq = 0, observations = 0;
@@ -317,7 +318,7 @@ int ReconstructSource(const SourceArgs& args) {
          << ", \"fy\": " << Json(k.fy()) << ", \"cx\": " << Json(k.cx()) << ", \"cy\": " << Json(k.cy())
          << ", \"calibrated\": " << (args.calib.empty() ? "false" : "true") << "},\n  \"blocks\": " << run->blocks.size()
          << ",\n  \"blocks_pasted\": " << pasted << ",\n  \"reobservations\": " << run->stats.reobservations
-         << ",\n  \"live_pose\": {\"tracking\": " << tracking << ", \"lost\": " << lost
+         << ",\n  \"live_pose\": {\"tracking\": " << tracking << ", \"rotation_only\": " << rotation_only << ", \"lost\": " << lost
          << ", \"initialising\": " << initialising << ", \"latency_p50_ms\": " << Json(PercentileOf(latency, 0.5))
          << ", \"latency_p99_ms\": " << Json(PercentileOf(latency, 0.99)) << "},\n  \"frames_per_second\": "
          << Json(frames / run->seconds) << ",\n  \"live_frames_per_second\": "

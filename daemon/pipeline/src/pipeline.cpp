@@ -345,6 +345,7 @@ void Pipeline::TrackingLoop() {
   // next frame is predicted to move as much again (re-finding searches only a few pixels).
   std::optional<Pose> last_motion;
   std::uint64_t last_good_frame = 0;
+  std::vector<reconstruction::TrackObservation> previous_observations;  // the previous frame's tracks
   reconstruction::LivePoints live_points(options_.live_points);
   std::shared_ptr<const MapSnapshot> live_points_map;  // the snapshot live_points was last reconciled with
   // Only when the tracker runs ahead of the mapper (a live source, or a replay not in lockstep).
@@ -430,6 +431,17 @@ void Pipeline::TrackingLoop() {
       } else {
         status = v1::POSE_LOST;
         if (live.ok()) pose.set_inliers(static_cast<std::uint32_t>(live->inliers));
+        // The turn since the previous frame keeps the pose (and the next resection's start) with
+        // the camera through a stretch the map does not cover, such as a fast whip.
+        if (options_.live_rotation_only && last_good && last_good_frame + 1 == mapped.frame_id) {
+          if (std::optional<Pose> turned =
+                  reconstruction::PoseByTurn(*last_good, previous_observations, mapped.observations, intrinsics, options_.mapper.rotation_only)) {
+            status = v1::POSE_ROTATION_ONLY;
+            last_motion.reset();
+            last_good = *turned;
+            last_good_frame = mapped.frame_id;
+          }
+        }
       }
       if (last_good) *pose.mutable_cam_from_world() = ToMessage(*last_good);
       *pose.mutable_intrinsics() = ToMessage(intrinsics);
@@ -452,6 +464,7 @@ void Pipeline::TrackingLoop() {
     const double latency_ms =
         std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - frame->received).count();
     pose.set_latency_ms(latency_ms);
+    previous_observations = mapped.observations;
     publisher_->Tracks(std::move(batch));
     publisher_->Pose(std::move(pose));
     const bool keyframe = options_.reconstruct && keyframes.Consider(mapped.observations).keyframe;
@@ -488,7 +501,10 @@ void Pipeline::TrackingLoop() {
     stats_.keyframes = keyframes.summary();
     stats_.features_alive = tracked.alive();
     stats_.refinds_proposed += refinds;
-    (status == v1::POSE_TRACKING ? stats_.poses_tracking : status == v1::POSE_LOST ? stats_.poses_lost : stats_.poses_initialising)++;
+    (status == v1::POSE_TRACKING         ? stats_.poses_tracking
+     : status == v1::POSE_ROTATION_ONLY ? stats_.poses_rotation_only
+     : status == v1::POSE_LOST          ? stats_.poses_lost
+                                        : stats_.poses_initialising)++;
     recent_latency_ms_.push_back(latency_ms);
     if (now - window_start >= options_.stats_interval) {
       stats_.frames_per_second = static_cast<double>(window_frames) / std::chrono::duration<double>(now - window_start).count();

@@ -110,6 +110,28 @@ Expected<MapUpdate> Mapper::SolveNextBlock() {
   return update;
 }
 
+std::optional<Pose> PoseByTurn(const Pose& from_pose, const std::vector<TrackObservation>& from, const std::vector<TrackObservation>& to,
+                               const Intrinsics& intrinsics, const RotationOnlyOptions& options) {
+  std::unordered_map<std::uint64_t, Eigen::Vector2d> earlier;
+  for (const TrackObservation& o : from) {
+    if (o.confidence > 0) earlier.emplace(o.track, o.pixel);
+  }
+  std::vector<Eigen::Vector3d> first, second;
+  for (const TrackObservation& o : to) {
+    auto it = earlier.find(o.track);
+    if (it == earlier.end() || !(o.confidence > 0)) continue;
+    std::optional<Eigen::Vector3d> a = intrinsics.Unproject(it->second), b = intrinsics.Unproject(o.pixel);
+    if (!a || !b) continue;
+    first.push_back(*a);
+    second.push_back(*b);
+  }
+  const RotationOnlySummary turn = EstimateRotationOnly(first, second, intrinsics.fx, options);
+  if (!turn.found) return std::nullopt;
+  // Turned about the earlier camera's centre.
+  const Eigen::Matrix3d rotation = turn.second_from_first * from_pose.rotation().toRotationMatrix();
+  return Pose(rotation, -(rotation * from_pose.Center()));
+}
+
 Expected<MapUpdate> Mapper::Finish() {
   const auto start = Clock::now();
   MapUpdate update;
@@ -412,25 +434,7 @@ int Mapper::ExtendFromMap(std::size_t first, std::size_t last, MapUpdate* update
 }
 
 std::optional<Pose> Mapper::TurnFrom(std::size_t from, const Pose& from_pose, std::size_t to) const {
-  // The tracks both frames see (map points or not), as rays.
-  std::unordered_map<std::uint64_t, Eigen::Vector2d> earlier;
-  for (const TrackObservation& o : frames_[from].observations) {
-    if (o.confidence > 0) earlier.emplace(o.track, o.pixel);
-  }
-  std::vector<Eigen::Vector3d> first, second;
-  for (const TrackObservation& o : frames_[to].observations) {
-    auto it = earlier.find(o.track);
-    if (it == earlier.end() || !(o.confidence > 0)) continue;
-    std::optional<Eigen::Vector3d> a = intrinsics_.Unproject(it->second), b = intrinsics_.Unproject(o.pixel);
-    if (!a || !b) continue;
-    first.push_back(*a);
-    second.push_back(*b);
-  }
-  const RotationOnlySummary turn = EstimateRotationOnly(first, second, intrinsics_.fx, options_.rotation_only);
-  if (!turn.found) return std::nullopt;
-  // Turned about the earlier camera's centre.
-  const Eigen::Matrix3d rotation = turn.second_from_first * from_pose.rotation().toRotationMatrix();
-  return Pose(rotation, -(rotation * from_pose.Center()));
+  return PoseByTurn(from_pose, frames_[from].observations, frames_[to].observations, intrinsics_, options_.rotation_only);
 }
 
 double Mapper::MedianDepthSeenFrom(std::size_t last) const {

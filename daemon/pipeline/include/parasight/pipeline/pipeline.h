@@ -79,6 +79,9 @@ struct PipelineOptions {
   // ... used only while fewer than this many of the frame's tracks have map points: they are
   // triangulated from live poses and less accurate than the map's refined points.
   int live_points_below = 60;
+  // A frame the live pose cannot resect gets the turn its tracks show from the frame before
+  // (POSE_ROTATION_ONLY) when the frame before was posed, instead of repeating the last pose.
+  bool live_rotation_only = true;
   // Replays (not live sources): the tracker waits for the mapper after each keyframe, so the map
   // the live pose and the re-finding see does not depend on thread timing and a replay gives the
   // same result every time. Live sources never wait.
@@ -114,7 +117,7 @@ struct PipelineStats {
   double latency_p50_ms = 0;         // frame arrival to its pose, over the last stats interval
   double latency_p99_ms = 0;
   int features_alive = 0;
-  std::uint64_t poses_tracking = 0, poses_lost = 0, poses_initialising = 0;
+  std::uint64_t poses_tracking = 0, poses_lost = 0, poses_initialising = 0, poses_rotation_only = 0;
   std::uint64_t refinds_proposed = 0;
   std::uint64_t reobservations = 0;  // observations added after the replay (reobserve_after_replay)
   double reobserve_seconds = 0;      // the re-observation rounds, refinements included

@@ -36,6 +36,12 @@ struct TrackObservation {
   std::uint32_t colour_rgb = 0;  // 0xRRGGBB of the image where the track is (0: unknown)
 };
 
+// The pose of a camera that turned about its centre from `from_pose` (the frame whose tracks are
+// `from`) to the frame whose tracks are `to`, from the rotation their shared tracks show
+// (EstimateRotationOnly); nullopt when too few of them agree on one.
+std::optional<Pose> PoseByTurn(const Pose& from_pose, const std::vector<TrackObservation>& from, const std::vector<TrackObservation>& to,
+                               const Intrinsics& intrinsics, const RotationOnlyOptions& options = {});
+
 struct MapperFrame {
   std::uint64_t frame_id = 0;
   std::int64_t time_ns = 0;
