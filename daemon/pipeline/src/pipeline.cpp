@@ -346,6 +346,7 @@ void Pipeline::TrackingLoop() {
   std::optional<Pose> last_motion;
   std::uint64_t last_good_frame = 0;
   std::vector<reconstruction::TrackObservation> previous_observations;  // the previous frame's tracks
+  bool previous_frame_posed = false;                                    // ... and whether last_good is its pose
   reconstruction::LivePoints live_points(options_.live_points);
   std::shared_ptr<const MapSnapshot> live_points_map;  // the snapshot live_points was last reconciled with
   // Only when the tracker runs ahead of the mapper (a live source, or a replay not in lockstep).
@@ -433,7 +434,7 @@ void Pipeline::TrackingLoop() {
         if (live.ok()) pose.set_inliers(static_cast<std::uint32_t>(live->inliers));
         // The turn since the previous frame keeps the pose (and the next resection's start) with
         // the camera through a stretch the map does not cover, such as a fast whip.
-        if (options_.live_rotation_only && last_good && last_good_frame + 1 == mapped.frame_id) {
+        if (options_.live_rotation_only && last_good && previous_frame_posed) {
           if (std::optional<Pose> turned =
                   reconstruction::PoseByTurn(*last_good, previous_observations, mapped.observations, intrinsics, options_.mapper.rotation_only)) {
             status = v1::POSE_ROTATION_ONLY;
@@ -464,7 +465,10 @@ void Pipeline::TrackingLoop() {
     const double latency_ms =
         std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - frame->received).count();
     pose.set_latency_ms(latency_ms);
+    // The tracker follows its tracks from the previous frame it was given, whatever frames a live
+    // source dropped in between: that frame's tracks and pose are where the next turn starts.
     previous_observations = mapped.observations;
+    previous_frame_posed = status == v1::POSE_TRACKING || status == v1::POSE_ROTATION_ONLY;
     publisher_->Tracks(std::move(batch));
     publisher_->Pose(std::move(pose));
     const bool keyframe = options_.reconstruct && keyframes.Consider(mapped.observations).keyframe;

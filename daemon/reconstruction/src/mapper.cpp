@@ -397,6 +397,14 @@ int Mapper::ExtendFromMap(std::size_t first, std::size_t last, MapUpdate* update
     previous = std::prev(before)->second;
     previous_index = std::prev(before)->first;
   }
+  // Frames skipped since the last camera (a live mapper catching up, SkipToNewest) are not posed,
+  // but the turn through them is chained so the first frame here starts near where the camera is.
+  while (previous && options_.rotation_only_fallback && previous_index + 1 < first && cameras_.count(first) == 0) {
+    std::optional<Pose> turned = TurnFrom(previous_index, *previous, previous_index + 1);
+    if (!turned) break;
+    previous = *turned;
+    ++previous_index;
+  }
   for (std::size_t f = first; f < last; ++f) {
     if (auto known = cameras_.find(f); known != cameras_.end()) {
       previous = known->second;
