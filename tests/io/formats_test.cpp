@@ -2,6 +2,13 @@
 
 #include "parasight/io/formats.h"
 
+#include <sys/stat.h>
+
+#include <filesystem>
+
+#include "parasight/io/atomic_file.h"
+#include "parasight/io/map_files.h"
+
 #include <string>
 
 #include <gtest/gtest.h>
@@ -90,6 +97,39 @@ TEST(OpenCvCalibration, EveryModelSurvivesAWriteAndReadBack) {
     for (std::size_t i = 0; i < a.size(); ++i) EXPECT_DOUBLE_EQ(a[i], b[i]) << DistortionModelName(lens.model) << " " << i;
     EXPECT_DOUBLE_EQ(back->fx, lens.fx);
   }
+}
+
+}  // namespace
+}  // namespace parasight::io
+
+namespace parasight::io {
+namespace {
+
+unsigned ModeOf(const std::string& path) {
+  struct stat st {};
+  return ::stat(path.c_str(), &st) == 0 ? static_cast<unsigned>(st.st_mode & 0777) : 0u;
+}
+
+TEST(AtomicFile, OutputsFollowTheUmaskAndSessionFilesAreNotWorldReadable) {
+  char dir_template[] = "/tmp/parasight-atomic-XXXXXX";
+  ASSERT_NE(::mkdtemp(dir_template), nullptr);
+  const std::string dir = dir_template;
+  const mode_t old_mask = ::umask(022);
+  EXPECT_EQ(CurrentUmask(), 022u);
+  ASSERT_TRUE(WriteFileAtomically(dir + "/out.txt", "x").ok());
+  EXPECT_EQ(ModeOf(dir + "/out.txt"), 0644u);
+  v1::MapSnapshot empty;
+  ASSERT_TRUE(EnsureDirectory(dir + "/session").ok());
+  ASSERT_TRUE(WriteSessionDirectory(dir + "/session", empty, "{}").ok());
+  EXPECT_EQ(ModeOf(dir + "/session/map.pb"), 0640u);
+  EXPECT_EQ(ModeOf(dir + "/session/session.json"), 0640u);
+  // A stricter umask (a systemd unit's UMask=0077) takes more away, never less.
+  ::umask(077);
+  EXPECT_EQ(CurrentUmask(), 077u);
+  ASSERT_TRUE(WriteFileAtomically(dir + "/private.txt", "x").ok());
+  EXPECT_EQ(ModeOf(dir + "/private.txt"), 0600u);
+  ::umask(old_mask);
+  std::filesystem::remove_all(dir);
 }
 
 }  // namespace

@@ -21,7 +21,17 @@ Status ErrnoStatus(const std::string& what, int error) {
 
 }  // namespace
 
-Status WriteFileAtomically(const std::string& path, std::string_view content) {
+unsigned CurrentUmask() {
+  // umask(2) can only be read by setting it, which races with other threads creating files.
+  std::ifstream status("/proc/self/status");
+  std::string line;
+  while (std::getline(status, line)) {
+    if (line.rfind("Umask:", 0) == 0) return static_cast<unsigned>(std::stoul(line.substr(6), nullptr, 8));
+  }
+  return 022;
+}
+
+Status WriteFileAtomically(const std::string& path, std::string_view content, unsigned permissions) {
   const std::filesystem::path target(path);
   const std::filesystem::path dir = target.has_parent_path() ? target.parent_path() : ".";
   std::string tmp = (dir / ("." + target.filename().string() + ".tmpXXXXXX")).string();
@@ -41,8 +51,8 @@ Status WriteFileAtomically(const std::string& path, std::string_view content) {
     data += n;
     left -= static_cast<std::size_t>(n);
   }
-  // mkstemp makes 0600 files; these are outputs meant to be read by the user's other tools.
-  ::fchmod(fd, 0644);
+  // mkstemp makes 0600 files whatever the umask; give the file what open(2) would have.
+  ::fchmod(fd, static_cast<mode_t>(permissions & 0777 & ~CurrentUmask()));
   if (::fsync(fd) != 0) {
     const int error = errno;
     ::close(fd);

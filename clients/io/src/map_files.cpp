@@ -98,14 +98,14 @@ Expected<std::vector<NamedFile>> MapFiles(const v1::MapSnapshot& map, v1::Export
   return files;
 }
 
-Status WriteNamedFiles(const std::string& dir, const std::vector<NamedFile>& files) {
+Status WriteNamedFiles(const std::string& dir, const std::vector<NamedFile>& files, unsigned permissions) {
   for (const NamedFile& f : files) {
     if (f.name.empty() || f.name.front() == '/' || f.name.find("..") != std::string::npos) {
       return InvalidArgument("refusing file name '" + f.name + "'");
     }
     const std::string path = dir + "/" + f.name;
     if (Status s = EnsureDirectory(path.substr(0, path.rfind('/'))); !s.ok()) return s;
-    if (Status s = WriteFileAtomically(path, f.content); !s.ok()) return s;
+    if (Status s = WriteFileAtomically(path, f.content, permissions); !s.ok()) return s;
   }
   return Status::Ok();
 }
@@ -119,12 +119,14 @@ Status WriteSessionDirectory(const std::string& dir, const v1::MapSnapshot& map,
       for (NamedFile& f : *files) all.push_back(std::move(f));
     }
   }
-  if (Status s = WriteNamedFiles(dir, all); !s.ok()) return s;
+  // A session is a map of someone's space: readable by the daemon's group, not by everyone.
+  constexpr unsigned kSessionPermissions = 0640;
+  if (Status s = WriteNamedFiles(dir, all, kSessionPermissions); !s.ok()) return s;
   // map.pb last, so a map.pb on disk always has its text files of the same version (or newer) beside it.
   std::string bytes;
   if (!map.SerializeToString(&bytes)) return Internal("cannot serialize the map");
-  if (Status s = WriteFileAtomically(dir + "/session.json", session_json); !s.ok()) return s;
-  return WriteFileAtomically(dir + "/map.pb", bytes);
+  if (Status s = WriteFileAtomically(dir + "/session.json", session_json, kSessionPermissions); !s.ok()) return s;
+  return WriteFileAtomically(dir + "/map.pb", bytes, kSessionPermissions);
 }
 
 Expected<v1::MapSnapshot> ReadSessionMap(const std::string& dir) {

@@ -10,7 +10,12 @@
 
 namespace parasight::io {
 
-Status WriteFileAtomically(const std::string& path, std::string_view content);
+// The file gets `permissions` less the process's umask, as open(2) would give it: 0666 for outputs
+// meant for the user's other tools, 0640 for a daemon's session files (a map of someone's space).
+Status WriteFileAtomically(const std::string& path, std::string_view content, unsigned permissions = 0666);
+
+// The process's file-creation mask (from /proc/self/status, without changing it; 022 when unknown).
+unsigned CurrentUmask();
 
 // The whole file; kNotFound when it cannot be opened.
 Expected<std::string> ReadWholeFile(const std::string& path);

@@ -22,14 +22,15 @@ struct NamedFile {
 };
 
 // Writes each file under `dir` (creating sub-folders), atomically. A name that is absolute or
-// contains ".." is refused: names may come from a daemon.
-Status WriteNamedFiles(const std::string& dir, const std::vector<NamedFile>& files);
+// contains ".." is refused: names may come from a daemon. `permissions` as WriteFileAtomically's.
+Status WriteNamedFiles(const std::string& dir, const std::vector<NamedFile>& files, unsigned permissions = 0666);
 
 // kUnavailable for an empty map; kInvalidArgument for EXPORT_UNSPECIFIED.
 Expected<std::vector<NamedFile>> MapFiles(const v1::MapSnapshot& map, v1::ExportFormat format);
 
 // Every format, plus map.pb (the snapshot itself) and session.json (counts and intrinsics): what
-// a session directory holds. Files under `dir`, each written atomically.
+// a session directory holds. Files under `dir`, each written atomically and 0640 (less the umask):
+// a session is a map of someone's space, for the daemon's group, not for everyone.
 Status WriteSessionDirectory(const std::string& dir, const v1::MapSnapshot& map, const std::string& session_json);
 
 // Reads DIR/map.pb back.
