@@ -49,6 +49,7 @@ struct Config {
   std::string session_dir;   // sessions are written under it (empty: not persisted)
   std::string calibration;   // OpenCV calibration YAML (empty: synthetic truth or a guess)
   bool refine_calibration = false;  // release the calibration's intrinsics in the map's refinements
+  bool scale_calibration = false;   // scale a calibration of another size (same aspect) to the source's
   bool map = true;           // reconstruction on
   int window = 0, overlap = 0;  // 0: the pipeline's defaults
   int keyframe_interval = 0;
@@ -131,7 +132,7 @@ Status LoadConfig(const std::string& path, Config* config) {
   if (!root.IsMap()) return InvalidArgument(path + ": the configuration must be a mapping of keys to values");
   try {
     if (Status s = CheckKeys(root, "top-level", {"source", "listen", "token", "token_file", "unix_mode", "group", "clients", "tracker",
-                                                 "session_dir", "calibration", "refine_calibration", "start_session", "map",
+                                                 "session_dir", "calibration", "refine_calibration", "scale_calibration", "start_session", "map",
                                                  "refinement", "web_root"});
         !s.ok()) {
       return InvalidArgument(path + ": " + s.message());
@@ -189,6 +190,7 @@ Status LoadConfig(const std::string& path, Config* config) {
     if (root["session_dir"]) config->session_dir = As<std::string>(root["session_dir"], "session_dir");
     if (root["calibration"]) config->calibration = As<std::string>(root["calibration"], "calibration");
     if (root["refine_calibration"]) config->refine_calibration = As<bool>(root["refine_calibration"], "refine_calibration");
+    if (root["scale_calibration"]) config->scale_calibration = As<bool>(root["scale_calibration"], "scale_calibration");
     if (root["start_session"]) config->start_session = As<bool>(root["start_session"], "start_session");
     if (const YAML::Node m = root["map"]) {
       if (Status s = CheckKeys(m, "map", {"enabled", "window", "overlap", "keyframe_interval", "min_track_survival", "bootstrap_window"}); !s.ok()) {
@@ -272,6 +274,7 @@ Status SessionSettings(const Config& config, daemon::SessionsOptions* out) {
     p.intrinsics = *parsed;
   }
   p.refine_given_intrinsics = config.refine_calibration;
+  p.scale_calibration = config.scale_calibration;
   p.tracker = config.tracker;
   p.reconstruct = config.map;
   if (config.window != 0) p.mapper.windows.window = config.window;

@@ -17,6 +17,7 @@ tracker:
 session_dir: /var/lib/parasight/webcam
 # calibration: /etc/parasight/webcam-calibration.yaml   # OpenCV YAML; without it the focal length is estimated
 # refine_calibration: false   # true: the map's refinements may move the calibration's focal length and lens
+# scale_calibration: false   # true: a calibration of another size (same aspect ratio) is scaled to the source's
 # start_session: false   # wait for `parasight session start` instead of starting on `source`
 map:
   enabled: true

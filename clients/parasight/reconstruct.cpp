@@ -185,6 +185,7 @@ struct SourceArgs {
   double reobserve_residue = pipeline::PipelineOptions().reobserver.max_residue_rms;
   bool no_live_triangulation = false;
   bool refine_intrinsics = false;
+  bool scale_calibration = false;
 };
 
 int ReconstructSource(const SourceArgs& args) {
@@ -200,6 +201,7 @@ int ReconstructSource(const SourceArgs& args) {
     options.pipeline.intrinsics = *parsed;
   }
   options.pipeline.refine_given_intrinsics = args.refine_intrinsics;
+  options.pipeline.scale_calibration = args.scale_calibration;
   options.pipeline.keyframe_interval = args.keyframe_interval;
   options.pipeline.keyframes = args.keyframes;
   options.pipeline.lockstep_replay = !args.free_running;
@@ -355,6 +357,7 @@ Runner RegisterReconstruct(CLI::App& app) {
     reconstruction::WindowedOptions options;
     bool window_given = false, overlap_given = false;
     bool refine_intrinsics = false;
+    bool scale_calibration = false;
   };
   auto args = std::make_shared<Args>();
   CLI::App* sub = app.add_subcommand(
@@ -443,6 +446,9 @@ Runner RegisterReconstruct(CLI::App& app) {
       ->check(CLI::ExistingFile);
   sub->add_flag("--refine-intrinsics", args->refine_intrinsics,
                "with --calib: release the calibration's focal length and lens coefficients in the final refinements");
+  sub->add_flag("--calib-scale", args->scale_calibration,
+               "SOURCE with --calib: a calibration for another image size of the same aspect ratio is scaled to the "
+               "source's size (the same sensor at another resolution) instead of refused");
   sub->add_option("--width", args->width, "image width in pixels (default: from the tracks header or the largest x)");
   sub->add_option("--height", args->height, "image height in pixels");
   sub->add_option("--out,-o", args->out, "output folder (created)")->required();
@@ -470,6 +476,7 @@ Runner RegisterReconstruct(CLI::App& app) {
     if (!source_args->source.empty()) {
       source_args->calib = args->calib;
       source_args->refine_intrinsics = args->refine_intrinsics;
+      source_args->scale_calibration = args->scale_calibration;
       source_args->out = args->out;
       if (args->window_given) source_args->window = args->options.window;
       if (args->overlap_given) source_args->overlap = args->options.overlap;

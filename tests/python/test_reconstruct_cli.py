@@ -247,3 +247,27 @@ def test_a_calibration_for_another_image_size_is_refused_naming_both(parasight, 
     result = run(parasight, "reconstruct", "synthetic:object?frames=20", "--calib", calib, "--out", tmp_path / "out")
     assert result.returncode == 2, result.stderr
     assert "1280x720" in result.stderr and "640x480" in result.stderr, result.stderr
+
+
+def test_calib_scale_scales_a_calibration_of_the_same_aspect_ratio_and_still_refuses_another(parasight, tmp_path):
+    """--calib-scale: a 1280x960 calibration of the synthetic 640x480 camera (the same sensor read out
+    at twice the size) is scaled to the source's pixels; a 16:9 one is another crop and still refused."""
+    double = tmp_path / "double.yaml"
+    double.write_text("%YAML:1.0\n---\nimage_width: 1280\nimage_height: 960\n"
+                      "camera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n"
+                      "   data: [ 1065.138, 0., 639.5, 0., 1065.138, 479.5, 0., 0., 1. ]\n")
+    out = tmp_path / "scaled"
+    result = run(parasight, "reconstruct", "synthetic:object?frames=40", "--calib", double, "--calib-scale", "--out", out,
+                 timeout=300)
+    assert result.returncode == 0, result.stderr
+    k = json.loads((out / "report.json").read_text())["intrinsics"]
+    assert (k["width"], k["height"]) == (640, 480)
+    assert k["fx"] == pytest.approx(532.569) and k["cx"] == pytest.approx(319.5) and k["cy"] == pytest.approx(239.5), k
+    without = run(parasight, "reconstruct", "synthetic:object?frames=40", "--calib", double, "--out", tmp_path / "refused")
+    assert without.returncode == 2 and "--calib-scale" in without.stderr, without.stderr
+    wide = tmp_path / "wide.yaml"
+    wide.write_text("%YAML:1.0\n---\nimage_width: 1280\nimage_height: 720\n"
+                    "camera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n"
+                    "   data: [ 900., 0., 640., 0., 900., 360., 0., 0., 1. ]\n")
+    refused = run(parasight, "reconstruct", "synthetic:object?frames=40", "--calib", wide, "--calib-scale", "--out", tmp_path / "wide")
+    assert refused.returncode == 2 and "aspect ratio" in refused.stderr, refused.stderr

@@ -227,9 +227,18 @@ Status Pipeline::Start() {
       k && k->width > 0 && k->height > 0 && info_.width > 0 && info_.height > 0 && (k->width != info_.width || k->height != info_.height)) {
     // Focal length and principal point are in the calibration's pixels: another size would be
     // another camera (a binned mode, a crop), and every pose would be wrong without a word.
-    return InvalidArgument("the calibration is for " + std::to_string(k->width) + "x" + std::to_string(k->height) + " images, the source delivers " +
-                           std::to_string(info_.width) + "x" + std::to_string(info_.height) +
-                           " (calibrate that mode, or choose it with the source's width= and height=)");
+    const double aspect_change = (static_cast<double>(info_.width) / info_.height) / (static_cast<double>(k->width) / k->height);
+    const std::string sizes = std::to_string(k->width) + "x" + std::to_string(k->height) + " images, the source delivers " +
+                              std::to_string(info_.width) + "x" + std::to_string(info_.height);
+    if (!options_.scale_calibration) {
+      return InvalidArgument("the calibration is for " + sizes +
+                             " (calibrate that mode, choose it with the source's width= and height=, or scale the calibration "
+                             "with --calib-scale when it is the same sensor at another resolution)");
+    }
+    if (std::abs(aspect_change - 1.0) > 0.005) {
+      return InvalidArgument("the calibration is for " + sizes + ": another aspect ratio is another crop, which scaling cannot make");
+    }
+    options_.intrinsics = k->ScaledTo(info_.width, info_.height);
   }
   if (Status s = source_->Start(); !s.ok()) return s;
   stop_ = false;

@@ -79,6 +79,21 @@ struct Intrinsics {
     return k;
   }
 
+  // The same camera delivering `new_width` x `new_height` images (a binned or scaled mode of the
+  // calibrated one, same field of view): focal lengths and principal point scaled, pixel centres
+  // kept at +0.5; the lens coefficients act on normalized coordinates and stay.
+  Intrinsics ScaledTo(int new_width, int new_height) const {
+    Intrinsics k = *this;
+    const double sx = static_cast<double>(new_width) / width, sy = static_cast<double>(new_height) / height;
+    k.fx = fx * sx;
+    k.fy = fy * sy;
+    k.cx = (cx + 0.5) * sx - 0.5;
+    k.cy = (cy + 0.5) * sy - 0.5;
+    k.width = new_width;
+    k.height = new_height;
+    return k;
+  }
+
   bool IsValid(std::string* error) const {
     auto fail = [&](const char* why) {
       if (error) *error = why;

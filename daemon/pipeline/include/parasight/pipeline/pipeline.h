@@ -60,6 +60,10 @@ struct PipelineOptions {
   // A given calibration is held fixed; true releases its focal length and lens coefficients in the
   // map's refinements too (a calibration of another zoom or focus setting, a lens that has moved).
   bool refine_given_intrinsics = false;
+  // A calibration for another image size than the source's is refused (another size is usually
+  // another mode: binned, cropped); true scales it to the source's size instead when the aspect
+  // ratios agree within 0.5 % (the same sensor read out at another resolution).
+  bool scale_calibration = false;
   reconstruction::ResectionOptions resection;
   // Which tracked frames go to the mapper (keyframes; reconstruction/keyframes.h): by image motion
   // and track survival, so that a turntable, a slow pan and a fast hand-held turn all get keyframes
