@@ -15,6 +15,7 @@
 
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
+#include <opencv2/videoio.hpp>
 
 #include "commands.h"
 #include "parasight/io/atomic_file.h"
@@ -27,7 +28,7 @@ namespace parasight::cli {
 namespace {
 
 struct RenderPathArgs {
-  std::string path, session, out;
+  std::string path, session, out, video;
   int point_size = 2;
   int every = 1;
 };
@@ -89,6 +90,16 @@ int RunRenderPath(const RenderPathArgs& args) {
   const double near = depths.empty() ? 1 : depths[depths.size() / 20], far = depths.empty() ? 2 : depths[depths.size() * 19 / 20];
   const double fps = path->frames_per_second() > 0 ? path->frames_per_second() : 30;
   std::vector<io::StampedPose> poses;
+  cv::VideoWriter video;
+  if (!args.video.empty()) {
+    // Motion JPEG in AVI: written by OpenCV's own muxer, so it needs no codec library, and every
+    // player and editor reads it.
+    const double video_fps = fps / std::max(1, args.every);
+    if (!video.open(args.video, cv::CAP_OPENCV_MJPEG, cv::VideoWriter::fourcc('M', 'J', 'P', 'G'), video_fps, cv::Size(width, height))) {
+      std::fprintf(stderr, "parasight render-path: cannot write the video %s\n", args.video.c_str());
+      return kExitFailure;
+    }
+  }
   Progress progress("render-path", path->frames_size());
   int written = 0;
   for (int i = 0; i < path->frames_size(); i += std::max(1, args.every)) {
@@ -124,11 +135,13 @@ int RunRenderPath(const RenderPathArgs& args) {
       std::fprintf(stderr, "parasight render-path: cannot write %s in %s\n", name, args.out.c_str());
       return kExitFailure;
     }
+    if (video.isOpened()) video.write(image);
     poses.push_back({i / fps, pose});
     ++written;
     progress.Update(i + 1, "");
   }
   progress.Finish(path->frames_size(), "done");
+  video.release();
   if (Status s = io::WriteFileAtomically((std::filesystem::path(args.out) / "poses.tum").string(), io::FormatTum(poses)); !s.ok()) {
     std::fprintf(stderr, "parasight render-path: %s\n", s.ToString().c_str());
     return kExitFailure;
@@ -145,7 +158,7 @@ Runner RegisterRenderPath(CLI::App& app) {
   CLI::App* sub = app.add_subcommand(
       "render-path",
       "Render a map as a virtual camera on a keyframed path sees it: frame_NNNNNN.png for every frame\n"
-      "and the path's poses.tum (camera-to-world). The path is a JSON file as the viewer exports it\n"
+      "(and, with --video, a Motion-JPEG AVI of them) and the path's poses.tum (camera-to-world). The path is a JSON file as the viewer exports it\n"
       "(parasight.v1.CameraPath: intrinsics, keyframes, control points; frames are built from the\n"
       "keyframes when it has none: Kyung, Kim & Hong's blended through-the-lens control, docs/viewer.md).");
   sub->add_option("--path", args->path, "the camera path (JSON)")->required()->check(CLI::ExistingFile);
@@ -155,6 +168,8 @@ Runner RegisterRenderPath(CLI::App& app) {
   sub->add_option("--out,-o", args->out, "folder for the images and poses.tum")->required();
   sub->add_option("--point-size", args->point_size, "radius of each point in pixels")->capture_default_str()->check(CLI::Range(1, 20));
   sub->add_option("--every", args->every, "render every n-th frame")->capture_default_str()->check(CLI::Range(1, 1000));
+  sub->add_option("--video", args->video,
+                  "also write the frames as a Motion-JPEG AVI at the path's frame rate (divided by --every)");
   return [args] { return RunRenderPath(*args); };
 }
 

@@ -67,11 +67,16 @@ def test_render_path_renders_the_map_along_the_keyframed_path(parasight, session
     path_file = tmp_path / "path.json"
     path_file.write_text(json.dumps(path_message(centre, 3 * extent)))
     out = tmp_path / "frames"
-    result = subprocess.run([str(parasight), "render-path", "--path", str(path_file), "--session", str(session), "--out", str(out)],
-                            capture_output=True, text=True, timeout=120)
+    video = tmp_path / "path.avi"
+    result = subprocess.run([str(parasight), "render-path", "--path", str(path_file), "--session", str(session), "--out", str(out),
+                             "--video", str(video)], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     images = sorted(out.glob("frame_*.png"))
     assert len(images) == 46, [p.name for p in images][:5]
+    # A Motion-JPEG AVI: a RIFF AVI header and one JPEG (start-of-image marker) per frame.
+    data = video.read_bytes()
+    assert data[:4] == b"RIFF" and data[8:12] == b"AVI ", data[:16]
+    assert data.count(b"\xff\xd8\xff") == 46
     poses = [line for line in (out / "poses.tum").read_text().splitlines() if line and not line.startswith("#")]
     assert len(poses) == 46
     # Something of the map is in every frame (the path looks at its centre).
