@@ -277,7 +277,17 @@ Expected<Frame> ReplaySource::ReadAt(std::int64_t index) {
   }
   // Video: sequential reads only.
   cv::Mat image;
-  if (!video_->read(image) || image.empty()) return EndOfStream("end of video");
+  if (!video_->read(image) || image.empty()) {
+    // A damaged frame inside the video (the container says more follow) is skipped and named, so
+    // the frames after it keep their numbers; a run of them is a truncated file whose header
+    // overstates its length, and ends it.
+    constexpr int kMaxFailuresInARow = 8;
+    if (video_frames_ > 0 && index + 1 < video_frames_ && ++video_failures_in_a_row_ <= kMaxFailuresInARow) {
+      return Corrupt("frame " + std::to_string(index) + " of " + options_.path + " cannot be decoded");
+    }
+    return EndOfStream("end of video");
+  }
+  video_failures_in_a_row_ = 0;
   frame.device_time = DeviceTime::FromSeconds(video_->get(cv::CAP_PROP_POS_MSEC) * 1e-3);
   frame.format = info_.format;
   frame.width = image.cols;

@@ -173,6 +173,38 @@ TEST(ReplaySource, AVideoFileReplaysEveryFrame) {
   EXPECT_NEAR(SecondsBetween(frames[0].device_time, frames[11].device_time), 11 / 25.0, 1e-3);
 }
 
+TEST(ReplaySource, ADamagedVideoFrameIsSkippedAndNamedAndTheLaterFramesKeepTheirNumbers) {
+  TempDir dir;
+  const std::string path = dir / "clip.avi";
+  cv::VideoWriter writer(path, cv::VideoWriter::fourcc('M', 'J', 'P', 'G'), 25, cv::Size(64, 48), false);
+  ASSERT_TRUE(writer.isOpened());
+  for (int i = 0; i < 12; ++i) writer.write(cv::Mat(48, 64, CV_8UC1, cv::Scalar(i * 20)));
+  writer.release();
+  {
+    // Frame 5's JPEG is zeroed (a damaged sector): its chunk is there, its image is not.
+    std::fstream file(path, std::ios::in | std::ios::out | std::ios::binary);
+    std::string bytes((std::istreambuf_iterator<char>(file)), std::istreambuf_iterator<char>());
+    std::size_t at = 0;
+    for (int soi = 0; soi <= 5; ++soi) at = bytes.find("\xff\xd8\xff", soi == 0 ? 0 : at + 3);
+    ASSERT_NE(at, std::string::npos);
+    const std::size_t next = bytes.find("\xff\xd8\xff", at + 3);
+    ASSERT_NE(next, std::string::npos);
+    file.seekp(static_cast<std::streamoff>(at));
+    file.write(std::string(next - at - 8, '\0').data(), static_cast<std::streamsize>(next - at - 8));
+  }
+  std::unique_ptr<FrameSource> source = Open("replay:" + path);
+  ASSERT_TRUE(source);
+  std::vector<Frame> frames = ReadAll(*source);
+  ASSERT_EQ(frames.size(), 11u);
+  EXPECT_EQ(frames[5].id.value(), 6u);  // the frame after the damaged one keeps its number
+  EXPECT_NEAR(frames[5].grey.at<std::uint8_t>(10, 10), 120, 3);
+  ASSERT_EQ(frames[5].skipped_before.size(), 1u);
+  EXPECT_EQ(frames[5].skipped_before[0].id, 5u);
+  EXPECT_NE(frames[5].skipped_before[0].why.find("frame 5"), std::string::npos) << frames[5].skipped_before[0].why;
+  EXPECT_EQ(frames.back().id.value(), 11u);
+  EXPECT_EQ(source->Stats().corrupt, 1u);
+}
+
 TEST(Recording, ASyntheticRecordingReplaysBitIdenticalWithItsTimestamps) {
   TempDir dir;
   const std::string path = dir / "synthetic.psrec";

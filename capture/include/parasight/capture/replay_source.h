@@ -80,6 +80,7 @@ class ReplaySource final : public FrameSource {
   std::vector<std::string> files_;
   std::unique_ptr<cv::VideoCapture> video_;
   std::int64_t video_frames_ = -1;
+  int video_failures_in_a_row_ = 0;  // undecodable video frames since the last good one
   SourceInfo info_;
   bool started_ = false;
   std::int64_t index_ = 0;       // next frame to read, absolute in the file
