@@ -565,6 +565,9 @@ void Pipeline::ReconstructionLoop() {
     // length is refined once the shape and motion have converged (4.4.1.6).
     mapper_options.windows.refine_focal = search || options_.refine_given_intrinsics;
     mapper_options.windows.refine_distortion = options_.refine_given_intrinsics && start->model != DistortionModel::kNone;
+    // A lockstep replay gives the same map every time, and Ceres on several threads sums in another
+    // order each run: its final refinement stays on one thread.
+    if (options_.lockstep_replay && !info_.live) mapper_options.final_threads = 1;
     reconstruction::Mapper mapper(*start, mapper_options);
     const std::size_t window = static_cast<std::size_t>(mapper_options.windows.window);
     while (true) {

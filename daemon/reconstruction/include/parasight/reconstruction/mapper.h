@@ -108,6 +108,7 @@ struct MapperOptions {
   // Ceres threads from Finish() on (the tail block, the whole-map refinement and any later
   // re-observation refinements): the frames have all been tracked by then, so the cores are free.
   // 0 = one per hardware thread. Until Finish() the refinements use `windows.refiner.threads`.
+  // (Several threads sum in another order each run; the pipeline uses 1 for lockstep replays.)
   int final_threads = 0;
   // Points are triangulated once seen in this many posed frames.
   int min_views_to_triangulate = 3;
