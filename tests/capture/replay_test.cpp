@@ -158,13 +158,19 @@ TEST(ReplaySource, RealtimePacesAFolderAtItsFrameRate) {
   EXPECT_LT(seconds, 2.0);
 }
 
+// A 12-frame 64x48 grey Motion-JPEG clip at 25 fps whose frame i is uniformly i * 20.
+bool WriteGreyRampClip(const std::string& path) {
+  cv::VideoWriter writer(path, cv::VideoWriter::fourcc('M', 'J', 'P', 'G'), 25, cv::Size(64, 48), false);
+  if (!writer.isOpened()) return false;
+  for (int i = 0; i < 12; ++i) writer.write(cv::Mat(48, 64, CV_8UC1, cv::Scalar(i * 20)));
+  writer.release();
+  return true;
+}
+
 TEST(ReplaySource, AVideoFileReplaysEveryFrame) {
   TempDir dir;
   const std::string path = dir / "clip.avi";
-  cv::VideoWriter writer(path, cv::VideoWriter::fourcc('M', 'J', 'P', 'G'), 25, cv::Size(64, 48), false);
-  ASSERT_TRUE(writer.isOpened());
-  for (int i = 0; i < 12; ++i) writer.write(cv::Mat(48, 64, CV_8UC1, cv::Scalar(i * 20)));
-  writer.release();
+  ASSERT_TRUE(WriteGreyRampClip(path));
   std::unique_ptr<FrameSource> source = Open("replay:" + path);
   ASSERT_TRUE(source);
   std::vector<Frame> frames = ReadAll(*source);
@@ -176,10 +182,7 @@ TEST(ReplaySource, AVideoFileReplaysEveryFrame) {
 TEST(ReplaySource, ADamagedVideoFrameIsSkippedAndNamedAndTheLaterFramesKeepTheirNumbers) {
   TempDir dir;
   const std::string path = dir / "clip.avi";
-  cv::VideoWriter writer(path, cv::VideoWriter::fourcc('M', 'J', 'P', 'G'), 25, cv::Size(64, 48), false);
-  ASSERT_TRUE(writer.isOpened());
-  for (int i = 0; i < 12; ++i) writer.write(cv::Mat(48, 64, CV_8UC1, cv::Scalar(i * 20)));
-  writer.release();
+  ASSERT_TRUE(WriteGreyRampClip(path));
   {
     // Frame 5's JPEG is zeroed (a damaged sector): its chunk is there, its image is not.
     std::fstream file(path, std::ios::in | std::ios::out | std::ios::binary);

@@ -427,7 +427,6 @@ int Mapper::ExtendFromMap(std::size_t first, std::size_t last, MapUpdate* update
       pose = r->cam_from_world;
     } else if (options_.rotation_only_fallback) {
       pose = TurnFrom(previous_index, *previous, f);
-      if (pose) ++rotation_only_frames_;
     }
     if (!pose) continue;
     cameras_[f] = *pose;
@@ -576,8 +575,12 @@ Status Mapper::RefineRange(std::size_t free_first, bool whole, int iterations, M
     // map disagrees with its own old views by tens of pixels until the final refinement, which then
     // drops those views as outliers, and with them the loop they close. A few views spread over
     // its history hold a point as well as all of them, at a fraction of the cost.
-    std::vector<std::vector<std::pair<std::size_t, Eigen::Vector2d>>> old_views(problem.points.size());
-    std::vector<std::vector<double>> confidences(problem.points.size());
+    struct OldView {
+      std::size_t frame;
+      Eigen::Vector2d pixel;
+      double confidence;
+    };
+    std::vector<std::vector<OldView>> old_views(problem.points.size());
     for (auto it = cameras_.begin(); it != cameras_.end() && it->first < anchor_first; ++it) {
       for (const TrackObservation& o : frames_[it->first].observations) {
         auto p = point_index.find(o.track);
@@ -586,8 +589,7 @@ Status Mapper::RefineRange(std::size_t free_first, bool whole, int iterations, M
         // fight the window's views instead of holding the point: left out.
         const Eigen::Vector3d in_camera = it->second * problem.points[static_cast<std::size_t>(p->second)].position;
         if (!(in_camera.z() > 0) || !((intrinsics_.Project(in_camera) - o.pixel).norm() <= options_.old_view_max_px)) continue;
-        old_views[static_cast<std::size_t>(p->second)].emplace_back(it->first, o.pixel);
-        confidences[static_cast<std::size_t>(p->second)].push_back(o.confidence);
+        old_views[static_cast<std::size_t>(p->second)].push_back({it->first, o.pixel, o.confidence});
       }
     }
     std::map<std::size_t, int> old_camera_index;  // frame index -> problem camera
@@ -597,13 +599,13 @@ Status Mapper::RefineRange(std::size_t free_first, bool whole, int iterations, M
       for (std::size_t k = 0; k < std::min(keep, views.size()); ++k) {
         // Evenly spread from the oldest to the newest view (both always kept when two or more).
         const std::size_t v = keep == 1 ? 0 : k * (views.size() - 1) / std::max<std::size_t>(1, std::min(keep, views.size()) - 1);
-        const std::size_t frame = views[v].first;
-        auto [slot, inserted] = old_camera_index.emplace(frame, static_cast<int>(problem.cameras.size()));
+        const OldView& view = views[v];
+        auto [slot, inserted] = old_camera_index.emplace(view.frame, static_cast<int>(problem.cameras.size()));
         if (inserted) {
-          problem.cameras.push_back({cameras_.at(frame), 0, true});
-          frame_of_camera.push_back(frame);
+          problem.cameras.push_back({cameras_.at(view.frame), 0, true});
+          frame_of_camera.push_back(view.frame);
         }
-        problem.observations.push_back({slot->second, static_cast<int>(p), views[v].second, confidences[p][v], false});
+        problem.observations.push_back({slot->second, static_cast<int>(p), view.pixel, view.confidence, false});
       }
     }
   }

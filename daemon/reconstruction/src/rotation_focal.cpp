@@ -1,4 +1,5 @@
 #include "parasight/reconstruction/rotation_focal.h"
+#include "parasight/reconstruction/rotation_only.h"
 
 #include <algorithm>
 #include <cmath>
@@ -24,26 +25,8 @@ void PairMisfit(const FramePair& pair, double f, double* sum_sq, int* count) {
     p[i] = Eigen::Vector3d(pair.first[i].x() / f, pair.first[i].y() / f, 1.0);
     q[i] = Eigen::Vector3d(pair.second[i].x() / f, pair.second[i].y() / f, 1.0);
   }
-  std::vector<double> weight(n, 1.0), error(n, 0.0);
-  double clip = 0;
-  for (int round = 0; round < 5; ++round) {
-    Eigen::Matrix3d h = Eigen::Matrix3d::Zero();
-    for (std::size_t i = 0; i < n; ++i) h += weight[i] * q[i].normalized() * p[i].normalized().transpose();
-    const Eigen::JacobiSVD<Eigen::Matrix3d> svd(h, Eigen::ComputeFullU | Eigen::ComputeFullV);
-    Eigen::Matrix3d d = Eigen::Matrix3d::Identity();
-    d(2, 2) = (svd.matrixU() * svd.matrixV().transpose()).determinant() < 0 ? -1.0 : 1.0;
-    const Eigen::Matrix3d r = svd.matrixU() * d * svd.matrixV().transpose();
-    for (std::size_t i = 0; i < n; ++i) {
-      const Eigen::Vector3d turned = r * p[i];
-      error[i] = turned.z() > 0 ? (f * turned.head<2>() / turned.z() - pair.second[i]).norm() : 1e6;
-    }
-    std::vector<double> sorted = error;
-    std::nth_element(sorted.begin(), sorted.begin() + static_cast<std::ptrdiff_t>(n / 2), sorted.end());
-    // Tracks on moving things or mismatched: beyond 2.5 medians they count as that and no more.
-    clip = std::max(1.0, 2.5 * sorted[n / 2]);
-    for (std::size_t i = 0; i < n; ++i) weight[i] = error[i] < clip ? 1.0 : clip / error[i];
-  }
-  for (std::size_t i = 0; i < n; ++i) *sum_sq += std::min(error[i], clip) * std::min(error[i], clip);
+  const TurnFit fit = FitTurnRobustly(p, q, f, 5, 1.0);
+  for (const double e : fit.error_px) *sum_sq += std::min(e, fit.clip_px) * std::min(e, fit.clip_px);
   *count += static_cast<int>(n);
 }
 

@@ -18,7 +18,41 @@ Eigen::Matrix3d Kabsch(const std::vector<Eigen::Vector3d>& p, const std::vector<
   return svd.matrixU() * d * svd.matrixV().transpose();
 }
 
+// Pixel errors at `focal_px` of unit rays p turned by r against unit rays q.
+void PixelErrors(const Eigen::Matrix3d& r, const std::vector<Eigen::Vector3d>& p, const std::vector<Eigen::Vector3d>& q, double focal_px,
+                 std::vector<double>* error) {
+  error->resize(p.size());
+  for (std::size_t i = 0; i < p.size(); ++i) {
+    const Eigen::Vector3d turned = r * p[i];
+    (*error)[i] = turned.z() > 0 && q[i].z() > 0 ? focal_px * (turned.head<2>() / turned.z() - q[i].head<2>() / q[i].z()).norm() : 1e6;
+  }
+}
+
+std::vector<Eigen::Vector3d> Normalized(const std::vector<Eigen::Vector3d>& rays, std::size_t n) {
+  std::vector<Eigen::Vector3d> unit(n);
+  for (std::size_t i = 0; i < n; ++i) unit[i] = rays[i].normalized();
+  return unit;
+}
+
 }  // namespace
+
+TurnFit FitTurnRobustly(const std::vector<Eigen::Vector3d>& first, const std::vector<Eigen::Vector3d>& second, double focal_px,
+                        int rounds, double min_clip_px) {
+  TurnFit fit;
+  const std::size_t n = std::min(first.size(), second.size());
+  if (n == 0) return fit;
+  const std::vector<Eigen::Vector3d> p = Normalized(first, n), q = Normalized(second, n);
+  std::vector<double> weight(n, 1.0);
+  for (int round = 0; round < rounds; ++round) {
+    fit.second_from_first = Kabsch(p, q, weight);
+    PixelErrors(fit.second_from_first, p, q, focal_px, &fit.error_px);
+    std::vector<double> sorted = fit.error_px;
+    std::nth_element(sorted.begin(), sorted.begin() + static_cast<std::ptrdiff_t>(n / 2), sorted.end());
+    fit.clip_px = std::max(min_clip_px, 2.5 * sorted[n / 2]);
+    for (std::size_t i = 0; i < n; ++i) weight[i] = fit.error_px[i] < fit.clip_px ? 1.0 : fit.clip_px / fit.error_px[i];
+  }
+  return fit;
+}
 
 RotationOnlySummary EstimateRotationOnly(const std::vector<Eigen::Vector3d>& first, const std::vector<Eigen::Vector3d>& second,
                                          double focal_px, const RotationOnlyOptions& options) {
@@ -26,33 +60,16 @@ RotationOnlySummary EstimateRotationOnly(const std::vector<Eigen::Vector3d>& fir
   const std::size_t n = std::min(first.size(), second.size());
   summary.shared = static_cast<int>(n);
   if (!options.IsValid() || !(focal_px > 0) || static_cast<int>(n) < options.min_inliers) return summary;
-  std::vector<Eigen::Vector3d> p(n), q(n);
-  for (std::size_t i = 0; i < n; ++i) {
-    p[i] = first[i].normalized();
-    q[i] = second[i].normalized();
-  }
-  std::vector<double> weight(n, 1.0), error(n, 0.0);
-  Eigen::Matrix3d r = Eigen::Matrix3d::Identity();
-  auto errors = [&] {
-    for (std::size_t i = 0; i < n; ++i) {
-      const Eigen::Vector3d turned = r * p[i];
-      error[i] = turned.z() > 0 && q[i].z() > 0 ? focal_px * (turned.head<2>() / turned.z() - q[i].head<2>() / q[i].z()).norm() : 1e9;
-    }
-  };
-  // Iteratively reweighted: a slipped track or a moving object counts as a clipped error.
-  for (int round = 0; round < options.rounds; ++round) {
-    r = Kabsch(p, q, weight);
-    errors();
-    std::vector<double> sorted = error;
-    std::nth_element(sorted.begin(), sorted.begin() + static_cast<std::ptrdiff_t>(n / 2), sorted.end());
-    const double clip = std::max(options.inlier_px, 2.5 * sorted[n / 2]);
-    for (std::size_t i = 0; i < n; ++i) weight[i] = error[i] < clip ? 1.0 : clip / error[i];
-  }
+  TurnFit fit = FitTurnRobustly(first, second, focal_px, options.rounds, options.inlier_px);
+  Eigen::Matrix3d& r = fit.second_from_first;
+  std::vector<double>& error = fit.error_px;
   // The last fit on the inliers alone.
+  std::vector<double> weight(n);
   for (std::size_t i = 0; i < n; ++i) weight[i] = error[i] <= options.inlier_px ? 1.0 : 0.0;
   if (std::count(weight.begin(), weight.end(), 1.0) >= 2) {
+    const std::vector<Eigen::Vector3d> p = Normalized(first, n), q = Normalized(second, n);
     r = Kabsch(p, q, weight);
-    errors();
+    PixelErrors(r, p, q, focal_px, &error);
   }
   double squared = 0;
   for (std::size_t i = 0; i < n; ++i) {

@@ -193,7 +193,6 @@ class Mapper {
   bool finishing_ = false;  // Finish() has been called: refinements use final_threads
   // rotation_only_fallback: `to` posed by the turn its tracks show from frame `from`.
   std::optional<Pose> TurnFrom(std::size_t from, const Pose& from_pose, std::size_t to) const;
-  int rotation_only_frames_ = 0;
   double MedianDepthSeenFrom(std::size_t last) const;  // 0 when it sees fewer than 5 map points
   // Bundle adjustment of cameras in frames [free_first, frames) and their points; cameras in the
   // `anchor_frames` before held fixed. `whole` = every camera and point, the focal length released.

@@ -27,6 +27,18 @@ struct RotationOnlySummary {
   double rms_px = 0;  // over the inliers
 };
 
+// The reweighted fit under both EstimateRotationOnly and the rotation-based focal length search
+// (rotation_focal.h): `rounds` weighted Kabsch fits, each followed by the rays' errors in pixels
+// at `focal_px` and new weights, clip / error for a ray past clip = max(min_clip_px, 2.5 medians)
+// (a slipped track or a moving object counts as a clipped error, and no more).
+struct TurnFit {
+  Eigen::Matrix3d second_from_first = Eigen::Matrix3d::Identity();
+  std::vector<double> error_px;  // per ray, at the last fit (1e6 for a ray turned behind the camera)
+  double clip_px = 0;            // the last round's clip
+};
+TurnFit FitTurnRobustly(const std::vector<Eigen::Vector3d>& first, const std::vector<Eigen::Vector3d>& second, double focal_px,
+                        int rounds, double min_clip_px);
+
 // `first` and `second`: the same tracks' rays (any length, z > 0) in the two views; `focal_px`
 // turns ray errors into pixels.
 RotationOnlySummary EstimateRotationOnly(const std::vector<Eigen::Vector3d>& first, const std::vector<Eigen::Vector3d>& second,
