@@ -45,6 +45,16 @@ std::string UndecodableJson(const std::vector<capture::SkippedFrame>& skipped) {
   return out + "]";
 }
 
+// close_loops: what the appearance search found and what closing the loops did.
+std::string LoopsJson(const pipeline::PipelineStats& stats) {
+  const tracking::LoopFinderSummary& f = stats.loop_search;
+  const reconstruction::LoopClosureSummary& c = stats.loop_closure;
+  std::ostringstream out;
+  out << "{\"keyframes\": " << f.keyframes << ", \"pairs_tested\": " << f.pairs_tested << ", \"pairs_linked\": " << f.pairs_linked
+      << ", \"links\": " << f.links << ", \"keyframes_resected\": " << c.keyframes_resected << ", \"corrections\": " << c.corrections
+      << ", \"largest_correction_deg\": " << Json(c.largest_correction_deg) << ", \"tracks_joined\": " << c.tracks_joined << "}";
+  return out.str();
+}
 
 double PercentileOf(std::vector<double> v, double q) {
   if (v.empty()) return 0;
@@ -179,6 +189,7 @@ struct SourceArgs {
   bool no_refind = false;
   bool no_align = false;
   bool no_reobserve = false;
+  bool no_loop_closure = false;
   int reobserve_rounds = pipeline::PipelineOptions().reobserve_rounds;
   double reobserve_angle = pipeline::PipelineOptions().reobserve_max_angle_deg;
   int reobserve_gap = pipeline::PipelineOptions().reobserve_min_gap_keyframes;
@@ -211,6 +222,7 @@ int ReconstructSource(const SourceArgs& args) {
   options.pipeline.refind_map_points = !args.no_refind;
   options.pipeline.tracker.align_to_reference = !args.no_align;
   options.pipeline.reobserve_after_replay = !args.no_reobserve;
+  options.pipeline.close_loops = !args.no_loop_closure;
   options.pipeline.reobserve_rounds = args.reobserve_rounds;
   options.pipeline.reobserve_max_angle_deg = args.reobserve_angle;
   options.pipeline.reobserve_min_gap_keyframes = args.reobserve_gap;
@@ -320,6 +332,7 @@ int ReconstructSource(const SourceArgs& args) {
          << ", \"fy\": " << Json(k.fy()) << ", \"cx\": " << Json(k.cx()) << ", \"cy\": " << Json(k.cy())
          << ", \"calibrated\": " << (args.calib.empty() ? "false" : "true") << "},\n  \"blocks\": " << run->blocks.size()
          << ",\n  \"blocks_pasted\": " << pasted << ",\n  \"reobservations\": " << run->stats.reobservations
+         << ",\n  \"loops\": " << LoopsJson(run->stats)
          << ",\n  \"live_pose\": {\"tracking\": " << tracking << ", \"rotation_only\": " << rotation_only << ", \"lost\": " << lost
          << ", \"initialising\": " << initialising << ", \"latency_p50_ms\": " << Json(PercentileOf(latency, 0.5))
          << ", \"latency_p99_ms\": " << Json(PercentileOf(latency, 0.99)) << "},\n  \"frames_per_second\": "
@@ -327,6 +340,7 @@ int ReconstructSource(const SourceArgs& args) {
          << Json(run->seconds_to_last_pose > 0 ? frames / run->seconds_to_last_pose : 0.0)
          << ",\n  \"seconds\": {\"blocks\": " << Json(solve_ms / 1e3) << ", \"blocks_factorize\": " << Json(factorize_ms / 1e3)
          << ", \"blocks_refine\": " << Json(refine_ms / 1e3) << ", \"final_refinement\": " << Json(run->stats.final_seconds)
+         << ", \"loop_closure\": " << Json(run->stats.loop_search.seconds + run->stats.loop_closure.seconds)
          << ", \"reobserve\": " << Json(run->stats.reobserve_seconds)
          << ", \"to_last_pose\": " << Json(run->seconds_to_last_pose) << ", \"total\": " << Json(run->seconds) << "},\n  \"ground_truth\": " << EvaluateSynthetic(args.source, map, live_tracking) << "\n}\n";
   files.push_back({"report.json", report.str()});
@@ -411,6 +425,9 @@ Runner RegisterReconstruct(CLI::App& app) {
   sub->add_flag("--no-align", source_args->no_align,
                "SOURCE: the tracker's frame-to-frame steps only, without the affine alignment to each feature's "
                "reference window that stops drift");
+  sub->add_flag("--no-loop-closure", source_args->no_loop_closure,
+               "SOURCE: do not link keyframes that see a place seen long before by the appearance of their features, "
+               "nor correct the drift between them before the final refinement");
   sub->add_flag("--no-reobserve", source_args->no_reobserve,
                "SOURCE: after the final map, do not look for map points in the keyframes that lost them (by each "
                "point's window at birth, where the map predicts it), which closes loops such as a turntable's");

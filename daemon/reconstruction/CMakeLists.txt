@@ -15,6 +15,7 @@ parasight_add_layer_library(reconstruction parasight_reconstruction
     src/track_merging.cpp
     src/windowed.cpp
     src/mapper.cpp
+    src/loop_closure.cpp
     src/live_points.cpp
     src/keyframes.cpp
     src/rotation_focal.cpp

@@ -6,9 +6,10 @@ parasight_add_layer_library(tracking parasight_tracking
     src/lucas_kanade.cpp
     src/sparse_flow.cpp
     src/feature_detector.cpp
+    src/loop_finder.cpp
     src/reobserver.cpp
     src/tracker.cpp
-  LINK parasight_common opencv_core opencv_imgproc)
+  LINK parasight_common opencv_core opencv_imgproc opencv_features2d opencv_calib3d)
 # The window loops (bilinear sampling, gradient sums) are written to vectorize.
 target_compile_options(parasight_tracking PRIVATE -O3)
 parasight_precompile(parasight_tracking <opencv2/core.hpp> <opencv2/imgproc.hpp> <Eigen/Core> <vector>)

@@ -172,9 +172,11 @@ def test_real_hand_held_footage_with_its_published_calibration_is_posed_througho
     assert report["intrinsics"]["fx"] == pytest.approx(517.3), "a calibration is held fixed by default"
     posed, errors = tum_rotation_errors(tum, out)
     assert posed >= 285, f"{posed}/300 frames posed"
-    # The default run measures 4.7 mean, 9.0 max; the result moves by a degree or more with small changes
-    # anywhere in the pipeline (docs/real-sequences-results.md).
-    assert errors.mean() < 6.0 and errors.max() < 12.0, f"rotation error mean {errors.mean():.2f}, max {errors.max():.2f} deg"
+    # The camera swings 90 degrees away and back: the loops found by appearance are closed (without
+    # that the map keeps the swing's drift: 4.6 mean, 8.0 max). The default run measures 3.2 mean,
+    # 5.5 max; the result moves by half a degree with small changes anywhere in the pipeline.
+    assert report["loops"]["corrections"] > 0 and report["loops"]["tracks_joined"] > 0, report["loops"]
+    assert errors.mean() < 4.0 and errors.max() < 8.0, f"rotation error mean {errors.mean():.2f}, max {errors.max():.2f} deg"
 
 
 def test_refining_a_published_calibration_keeps_it_a_camera(parasight, shared_data, tmp_path):
@@ -207,8 +209,8 @@ def test_real_hand_held_footage_without_a_calibration_finds_its_focal_length_and
     assert report["intrinsics"]["fx"] == pytest.approx(517.3, rel=0.06), report["intrinsics"]
     posed, errors = tum_rotation_errors(tum, out)
     assert posed >= 285, f"{posed}/300 frames posed"
-    # Measured 3.1-3.2 mean.
-    assert errors.mean() < 5.0, f"rotation error mean {errors.mean():.2f} deg"
+    # Measured 2.1 mean (3.3 without the loop closure).
+    assert errors.mean() < 3.0, f"rotation error mean {errors.mean():.2f} deg"
 
 
 def test_the_dinosaur_from_its_images_on_default_settings(parasight, shared_data, tmp_path):

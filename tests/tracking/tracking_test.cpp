@@ -17,6 +17,7 @@
 #include "parasight/tracking/affine_alignment.h"
 #include "parasight/tracking/feature_detector.h"
 #include "parasight/tracking/image_pyramid.h"
+#include "parasight/tracking/loop_finder.h"
 #include "parasight/tracking/lucas_kanade.h"
 #include "parasight/tracking/reobserver.h"
 #include "parasight/tracking/sparse_flow.h"
@@ -212,6 +213,48 @@ TEST(Reobserver, FindsAPointAgainInAStretchedShiftedKeyframeByItsBirthWindowAndN
   EXPECT_GT(found[0].confidence, 0);
   reobserver.MarkObserved(20, FeatureId(5));
   EXPECT_TRUE(reobserver.Find({{20, FeatureId(5), predicted}}).empty());
+}
+
+// Corners of `grey` as keyframe features with ids from `first_id`, shifted by (dx, dy).
+std::vector<KeyframePoint> CornersAsFeatures(const cv::Mat& grey, std::uint64_t first_id, double dx = 0, double dy = 0) {
+  std::vector<cv::Point2f> corners;
+  cv::goodFeaturesToTrack(grey, corners, 200, 0.01, 8);
+  std::vector<KeyframePoint> points;
+  for (std::size_t i = 0; i < corners.size(); ++i) points.push_back({FeatureId(first_id + i), corners[i].x + dx, corners[i].y + dy});
+  return points;
+}
+
+TEST(LoopFinder, LinksTheTracksOfAPlaceSeenAgainUnderNewIdsAndNothingInAnotherScene) {
+  const cv::Mat place = Texture(400, 300, 11);
+  const cv::Mat again = Shifted(place, 21.0, -13.0, 0.9, 12);  // the camera is back, a little off
+  const cv::Mat elsewhere = Texture(400, 300, 12);
+  LoopFinderOptions options;
+  options.min_gap_keyframes = 1;
+  LoopFinder finder(options);
+  const std::vector<KeyframePoint> first = CornersAsFeatures(place, 1000);
+  std::vector<KeyframePoint> back;  // the same corners, tracked under new ids
+  for (const KeyframePoint& p : first) back.push_back({FeatureId(p.id.value() + 4000), p.x + 21.0, p.y - 13.0});
+  finder.AddKeyframe(10, place, first);
+  finder.AddKeyframe(20, elsewhere, CornersAsFeatures(elsewhere, 9000));
+  finder.AddKeyframe(30, again, back);
+  std::map<std::uint64_t, Pose> poses = {{10, Pose()}, {20, Pose()}, {30, Pose()}};
+  LoopFinderSummary summary;
+  const std::vector<LoopLink> links = finder.Find(poses, &summary);
+  EXPECT_EQ(summary.pairs_tested, 3);  // 20-10, 30-20, 30-10
+  EXPECT_EQ(summary.pairs_linked, 1);
+  ASSERT_GE(links.size(), 60u);
+  int right = 0;
+  for (const LoopLink& l : links) {
+    EXPECT_EQ(l.old_frame_id, 10u);
+    EXPECT_EQ(l.new_frame_id, 30u);
+    right += l.new_id.value() == l.old_id.value() + 4000;
+  }
+  EXPECT_GE(right, static_cast<int>(links.size()) * 95 / 100);
+
+  // Seen by the map as looking elsewhere (60 degrees away): the pair is not even tried.
+  poses[30] = Pose(Eigen::Quaterniond(Eigen::AngleAxisd(60.0 * M_PI / 180.0, Eigen::Vector3d::UnitY())), Eigen::Vector3d::Zero());
+  EXPECT_TRUE(finder.Find(poses, &summary).empty());
+  EXPECT_EQ(summary.pairs_tested, 1);
 }
 
 TEST(FeatureDetector, AFlatImageHasNoFeaturesAndATexturedOneIsFilledWithoutOverlap) {

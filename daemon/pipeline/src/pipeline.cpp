@@ -488,17 +488,24 @@ void Pipeline::TrackingLoop() {
         std::lock_guard lock(lockstep_mutex_);
         sent = ++keyframes_sent_;
       }
-      if (options_.reobserve_after_replay && !info_.live) {
+      const bool reobserve = options_.reobserve_after_replay && !info_.live;
+      if (reobserve || options_.close_loops) {
         std::vector<tracking::KeyframePoint> points;
         points.reserve(tracked.observations.size());
         for (const tracking::Observation& o : tracked.observations) points.push_back({o.id, o.x, o.y});
         std::lock_guard lock(reobserver_mutex_);
-        if (!reobserver_) {
-          tracking::ReobserverOptions reobserver = options_.reobserver;
-          reobserver.window = options_.tracker.window;  // the windows the tracker matched
-          reobserver_ = std::make_unique<tracking::Reobserver>(reobserver);
+        if (reobserve) {
+          if (!reobserver_) {
+            tracking::ReobserverOptions reobserver = options_.reobserver;
+            reobserver.window = options_.tracker.window;  // the windows the tracker matched
+            reobserver_ = std::make_unique<tracking::Reobserver>(reobserver);
+          }
+          reobserver_->AddKeyframe(mapped.frame_id, frame->grey, points);
         }
-        reobserver_->AddKeyframe(mapped.frame_id, frame->grey, points);
+        if (options_.close_loops) {
+          if (!loop_finder_) loop_finder_ = std::make_unique<tracking::LoopFinder>(options_.loop_finder);
+          loop_finder_->AddKeyframe(mapped.frame_id, frame->grey, points);
+        }
       }
       (void)mapper_frames_.Push(std::move(mapped), Overflow::kBlock);
       if (wait) {
@@ -614,11 +621,29 @@ void Pipeline::ReconstructionLoop() {
     }
     // A reset drops the map: nothing more to solve or publish.
     if (!discard_map_) {
-      Expected<reconstruction::MapUpdate> final_update = mapper.Finish();
+      std::unique_ptr<tracking::LoopFinder> loop_finder;
+      {
+        std::lock_guard lock(reobserver_mutex_);
+        loop_finder = std::move(loop_finder_);  // tracking has ended: no more keyframes
+      }
+      tracking::LoopFinderSummary loop_search;
+      reconstruction::LoopSource find_loops;
+      if (loop_finder) {
+        find_loops = [&](const std::map<std::uint64_t, Pose>& poses) {
+          std::vector<reconstruction::TrackLink> links;
+          for (const tracking::LoopLink& l : loop_finder->Find(poses, &loop_search)) {
+            links.push_back({l.old_frame_id, l.new_frame_id, l.old_id.value(), l.new_id.value()});
+          }
+          return links;
+        };
+      }
+      Expected<reconstruction::MapUpdate> final_update = mapper.Finish(find_loops);
       if (final_update.ok()) {
         {
           std::lock_guard lock(stats_mutex_);
           stats_.final_seconds = final_update->seconds;
+          stats_.loop_search = loop_search;
+          stats_.loop_closure = final_update->loops;
         }
         if (std::optional<reconstruction::MapUpdate> again = Reobserve(&mapper)) {
           reconstruction::MergeUpdates(&*final_update, *again);

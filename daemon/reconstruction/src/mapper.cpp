@@ -132,7 +132,7 @@ std::optional<Pose> PoseByTurn(const Pose& from_pose, const std::vector<TrackObs
   return Pose(rotation, -(rotation * from_pose.Center()));
 }
 
-Expected<MapUpdate> Mapper::Finish() {
+Expected<MapUpdate> Mapper::Finish(const LoopSource& find_loops) {
   const auto start = Clock::now();
   MapUpdate update;
   finishing_ = true;
@@ -147,11 +147,18 @@ Expected<MapUpdate> Mapper::Finish() {
     return Status(StatusCode::kNumerical, "no block of the sequence could be factorized and checked" +
                                               (update.block.message.empty() ? std::string() : " (last: " + update.block.message + ")"));
   }
+  if (find_loops && options_.loops.enabled) {
+    std::map<std::uint64_t, Pose> poses;
+    for (const auto& [index, pose] : cameras_) poses[frames_[index].frame_id] = pose;
+    CloseLoops(find_loops(poses), &update);
+  }
   const Intrinsics before = intrinsics_;
   if (Status s = RefineRange(0, true, options_.final_iterations, &update); !s.ok()) return s;
   update.intrinsics_changed = update.intrinsics_changed || before.fx != intrinsics_.fx;
   SortUnique(&update.points_updated);
+  SortUnique(&update.points_removed);
   SortUnique(&update.cameras_updated);
+  DropRemovedPoints(&update);
   update.seconds = Since(start);
   return update;
 }

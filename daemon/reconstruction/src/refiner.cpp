@@ -253,13 +253,16 @@ Expected<RefinerSummary> Refine(BundleProblem* problem, const RefinerOptions& op
   if (!solve(false)) return Status(StatusCode::kNumerical, "refiner: Ceres found no usable solution");
   Store(blocks, problem);
   bool released = false;
+  // The state before the release, for a release the outlier pass below makes implausible.
+  std::vector<Intrinsics> held_intrinsics;
+  Blocks held_blocks;
   if (release) {
     // Shape and motion have converged with the intrinsics fixed; only now let them move. A lens
     // whose coefficients can bend any ray anywhere has a degenerate optimum (the focal length near
     // zero, every point far off-axis, the polynomial doing the projecting): such a result is
     // refused and the solution with the intrinsics held kept.
-    const std::vector<Intrinsics> held_intrinsics = problem->intrinsics;
-    const Blocks held_blocks = blocks;
+    held_intrinsics = problem->intrinsics;
+    held_blocks = blocks;
     if (!solve(true)) return Status(StatusCode::kNumerical, "refiner: Ceres failed once the intrinsics were released");
     Store(blocks, problem);
     std::string why;
@@ -293,6 +296,20 @@ Expected<RefinerSummary> Refine(BundleProblem* problem, const RefinerOptions& op
     if (dropped > 0) {
       if (!solve(released)) return Status(StatusCode::kNumerical, "refiner: Ceres failed after dropping outliers");
       Store(blocks, problem);
+      // The solve after the outliers went still has the intrinsics free, and without the views
+      // that held it a lens can collapse there too: the same test, and the same refusal.
+      std::string why;
+      for (std::size_t i = 0; released && i < problem->intrinsics.size() && why.empty(); ++i) {
+        why = ImplausibleRelease(held_intrinsics[i], problem->intrinsics[i]);
+      }
+      if (!why.empty()) {
+        blocks = held_blocks;
+        Store(blocks, problem);
+        released = summary.intrinsics_released = false;
+        summary.release_refused = why;
+        if (!solve(false)) return Status(StatusCode::kNumerical, "refiner: Ceres failed after dropping outliers");
+        Store(blocks, problem);
+      }
     }
     summary.dropped = dropped;
   }

@@ -26,6 +26,7 @@
 #include "parasight/reconstruction/live_points.h"
 #include "parasight/reconstruction/keyframes.h"
 #include "parasight/reconstruction/mapper.h"
+#include "parasight/tracking/loop_finder.h"
 #include "parasight/tracking/reobserver.h"
 #include "parasight/capture/preview.h"
 #include "parasight/tracking/tracker.h"
@@ -104,6 +105,12 @@ struct PipelineOptions {
   int reobserve_iterations = 10;  // of the whole-map refinement after each round (it starts converged)
   double reobserve_max_angle_deg = 25.0;
   tracking::ReobserverOptions reobserver;
+  // Every source: each keyframe's tracked features get appearance descriptors
+  // (tracking::LoopFinder), and when the session ends the keyframes that see a place seen long
+  // before are linked to it and the drift between them is corrected before the final refinement
+  // (reconstruction/loop_closure.h). The frame-to-frame tracker never reconnects a place it lost.
+  bool close_loops = true;
+  tracking::LoopFinderOptions loop_finder;
 
   // Preview images for viewers (STREAM_PREVIEW), encoded on the tracking thread only while the
   // publisher wants them: at most `preview_fps` per second (0: never).
@@ -126,6 +133,9 @@ struct PipelineStats {
   std::uint64_t reobservations = 0;  // observations added after the replay (reobserve_after_replay)
   double reobserve_seconds = 0;      // the re-observation rounds, refinements included
   double final_seconds = 0;          // the mapper's Finish(): the tail block and the whole-map refinement
+  // close_loops: the pairs of keyframes linked by appearance and what closing them did.
+  tracking::LoopFinderSummary loop_search;
+  reconstruction::LoopClosureSummary loop_closure;
   std::uint64_t blocks_solved = 0, blocks_accepted = 0;
   std::uint64_t frames_skipped_by_mapper = 0;
   // Frames the source could not decode (each also an Event warning), by frame id and why.
@@ -180,6 +190,7 @@ class Pipeline {
   // thread after the last keyframe.
   std::mutex reobserver_mutex_;
   std::unique_ptr<tracking::Reobserver> reobserver_;
+  std::unique_ptr<tracking::LoopFinder> loop_finder_;  // close_loops; same mutex and hand-over
   std::atomic<bool> stop_{false};
   std::atomic<bool> discard_map_{false};
   std::thread capture_thread_, tracking_thread_, recon_thread_;

@@ -23,6 +23,7 @@
 #include "parasight/common/intrinsics.h"
 #include "parasight/common/pose.h"
 #include "parasight/common/status.h"
+#include "parasight/reconstruction/loop_closure.h"
 #include "parasight/reconstruction/resection.h"
 #include "parasight/reconstruction/rotation_only.h"
 #include "parasight/reconstruction/windowed.h"
@@ -126,6 +127,7 @@ struct MapperOptions {
   // of the map's extent after the similarity is refused (a mirrored or distorted block).
   double max_paste_residual = 0.05;
   ResectionOptions resection;  // for frames extended from the map
+  LoopClosureOptions loops;     // in Finish(), when it is given a LoopSource
 };
 
 struct MapUpdate {
@@ -138,6 +140,7 @@ struct MapUpdate {
   std::string focal_choice;        // how the first window's focal length was found (search_focal)
   double seconds = 0;         // everything
   double refine_seconds = 0;  // of which the local (and any whole-map) refinement
+  LoopClosureSummary loops;   // Finish() with a LoopSource
 };
 
 // `later` applied after `update`: the union of what each changed, points removed by either not
@@ -156,8 +159,9 @@ class Mapper {
   // error: the update's block says why and the map is unchanged.
   Expected<MapUpdate> SolveNextBlock();
   // Solves the frames after the last window and refines the whole map with the focal length
-  // released. kNumerical when no block was ever accepted.
-  Expected<MapUpdate> Finish();
+  // released. kNumerical when no block was ever accepted. With `find_loops`, the loops it finds on
+  // the solved map are closed before that refinement (loop_closure.h).
+  Expected<MapUpdate> Finish(const LoopSource& find_loops = {});
 
   // Observations found after the map was solved (tracking::Reobserver after a replay: old points
   // seen again in keyframes that had lost them), as (frame id, observation). Each is added to its
@@ -198,6 +202,12 @@ class Mapper {
   // `anchor_frames` before held fixed. `whole` = every camera and point, the focal length released.
   Status RefineRange(std::size_t free_first, bool whole, int iterations, MapUpdate* update);
   void Publish(double rms_px);
+  // loop_closure.h; defined in loop_closure.cpp.
+  void CloseLoops(const std::vector<TrackLink>& links, MapUpdate* update);
+  // The camera rotation (cam_from_world, the camera at `centre`) that maps the most of the
+  // problem's points onto their pixels, by two-link samples; nullopt when under min_links agree.
+  std::optional<Eigen::Quaterniond> TurnExplainingMost(const ResectionProblem& problem, const Eigen::Vector3d& centre,
+                                                       const LoopClosureOptions& options) const;
 
   Intrinsics intrinsics_;
   MapperOptions options_;

@@ -1,0 +1,56 @@
+#pragma once
+// Loop closure on the streaming map (Mapper::Finish): a hand-held camera swings away and comes back,
+// and by then the chain of blocks has drifted by degrees (TUM fr1_rpy: about 8 deg after its first
+// 90 deg swing). Links found by appearance between an old keyframe's track and a new keyframe's
+// (tracking::LoopFinder, converted by the caller) say both tracks are one scene point. For each
+// newer keyframe in sequence order, its camera is resected against the old tracks' map points; the
+// rigid correction that takes it there is spread over the cameras between the old keyframe and it
+// (a fraction growing linearly with the frame index, about the newer camera's centre; cameras after
+// it get all of it) and over the points (by the median frame that observes them), so the drift is
+// undone before the whole-map refinement, which could not pull a loop tens of pixels off through
+// its robust loss. The linked tracks are then joined into one point each, the old track's id kept,
+// and the refinement closes what remains.
+
+#include <cstdint>
+#include <functional>
+#include <map>
+#include <vector>
+
+#include "parasight/common/pose.h"
+
+namespace parasight::reconstruction {
+
+struct TrackLink {
+  std::uint64_t old_frame_id = 0, new_frame_id = 0;
+  std::uint64_t old_track = 0, new_track = 0;
+};
+
+struct LoopClosureOptions {
+  bool enabled = true;
+  int min_links = 20;              // usable links (old point in the map, new track seen) per keyframe
+  // The turn explaining the most links (sampled from pairs of them, `sample_rounds` times; a link
+  // agrees within `sample_inlier_px`) starts the resection of the links it explains.
+  int sample_rounds = 200;
+  double sample_inlier_px = 8.0;
+  double min_inlier_fraction = 0.25;  // of the keyframe's links within inlier_px after the resection
+  double inlier_px = 3.0;
+  double max_rms_px = 2.5;         // of the resection's inliers
+  double max_correction_deg = 25.0;  // a larger one is taken for a wrong loop
+  // A link is joined only when, after the correction, the old point reprojects within this of the
+  // new track's observation (the whole-map refinement's outlier test has the last word).
+  double join_max_px = 4.0;
+};
+
+struct LoopClosureSummary {
+  int links = 0;              // given
+  int keyframes_resected = 0;  // newer keyframes with enough links
+  int corrections = 0;        // applied
+  double largest_correction_deg = 0;
+  int tracks_joined = 0;
+  double seconds = 0;
+};
+
+// Called by Mapper::Finish with every camera of the map (cam_from_world by frame id); returns links.
+using LoopSource = std::function<std::vector<TrackLink>(const std::map<std::uint64_t, Pose>& cam_from_world)>;
+
+}  // namespace parasight::reconstruction

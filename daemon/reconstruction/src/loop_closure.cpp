@@ -1,0 +1,254 @@
+// Mapper::CloseLoops (loop_closure.h): resect each newer keyframe against the old points its links
+// name, spread the correction over the drifted part of the map, join the linked tracks.
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <random>
+
+#include <Eigen/SVD>
+#include <unordered_set>
+
+#include "parasight/reconstruction/mapper.h"
+
+namespace parasight::reconstruction {
+
+namespace {
+
+// The rigid map x -> R^alpha (x - c) + c + alpha (W(c) - c): `alpha` of the correction W, turning
+// about c (the newer camera's centre: a hand-held camera's drift is mostly a turn about itself).
+Pose Fraction(const Pose& correction, const Eigen::Vector3d& centre, double alpha) {
+  const Eigen::AngleAxisd turn(correction.rotation());
+  const Eigen::Quaterniond q(Eigen::AngleAxisd(alpha * turn.angle(), turn.axis()));
+  const Eigen::Vector3d shift = correction * centre - centre;
+  return Pose(q, centre + alpha * shift - q * centre);
+}
+
+double Share(std::size_t index, std::size_t older, std::size_t newer) {
+  if (index <= older) return 0.0;
+  if (index >= newer) return 1.0;
+  return static_cast<double>(index - older) / static_cast<double>(newer - older);
+}
+
+}  // namespace
+
+std::optional<Eigen::Quaterniond> Mapper::TurnExplainingMost(const ResectionProblem& problem, const Eigen::Vector3d& centre,
+                                                             const LoopClosureOptions& options) const {
+  std::vector<Eigen::Vector3d> world, camera;  // unit rays: old point from the centre; observed
+  for (std::size_t k = 0; k < problem.points.size(); ++k) {
+    const std::optional<Eigen::Vector3d> ray = intrinsics_.Unproject(problem.pixels[k]);
+    const Eigen::Vector3d to_point = problem.points[k] - centre;
+    if (!ray || !(to_point.norm() > 0)) continue;
+    world.push_back(to_point.normalized());
+    camera.push_back(ray->normalized());
+  }
+  if (static_cast<int>(world.size()) < options.min_links) return std::nullopt;
+  const double max_angle = options.sample_inlier_px / intrinsics_.fx;
+  auto fit = [&](const std::vector<std::size_t>& use) {
+    Eigen::Matrix3d h = Eigen::Matrix3d::Zero();
+    for (std::size_t k : use) h += camera[k] * world[k].transpose();
+    Eigen::JacobiSVD<Eigen::Matrix3d> svd(h, Eigen::ComputeFullU | Eigen::ComputeFullV);
+    Eigen::Matrix3d d = Eigen::Matrix3d::Identity();
+    d(2, 2) = (svd.matrixU() * svd.matrixV().transpose()).determinant() < 0 ? -1.0 : 1.0;
+    return Eigen::Matrix3d(svd.matrixU() * d * svd.matrixV().transpose());  // camera = R world
+  };
+  auto explained = [&](const Eigen::Matrix3d& r) {
+    std::vector<std::size_t> in;
+    for (std::size_t k = 0; k < world.size(); ++k) {
+      if (std::acos(std::clamp((r * world[k]).dot(camera[k]), -1.0, 1.0)) <= max_angle) in.push_back(k);
+    }
+    return in;
+  };
+  std::mt19937 random(12345);  // a fixed seed: replays give the same map every time
+  std::uniform_int_distribution<std::size_t> pick(0, world.size() - 1);
+  std::vector<std::size_t> best;
+  for (int round = 0; round < options.sample_rounds; ++round) {
+    const std::size_t a = pick(random), b = pick(random);
+    if (a == b || std::abs(world[a].dot(world[b])) > 0.9999) continue;
+    std::vector<std::size_t> in = explained(fit({a, b}));
+    if (in.size() > best.size()) best = std::move(in);
+  }
+  if (static_cast<int>(best.size()) < options.min_links) return std::nullopt;
+  return Eigen::Quaterniond(fit(explained(fit(best))));
+}
+
+void Mapper::CloseLoops(const std::vector<TrackLink>& links, MapUpdate* update) {
+  const auto start = std::chrono::steady_clock::now();
+  LoopClosureSummary& summary = update->loops;
+  summary = {};
+  summary.links = static_cast<int>(links.size());
+  const LoopClosureOptions& options = options_.loops;
+  auto index_of = [&](std::uint64_t frame_id) -> std::optional<std::size_t> {
+    auto it = std::lower_bound(frames_.begin(), frames_.end(), frame_id,
+                               [](const MapperFrame& f, std::uint64_t id) { return f.frame_id < id; });
+    if (it == frames_.end() || it->frame_id != frame_id) return std::nullopt;
+    return static_cast<std::size_t>(it - frames_.begin());
+  };
+  struct Link {
+    std::size_t older = 0;
+    std::uint64_t old_track = 0, new_track = 0;
+    Eigen::Vector2d pixel;  // of the new track in the newer keyframe
+  };
+  std::map<std::size_t, std::vector<Link>> by_newer;
+  for (const TrackLink& l : links) {
+    const std::optional<std::size_t> older = index_of(l.old_frame_id), newer = index_of(l.new_frame_id);
+    if (!older || !newer || *older >= *newer || cameras_.count(*older) == 0 || cameras_.count(*newer) == 0) continue;
+    if (points_.count(l.old_track) == 0) continue;
+    const auto& seen = frames_[*newer].observations;
+    auto o = std::find_if(seen.begin(), seen.end(), [&](const TrackObservation& t) { return t.track == l.new_track; });
+    if (o == seen.end() || !(o->confidence > 0)) continue;
+    by_newer[*newer].push_back({*older, l.old_track, l.new_track, o->pixel});
+  }
+  if (by_newer.empty()) return;
+
+  // The posed frames observing each map point, for its share of a correction (the median one) and
+  // which track of a joined pair is older.
+  std::unordered_map<std::uint64_t, std::vector<std::size_t>> seen_in;
+  for (const auto& [index, pose] : cameras_) {
+    for (const TrackObservation& o : frames_[index].observations) {
+      if (points_.count(o.track) != 0) seen_in[o.track].push_back(index);
+    }
+  }
+  auto median_frame = [&](std::uint64_t track) -> std::optional<std::size_t> {
+    auto it = seen_in.find(track);
+    if (it == seen_in.end() || it->second.empty()) return std::nullopt;
+    return it->second[it->second.size() / 2];
+  };
+
+  std::vector<std::pair<std::uint64_t, std::uint64_t>> joins;  // (old track, new track)
+  ResectionOptions resection = options_.resection;
+  resection.max_iterations = std::max(resection.max_iterations, 30);  // it starts degrees off
+  resection.min_points = options.min_links;
+  for (const auto& [newer, group] : by_newer) {
+    if (static_cast<int>(group.size()) < options.min_links) continue;
+    ResectionProblem problem;
+    for (const Link& l : group) {
+      problem.points.push_back(points_.at(l.old_track).position);
+      problem.pixels.push_back(l.pixel);
+    }
+    const Pose drifted = cameras_.at(newer);
+    // Links are appearance matches: many are wrong, too many for the resection's robust loss, so
+    // the turn of the camera that fits the most of them (drift is mostly a turn) is found first by
+    // sampling pairs, and only the links it explains are resected.
+    const std::optional<Eigen::Quaterniond> turned = TurnExplainingMost(problem, drifted.Center(), options);
+    if (!turned) continue;
+    ResectionProblem explained;
+    const Pose start_pose(*turned, -(*turned * drifted.Center()));
+    for (std::size_t k = 0; k < problem.points.size(); ++k) {
+      const Eigen::Vector3d in_camera = start_pose * problem.points[k];
+      if (in_camera.z() > 0 && (intrinsics_.Project(in_camera) - problem.pixels[k]).norm() <= options.sample_inlier_px) {
+        explained.points.push_back(problem.points[k]);
+        explained.pixels.push_back(problem.pixels[k]);
+      }
+    }
+    if (static_cast<int>(explained.points.size()) < options.min_links) continue;
+    Expected<ResectionSummary> resected = Resect(explained, intrinsics_, start_pose, resection);
+    if (!resected.ok() || resected->status != ResectionStatus::kTracking) continue;
+    ++summary.keyframes_resected;
+    std::vector<std::size_t> inliers;
+    double squared = 0;
+    for (std::size_t k = 0; k < group.size(); ++k) {
+      const Eigen::Vector3d in_camera = resected->cam_from_world * problem.points[k];
+      if (!(in_camera.z() > 0)) continue;
+      const double e = (intrinsics_.Project(in_camera) - group[k].pixel).norm();
+      if (e <= options.inlier_px) {
+        inliers.push_back(k);
+        squared += e * e;
+      }
+    }
+    const auto count = static_cast<double>(inliers.size());
+    if (static_cast<int>(inliers.size()) < options.min_links || count < options.min_inlier_fraction * static_cast<double>(group.size()) ||
+        std::sqrt(squared / count) > options.max_rms_px) {
+      continue;
+    }
+    // Old world <- drifted world: where the newer camera's view of the old points puts it.
+    const Pose correction = resected->cam_from_world.Inverse() * drifted;
+    const double angle_deg = correction.rotation().angularDistance(Eigen::Quaterniond::Identity()) * 180.0 / M_PI;
+    if (angle_deg > options.max_correction_deg) continue;
+    std::size_t older = newer;
+    for (std::size_t k : inliers) older = std::min(older, group[k].older);
+    const Eigen::Vector3d centre = drifted.Center();
+    for (auto& [index, pose] : cameras_) {
+      const double share = Share(index, older, newer);
+      if (share == 0.0) continue;
+      pose = pose * Fraction(correction, centre, share).Inverse();
+      update->cameras_updated.push_back(frames_[index].frame_id);
+    }
+    for (auto& [track, point] : points_) {
+      const std::optional<std::size_t> median = median_frame(track);
+      if (!median) continue;
+      const double share = Share(*median, older, newer);
+      if (share == 0.0) continue;
+      point.position = Fraction(correction, centre, share) * point.position;
+      update->points_updated.push_back(track);
+    }
+    ++summary.corrections;
+    summary.largest_correction_deg = std::max(summary.largest_correction_deg, angle_deg);
+    for (std::size_t k : inliers) joins.emplace_back(group[k].old_track, group[k].new_track);
+  }
+
+  // Join the linked tracks: each group of linked tracks becomes its earliest-seen track.
+  std::unordered_map<std::uint64_t, std::uint64_t> parent;
+  auto find = [&](std::uint64_t t) {
+    auto it = parent.find(t);
+    if (it == parent.end()) return t;
+    std::uint64_t root = it->second;
+    while (true) {
+      auto next = parent.find(root);
+      if (next == parent.end() || next->second == root) break;
+      root = next->second;
+    }
+    parent[t] = root;
+    return root;
+  };
+  auto first_seen = [&](std::uint64_t t) {
+    auto it = seen_in.find(t);
+    return it == seen_in.end() || it->second.empty() ? frames_.size() : it->second.front();
+  };
+  for (const auto& [a, b] : joins) {
+    std::uint64_t ra = find(a), rb = find(b);
+    if (ra == rb) continue;
+    if (std::make_pair(first_seen(rb), rb) < std::make_pair(first_seen(ra), ra)) std::swap(ra, rb);
+    parent[rb] = ra;
+    parent.try_emplace(ra, ra);
+  }
+  if (parent.empty()) {
+    summary.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    return;
+  }
+  for (MapperFrame& frame : frames_) {
+    // A frame that sees two tracks of one group (a wrong link) keeps the kept track's view, or
+    // the first.
+    std::unordered_set<std::uint64_t> roots;
+    std::vector<TrackObservation> kept;
+    kept.reserve(frame.observations.size());
+    for (const TrackObservation& o : frame.observations) {
+      if (find(o.track) == o.track) {
+        roots.insert(o.track);
+        kept.push_back(o);
+      }
+    }
+    for (TrackObservation o : frame.observations) {
+      const std::uint64_t root = find(o.track);
+      if (root == o.track || !roots.insert(root).second) continue;
+      o.track = root;
+      kept.push_back(o);
+    }
+    frame.observations = std::move(kept);
+  }
+  for (const auto& [track, unused] : parent) {
+    const std::uint64_t root = find(track);
+    if (root == track) continue;
+    ++summary.tracks_joined;
+    if (auto p = points_.find(track); p != points_.end()) {
+      points_.try_emplace(root, p->second);
+      points_.erase(p);
+      update->points_removed.push_back(track);
+    }
+    if (auto c = colours_.find(track); c != colours_.end()) colours_.try_emplace(root, c->second);
+    update->points_updated.push_back(root);
+  }
+  summary.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+}
+
+}  // namespace parasight::reconstruction
