@@ -230,13 +230,15 @@ TEST(LoopFinder, LinksTheTracksOfAPlaceSeenAgainUnderNewIdsAndNothingInAnotherSc
   const cv::Mat elsewhere = Texture(400, 300, 12);
   LoopFinderOptions options;
   options.min_gap_keyframes = 1;
-  LoopFinder finder(options);
   const std::vector<KeyframePoint> first = CornersAsFeatures(place, 1000);
   std::vector<KeyframePoint> back;  // the same corners, tracked under new ids
   for (const KeyframePoint& p : first) back.push_back({FeatureId(p.id.value() + 4000), p.x + 21.0, p.y - 13.0});
-  finder.AddKeyframe(10, place, first);
-  finder.AddKeyframe(20, elsewhere, CornersAsFeatures(elsewhere, 9000));
-  finder.AddKeyframe(30, again, back);
+  options.max_keyframes = 3;
+  LoopFinder finder(options);
+  EXPECT_TRUE(finder.AddKeyframe(10, place, first));
+  EXPECT_TRUE(finder.AddKeyframe(20, elsewhere, CornersAsFeatures(elsewhere, 9000)));
+  EXPECT_TRUE(finder.AddKeyframe(30, again, back));
+  EXPECT_FALSE(finder.AddKeyframe(40, again, back));  // max_keyframes: memory stays bounded
   std::map<std::uint64_t, Pose> poses = {{10, Pose()}, {20, Pose()}, {30, Pose()}};
   LoopFinderSummary summary;
   const std::vector<LoopLink> links = finder.Find(poses, &summary);

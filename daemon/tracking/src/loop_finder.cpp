@@ -11,8 +11,9 @@ namespace parasight::tracking {
 
 LoopFinder::LoopFinder(const LoopFinderOptions& options) : options_(options) {}
 
-void LoopFinder::AddKeyframe(std::uint64_t frame_id, const cv::Mat& grey, const std::vector<KeyframePoint>& observed) {
+bool LoopFinder::AddKeyframe(std::uint64_t frame_id, const cv::Mat& grey, const std::vector<KeyframePoint>& observed) {
   CV_Assert(grey.type() == CV_8UC1);
+  if (static_cast<int>(keyframes_.size()) >= options_.max_keyframes) return false;
   Keyframe keyframe;
   keyframe.frame_id = frame_id;
   std::vector<cv::KeyPoint> points;
@@ -36,6 +37,7 @@ void LoopFinder::AddKeyframe(std::uint64_t frame_id, const cv::Mat& grey, const 
     }
   }
   keyframes_.push_back(std::move(keyframe));
+  return true;
 }
 
 std::vector<std::pair<int, int>> LoopFinder::Match(const Keyframe& older, const Keyframe& newer) const {

@@ -38,6 +38,9 @@ struct LoopFinderOptions {
   int ransac_iterations = 300;
   int min_inliers = 25;              // of the fundamental matrix, for a pair to count
   int border_px = 16;                // ORB's patch needs this much image around a feature
+  // Keyframes described (about 10 KB each); later ones are not, so a long live session's memory and
+  // the search at its end stay bounded.
+  int max_keyframes = 2000;
 };
 
 struct LoopLink {
@@ -58,8 +61,8 @@ class LoopFinder {
   explicit LoopFinder(const LoopFinderOptions& options = {});
 
   // A keyframe's image (CV_8UC1) and its tracked features: their descriptors are computed now (the
-  // image is not kept).
-  void AddKeyframe(std::uint64_t frame_id, const cv::Mat& grey, const std::vector<KeyframePoint>& observed);
+  // image is not kept). False when max_keyframes are already described.
+  bool AddKeyframe(std::uint64_t frame_id, const cv::Mat& grey, const std::vector<KeyframePoint>& observed);
 
   // Links between keyframes the map has poses for (cam_from_world by frame id), in increasing order
   // of the newer keyframe.
