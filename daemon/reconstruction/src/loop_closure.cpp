@@ -32,18 +32,22 @@ double Share(std::size_t index, std::size_t older, std::size_t newer) {
 
 }  // namespace
 
-std::optional<Eigen::Quaterniond> Mapper::TurnExplainingMost(const ResectionProblem& problem, const Eigen::Vector3d& centre,
-                                                             const LoopClosureOptions& options) const {
-  std::vector<Eigen::Vector3d> world, camera;  // unit rays: old point from the centre; observed
+namespace {
+
+// The camera rotation (cam_from_world, the camera at `centre`) that maps the most of the problem's
+// points onto their pixels within `max_px`, by two-correspondence samples.
+std::optional<Eigen::Quaterniond> TurnExplainingMost(const ResectionProblem& problem, const Intrinsics& intrinsics,
+                                                     const Eigen::Vector3d& centre, const RobustResectionOptions& options) {
+  std::vector<Eigen::Vector3d> world, camera;  // unit rays: the point from the centre; observed
   for (std::size_t k = 0; k < problem.points.size(); ++k) {
-    const std::optional<Eigen::Vector3d> ray = intrinsics_.Unproject(problem.pixels[k]);
+    const std::optional<Eigen::Vector3d> ray = intrinsics.Unproject(problem.pixels[k]);
     const Eigen::Vector3d to_point = problem.points[k] - centre;
     if (!ray || !(to_point.norm() > 0)) continue;
     world.push_back(to_point.normalized());
     camera.push_back(ray->normalized());
   }
-  if (static_cast<int>(world.size()) < options.min_links) return std::nullopt;
-  const double max_angle = options.sample_inlier_px / intrinsics_.fx;
+  if (static_cast<int>(world.size()) < options.min_inliers) return std::nullopt;
+  const double max_angle = options.sample_inlier_px / intrinsics.fx;
   auto fit = [&](const std::vector<std::size_t>& use) {
     Eigen::Matrix3d h = Eigen::Matrix3d::Zero();
     for (std::size_t k : use) h += camera[k] * world[k].transpose();
@@ -68,8 +72,51 @@ std::optional<Eigen::Quaterniond> Mapper::TurnExplainingMost(const ResectionProb
     std::vector<std::size_t> in = explained(fit({a, b}));
     if (in.size() > best.size()) best = std::move(in);
   }
-  if (static_cast<int>(best.size()) < options.min_links) return std::nullopt;
+  if (static_cast<int>(best.size()) < options.min_inliers) return std::nullopt;
   return Eigen::Quaterniond(fit(explained(fit(best))));
+}
+
+}  // namespace
+
+std::optional<RobustResection> ResectRobustly(const ResectionProblem& problem, const Intrinsics& intrinsics,
+                                              const Eigen::Vector3d& centre, const RobustResectionOptions& options) {
+  if (problem.points.size() != problem.pixels.size() || static_cast<int>(problem.points.size()) < options.min_inliers) return std::nullopt;
+  const std::optional<Eigen::Quaterniond> turned = TurnExplainingMost(problem, intrinsics, centre, options);
+  if (!turned) return std::nullopt;
+  const Pose start(*turned, -(*turned * centre));
+  ResectionProblem explained;
+  for (std::size_t k = 0; k < problem.points.size(); ++k) {
+    const Eigen::Vector3d in_camera = start * problem.points[k];
+    if (in_camera.z() > 0 && (intrinsics.Project(in_camera) - problem.pixels[k]).norm() <= options.sample_inlier_px) {
+      explained.points.push_back(problem.points[k]);
+      explained.pixels.push_back(problem.pixels[k]);
+    }
+  }
+  if (static_cast<int>(explained.points.size()) < options.min_inliers) return std::nullopt;
+  ResectionOptions resection = options.resection;
+  resection.max_iterations = std::max(resection.max_iterations, 30);  // it may start degrees off
+  resection.min_points = options.min_inliers;
+  Expected<ResectionSummary> resected = Resect(explained, intrinsics, start, resection);
+  if (!resected.ok() || resected->status != ResectionStatus::kTracking) return std::nullopt;
+  RobustResection out;
+  out.cam_from_world = resected->cam_from_world;
+  double squared = 0;
+  for (std::size_t k = 0; k < problem.points.size(); ++k) {
+    const Eigen::Vector3d in_camera = out.cam_from_world * problem.points[k];
+    if (!(in_camera.z() > 0)) continue;
+    const double e = (intrinsics.Project(in_camera) - problem.pixels[k]).norm();
+    if (e <= options.inlier_px) {
+      out.inliers.push_back(k);
+      squared += e * e;
+    }
+  }
+  const auto count = static_cast<double>(out.inliers.size());
+  if (static_cast<int>(out.inliers.size()) < options.min_inliers || count < options.min_inlier_fraction * static_cast<double>(problem.points.size())) {
+    return std::nullopt;
+  }
+  out.rms_px = std::sqrt(squared / count);
+  if (out.rms_px > options.max_rms_px) return std::nullopt;
+  return out;
 }
 
 void Mapper::CloseLoops(const std::vector<TrackLink>& links, MapUpdate* update) {
@@ -116,51 +163,21 @@ void Mapper::CloseLoops(const std::vector<TrackLink>& links, MapUpdate* update) 
   };
 
   std::vector<std::pair<std::uint64_t, std::uint64_t>> joins;  // (old track, new track)
-  ResectionOptions resection = options_.resection;
-  resection.max_iterations = std::max(resection.max_iterations, 30);  // it starts degrees off
-  resection.min_points = options.min_links;
   for (const auto& [newer, group] : by_newer) {
-    if (static_cast<int>(group.size()) < options.min_links) continue;
+    if (static_cast<int>(group.size()) < options.resection.min_inliers) continue;
     ResectionProblem problem;
     for (const Link& l : group) {
       problem.points.push_back(points_.at(l.old_track).position);
       problem.pixels.push_back(l.pixel);
     }
     const Pose drifted = cameras_.at(newer);
-    // Links are appearance matches: many are wrong, too many for the resection's robust loss, so
-    // the turn of the camera that fits the most of them (drift is mostly a turn) is found first by
-    // sampling pairs, and only the links it explains are resected.
-    const std::optional<Eigen::Quaterniond> turned = TurnExplainingMost(problem, drifted.Center(), options);
-    if (!turned) continue;
-    ResectionProblem explained;
-    const Pose start_pose(*turned, -(*turned * drifted.Center()));
-    for (std::size_t k = 0; k < problem.points.size(); ++k) {
-      const Eigen::Vector3d in_camera = start_pose * problem.points[k];
-      if (in_camera.z() > 0 && (intrinsics_.Project(in_camera) - problem.pixels[k]).norm() <= options.sample_inlier_px) {
-        explained.points.push_back(problem.points[k]);
-        explained.pixels.push_back(problem.pixels[k]);
-      }
-    }
-    if (static_cast<int>(explained.points.size()) < options.min_links) continue;
-    Expected<ResectionSummary> resected = Resect(explained, intrinsics_, start_pose, resection);
-    if (!resected.ok() || resected->status != ResectionStatus::kTracking) continue;
+    // Links are appearance matches: many are wrong, too many for the resection's robust loss alone.
+    RobustResectionOptions robust = options.resection;
+    robust.resection = options_.resection;
+    const std::optional<RobustResection> resected = ResectRobustly(problem, intrinsics_, drifted.Center(), robust);
+    if (!resected) continue;
     ++summary.keyframes_resected;
-    std::vector<std::size_t> inliers;
-    double squared = 0;
-    for (std::size_t k = 0; k < group.size(); ++k) {
-      const Eigen::Vector3d in_camera = resected->cam_from_world * problem.points[k];
-      if (!(in_camera.z() > 0)) continue;
-      const double e = (intrinsics_.Project(in_camera) - group[k].pixel).norm();
-      if (e <= options.inlier_px) {
-        inliers.push_back(k);
-        squared += e * e;
-      }
-    }
-    const auto count = static_cast<double>(inliers.size());
-    if (static_cast<int>(inliers.size()) < options.min_links || count < options.min_inlier_fraction * static_cast<double>(group.size()) ||
-        std::sqrt(squared / count) > options.max_rms_px) {
-      continue;
-    }
+    const std::vector<std::size_t>& inliers = resected->inliers;
     // Old world <- drifted world: where the newer camera's view of the old points puts it.
     const Pose correction = resected->cam_from_world.Inverse() * drifted;
     const double angle_deg = correction.rotation().angularDistance(Eigen::Quaterniond::Identity()) * 180.0 / M_PI;

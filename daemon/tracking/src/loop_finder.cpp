@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <unordered_set>
 
 #include <opencv2/calib3d.hpp>
 #include <opencv2/features2d.hpp>
@@ -11,60 +12,72 @@ namespace parasight::tracking {
 
 LoopFinder::LoopFinder(const LoopFinderOptions& options) : options_(options) {}
 
-bool LoopFinder::AddKeyframe(std::uint64_t frame_id, const cv::Mat& grey, const std::vector<KeyframePoint>& observed) {
+DescribedFeatures LoopFinder::Describe(const cv::Mat& grey, const std::vector<KeyframePoint>& observed) const {
   CV_Assert(grey.type() == CV_8UC1);
-  if (static_cast<int>(keyframes_.size()) >= options_.max_keyframes) return false;
-  Keyframe keyframe;
-  keyframe.frame_id = frame_id;
+  DescribedFeatures described;
   std::vector<cv::KeyPoint> points;
   std::vector<FeatureId> ids;
   const double border = options_.border_px;
   for (const KeyframePoint& p : observed) {
-    keyframe.all_ids.insert(p.id.value());
     if (p.x < border || p.y < border || p.x > grey.cols - 1 - border || p.y > grey.rows - 1 - border) continue;
     // class_id carries the index back: ORB drops keypoints it cannot describe.
     points.emplace_back(static_cast<float>(p.x), static_cast<float>(p.y), 31.0f, -1.0f, 0.0f, 0, static_cast<int>(ids.size()));
     ids.push_back(p.id);
   }
-  if (!points.empty()) {
-    // Upright descriptors at the tracked positions (no detection): the tracker chose the corners,
-    // and a hand-held camera's roll between two views of one place is mostly small.
-    static thread_local cv::Ptr<cv::ORB> orb = cv::ORB::create();
-    orb->compute(grey, points, keyframe.descriptors);
-    for (const cv::KeyPoint& k : points) {
-      keyframe.ids.push_back(ids[static_cast<std::size_t>(k.class_id)]);
-      keyframe.pixels.push_back(k.pt);
-    }
+  if (points.empty()) return described;
+  // Upright descriptors at the tracked positions (no detection): the tracker chose the corners,
+  // and a hand-held camera's roll between two views of one place is mostly small.
+  static thread_local cv::Ptr<cv::ORB> orb = cv::ORB::create();
+  orb->compute(grey, points, described.descriptors);
+  for (const cv::KeyPoint& k : points) {
+    described.ids.push_back(ids[static_cast<std::size_t>(k.class_id)]);
+    described.pixels.push_back(k.pt);
   }
+  return described;
+}
+
+bool LoopFinder::AddKeyframe(std::uint64_t frame_id, const cv::Mat& grey, const std::vector<KeyframePoint>& observed) {
+  if (static_cast<int>(keyframes_.size()) >= options_.max_keyframes) return false;
+  Keyframe keyframe;
+  keyframe.frame_id = frame_id;
+  keyframe.features = Describe(grey, observed);
+  for (const KeyframePoint& p : observed) keyframe.all_ids.insert(p.id.value());
   keyframes_.push_back(std::move(keyframe));
   return true;
 }
 
-std::vector<std::pair<int, int>> LoopFinder::Match(const Keyframe& older, const Keyframe& newer) const {
-  std::vector<std::pair<int, int>> kept;
-  if (older.descriptors.rows < options_.min_inliers || newer.descriptors.rows < options_.min_inliers) return kept;
+std::vector<std::pair<int, int>> LoopFinder::RatioMatches(const DescribedFeatures& older, const DescribedFeatures& newer) const {
+  std::vector<std::pair<int, int>> out;
+  if (older.descriptors.empty() || newer.descriptors.empty()) return out;
   // Each newer descriptor's two nearest older ones: a match is kept when the nearest is clearly
   // nearer than the second (Lowe's ratio) and no other newer descriptor claims the same older one.
   cv::BFMatcher matcher(cv::NORM_HAMMING);
   std::vector<std::vector<cv::DMatch>> nearest;
   matcher.knnMatch(newer.descriptors, older.descriptors, nearest, 2);
-  std::vector<cv::DMatch> matches;
   std::vector<int> claims(static_cast<std::size_t>(older.descriptors.rows), 0);
   for (const std::vector<cv::DMatch>& n : nearest) {
     if (n.empty() || n[0].distance > options_.max_hamming_distance) continue;
     if (n.size() > 1 && n[0].distance > options_.max_distance_ratio * n[1].distance) continue;
     ++claims[static_cast<std::size_t>(n[0].trainIdx)];
-    matches.emplace_back(n[0].trainIdx, n[0].queryIdx, n[0].distance);  // (older, newer)
+    out.emplace_back(n[0].trainIdx, n[0].queryIdx);
   }
+  std::erase_if(out, [&](const std::pair<int, int>& m) {
+    // Claimed twice, or the same track in both (the tracker already connects them).
+    return claims[static_cast<std::size_t>(m.first)] != 1 || older.ids[static_cast<std::size_t>(m.first)] == newer.ids[static_cast<std::size_t>(m.second)];
+  });
+  return out;
+}
+
+std::vector<std::pair<int, int>> LoopFinder::Match(const Keyframe& older_keyframe, const Keyframe& newer_keyframe) const {
+  std::vector<std::pair<int, int>> kept;
+  const DescribedFeatures& older = older_keyframe.features;
+  const DescribedFeatures& newer = newer_keyframe.features;
+  if (older.descriptors.rows < options_.min_inliers || newer.descriptors.rows < options_.min_inliers) return kept;
   std::vector<cv::Point2f> a, b;
-  std::vector<std::pair<int, int>> candidates;
-  for (const cv::DMatch& m : matches) {
-    if (claims[static_cast<std::size_t>(m.queryIdx)] != 1) continue;
-    // The same track in both: the tracker already connects them.
-    if (older.ids[static_cast<std::size_t>(m.queryIdx)] == newer.ids[static_cast<std::size_t>(m.trainIdx)]) continue;
-    a.push_back(older.pixels[static_cast<std::size_t>(m.queryIdx)]);
-    b.push_back(newer.pixels[static_cast<std::size_t>(m.trainIdx)]);
-    candidates.emplace_back(m.queryIdx, m.trainIdx);
+  const std::vector<std::pair<int, int>> candidates = RatioMatches(older, newer);
+  for (const auto& [i, j] : candidates) {
+    a.push_back(older.pixels[static_cast<std::size_t>(i)]);
+    b.push_back(newer.pixels[static_cast<std::size_t>(j)]);
   }
   if (static_cast<int>(candidates.size()) < options_.min_inliers) return kept;
   std::vector<unsigned char> inlier;
@@ -117,7 +130,7 @@ std::vector<LoopLink> LoopFinder::Find(const std::map<std::uint64_t, Pose>& cam_
       if (kept.empty()) continue;
       ++s.pairs_linked;
       for (const auto& [i, j] : kept) {
-        links.push_back({older.frame_id, newer.frame_id, older.ids[static_cast<std::size_t>(i)], newer.ids[static_cast<std::size_t>(j)]});
+        links.push_back({older.frame_id, newer.frame_id, older.features.ids[static_cast<std::size_t>(i)], newer.features.ids[static_cast<std::size_t>(j)]});
       }
     }
   }

@@ -16,7 +16,11 @@
 #include <map>
 #include <vector>
 
+#include <optional>
+
+#include "parasight/common/intrinsics.h"
 #include "parasight/common/pose.h"
+#include "parasight/reconstruction/resection.h"
 
 namespace parasight::reconstruction {
 
@@ -25,20 +29,36 @@ struct TrackLink {
   std::uint64_t old_track = 0, new_track = 0;
 };
 
-struct LoopClosureOptions {
-  bool enabled = true;
-  int min_links = 20;              // usable links (old point in the map, new track seen) per keyframe
-  // The turn explaining the most links (sampled from pairs of them, `sample_rounds` times; a link
-  // agrees within `sample_inlier_px`) starts the resection of the links it explains.
+// A camera posed from 2D-3D correspondences of which many may be wrong (appearance matches): the
+// camera turn about `centre` (a guess of where it is: drift, or a hand-held camera, moves it far
+// less than it turns it) explaining the most correspondences is found from two-correspondence
+// samples, then the correspondences it explains within `sample_inlier_px` are resected (resection.h)
+// and those within `inlier_px` kept: at least `min_inliers`, `min_inlier_fraction` of all, with an
+// RMS under `max_rms_px`.
+struct RobustResectionOptions {
+  int min_inliers = 20;
   int sample_rounds = 200;
   double sample_inlier_px = 8.0;
-  double min_inlier_fraction = 0.25;  // of the keyframe's links within inlier_px after the resection
   double inlier_px = 3.0;
-  double max_rms_px = 2.5;         // of the resection's inliers
+  double min_inlier_fraction = 0.25;
+  double max_rms_px = 2.5;
+  ResectionOptions resection;  // max_iterations at least 30 and min_points = min_inliers are imposed
+};
+
+struct RobustResection {
+  Pose cam_from_world;
+  std::vector<std::size_t> inliers;  // indices into the problem's points
+  double rms_px = 0;
+};
+
+// nullopt when no pose passes the tests. Deterministic (a fixed seed).
+std::optional<RobustResection> ResectRobustly(const ResectionProblem& problem, const Intrinsics& intrinsics,
+                                              const Eigen::Vector3d& centre, const RobustResectionOptions& options = {});
+
+struct LoopClosureOptions {
+  bool enabled = true;
+  RobustResectionOptions resection;  // of a newer keyframe against the old points its links name
   double max_correction_deg = 25.0;  // a larger one is taken for a wrong loop
-  // A link is joined only when, after the correction, the old point reprojects within this of the
-  // new track's observation (the whole-map refinement's outlier test has the last word).
-  double join_max_px = 4.0;
 };
 
 struct LoopClosureSummary {

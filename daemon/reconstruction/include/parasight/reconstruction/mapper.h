@@ -204,10 +204,6 @@ class Mapper {
   void Publish(double rms_px);
   // loop_closure.h; defined in loop_closure.cpp.
   void CloseLoops(const std::vector<TrackLink>& links, MapUpdate* update);
-  // The camera rotation (cam_from_world, the camera at `centre`) that maps the most of the
-  // problem's points onto their pixels, by two-link samples; nullopt when under min_links agree.
-  std::optional<Eigen::Quaterniond> TurnExplainingMost(const ResectionProblem& problem, const Eigen::Vector3d& centre,
-                                                       const LoopClosureOptions& options) const;
 
   Intrinsics intrinsics_;
   MapperOptions options_;

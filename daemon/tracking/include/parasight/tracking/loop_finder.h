@@ -43,6 +43,13 @@ struct LoopFinderOptions {
   int max_keyframes = 2000;
 };
 
+// Features with ORB descriptors (one row each) at their tracked positions.
+struct DescribedFeatures {
+  std::vector<FeatureId> ids;
+  std::vector<cv::Point2f> pixels;
+  cv::Mat descriptors;  // CV_8U, 32 bytes a row
+};
+
 struct LoopLink {
   std::uint64_t old_frame_id = 0, new_frame_id = 0;
   FeatureId old_id, new_id;
@@ -70,14 +77,17 @@ class LoopFinder {
 
   std::size_t keyframes() const { return keyframes_.size(); }
 
+  // Descriptors of `observed` in `grey` (CV_8UC1); features too near the border are left out.
+  DescribedFeatures Describe(const cv::Mat& grey, const std::vector<KeyframePoint>& observed) const;
  private:
   struct Keyframe {
     std::uint64_t frame_id = 0;
-    std::vector<FeatureId> ids;        // one per descriptor row
-    std::vector<cv::Point2f> pixels;
-    cv::Mat descriptors;               // CV_8U, 32 bytes a row
+    DescribedFeatures features;
     std::unordered_set<FeatureId::Value> all_ids;  // every tracked feature, with a descriptor or not
   };
+  // Mutual-enough nearest neighbours (Lowe's ratio, one claim per older feature) between two sets,
+  // as (older index, newer index), the same track in both left out.
+  std::vector<std::pair<int, int>> RatioMatches(const DescribedFeatures& older, const DescribedFeatures& newer) const;
   // Matches of two keyframes that pass the RANSAC check (indices into their rows).
   std::vector<std::pair<int, int>> Match(const Keyframe& older, const Keyframe& newer) const;
 
