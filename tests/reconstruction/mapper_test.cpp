@@ -3,6 +3,7 @@
 
 #include <gtest/gtest.h>
 
+#include <map>
 #include <random>
 #include <set>
 
@@ -183,6 +184,82 @@ TEST(Mapper, LateObservationsJoinTheirFramesOnceAndTheMapIsRefinedWithThem) {
   ASSERT_TRUE(mapper.AddLateObservations(late, 10, &again).ok());
   EXPECT_EQ(again, 0);
   EXPECT_EQ(mapper.snapshot()->version, after->version);
+}
+
+// A tracker that lost a third of its features at frame 20 and found them again under new ids, and
+// links from appearance between the two ids of each (as tracking::LoopFinder gives), with as many
+// wrong links beside them: Finish() joins each pair into the older track and leaves the wrong ones
+// out, and the map stays as accurate.
+TEST(Mapper, LinkedTracksOfOneScenePointAreJoinedAtTheFinishAndWrongLinksAreLeftOut) {
+  const Sequence s = MakeSequence(40, 2000, 0.3, 3);
+  constexpr std::uint64_t kRenamed = 1'000'000;
+  auto renamed = [&](std::uint64_t track, int f) { return f >= 20 && track % 3 == 0; };
+  std::map<std::uint64_t, std::uint64_t> seen_before;  // track -> the newest frame id observing it before the loss
+  std::map<std::uint64_t, std::vector<std::uint64_t>> seen_in;  // frame id -> the renamed tracks it observes
+  Mapper mapper(s.intrinsics, {});
+  for (int f = 0; f < 40; ++f) {
+    MapperFrame frame = FrameOf(s, f);
+    for (TrackObservation& o : frame.observations) {
+      if (renamed(o.track, f)) {
+        seen_in[frame.frame_id].push_back(o.track);
+        o.track += kRenamed;
+      } else if (f < 20 && o.track % 3 == 0) {
+        seen_before[o.track] = frame.frame_id;
+      }
+    }
+    ASSERT_TRUE(mapper.AddFrame(std::move(frame)).ok());
+    while (mapper.HasBlockReady()) ASSERT_TRUE(mapper.SolveNextBlock().ok());
+  }
+  // Links as the appearance search gives them: per newer keyframe, every feature it matched.
+  // (Only tracks the map has points for under both ids: the others have nothing to join.)
+  const auto streamed = mapper.snapshot();
+  std::vector<TrackLink> links;
+  std::set<std::uint64_t> linked;
+  for (int f : {21, 22, 23}) {
+    for (std::uint64_t track : seen_in[static_cast<std::uint64_t>(100 + f)]) {
+      auto old_frame = seen_before.find(track);
+      if (old_frame == seen_before.end() || streamed->points.count(track) == 0) continue;
+      linked.insert(track);
+      links.push_back({old_frame->second, static_cast<std::uint64_t>(100 + f), track, track + kRenamed});
+    }
+  }
+  const std::vector<std::uint64_t> both(linked.begin(), linked.end());
+  ASSERT_GT(both.size(), 20u);
+  const std::size_t right = links.size();
+  for (std::size_t i = 0; i < right; ++i) {  // each old track also linked to another's new id
+    TrackLink wrong = links[i];
+    wrong.new_track = links[(i + 7) % right].new_track;
+    wrong.new_frame_id = links[(i + 7) % right].new_frame_id;
+    links.push_back(wrong);
+  }
+  int calls = 0;
+  Expected<MapUpdate> last = mapper.Finish([&](const std::map<std::uint64_t, Pose>& poses) {
+    ++calls;
+    EXPECT_EQ(poses.size(), 40u);  // every camera, by frame id
+    return links;
+  });
+  ASSERT_TRUE(last.ok()) << last.status().ToString();
+  EXPECT_EQ(calls, 1);
+
+  EXPECT_EQ(last->loops.links, static_cast<int>(links.size()));
+  EXPECT_GE(last->loops.corrections, 1);
+  EXPECT_LT(last->loops.largest_correction_deg, 0.5);  // no drift to speak of here
+  const auto map = mapper.snapshot();
+  int joined = 0, left_apart = 0;
+  for (std::uint64_t track : both) {
+    // Joined: the old point now has the new track's views, and the new id is gone.
+    auto point = map->points.find(track);
+    if (point != map->points.end() && point->second.observations > streamed->points.at(track).observations &&
+        map->points.count(track + kRenamed) == 0) {
+      ++joined;
+    }
+    left_apart += map->points.count(track + kRenamed) != 0;
+  }
+  EXPECT_GE(last->loops.tracks_joined, joined);
+  EXPECT_GE(joined, static_cast<int>(both.size()) * 9 / 10);
+  EXPECT_LE(left_apart, static_cast<int>(both.size()) / 10);
+  EXPECT_LT(CentreRmsOverRadius(*map, s.truth), 0.005);
+  EXPECT_LT(map->rms_px, 0.6);  // a wrong join would leave a point with views metres apart
 }
 
 TEST(Mapper, LiveResectionOfAFrameAgreesWithTheMapsCamera) {
