@@ -10,6 +10,7 @@
 #include "parasight/capture/open_source.h"
 #include "parasight/io/web_root.h"
 #include "parasight/pipeline/server_publisher.h"
+#include "parasight/reconstruction/windowed.h"
 #include "parasight/server/server.h"
 #include "progress.h"
 
@@ -42,10 +43,13 @@ class CollectingPublisher final : public pipeline::Publisher {
     if (event.has_block_solved()) {
       const v1::BlockSummary& b = event.block_solved();
       if (print_blocks_) {
-        std::fprintf(stderr, "\n  block frames %llu-%llu: %u points, %s (%.2f px, %.0f ms)%s%s\n",
+        reconstruction::BlockReport report;
+        report.accepted = b.accepted();
+        report.extended_from_map = b.extended_from_map();
+        report.message = b.message();
+        std::fprintf(stderr, "\n  block frames %llu-%llu: %s; %u points, factorization %.2f px, %.0f ms\n",
                      static_cast<unsigned long long>(b.first_frame_id()), static_cast<unsigned long long>(b.last_frame_id()),
-                     b.points(), b.accepted() ? "pasted" : "not used", b.rms_error_px(), b.solve_ms(),
-                     b.message().empty() ? "" : ": ", b.message().c_str());
+                     report.Outcome().c_str(), b.points(), b.rms_error_px(), b.solve_ms());
       }
       blocks_.push_back(b);
     } else if (event.has_warning()) {

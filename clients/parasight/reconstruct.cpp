@@ -549,9 +549,8 @@ Runner RegisterReconstruct(CLI::App& app) {
     reconstruction::WindowedSummary summary;
     Expected<reconstruction::Reconstruction> r = reconstruction::ReconstructWindows(block, intrinsics, args->options, &summary);
     for (const reconstruction::BlockReport& b : summary.blocks) {
-      std::fprintf(stderr, "  block frames %d-%d: %d points, %s (%.2f px%s)%s%s\n", b.first_frame, b.last_frame, b.points,
-                   b.accepted ? "pasted" : "not used", b.rms_px, b.refined_both_mirrors ? ", both mirror solutions refined" : "",
-                   b.message.empty() ? "" : ": ", b.message.c_str());
+      std::fprintf(stderr, "  block frames %d-%d: %s; %d points, factorization %.2f px%s\n", b.first_frame, b.last_frame,
+                   b.Outcome().c_str(), b.points, b.rms_px, b.refined_both_mirrors ? ", both mirror solutions refined" : "");
     }
     if (!r.ok()) {
       std::fprintf(stderr, "parasight reconstruct: %s\n", r.status().ToString().c_str());

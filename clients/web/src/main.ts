@@ -283,7 +283,8 @@ function onEvent(e: any) {
     if (e.blockSolved.accepted) state.blocksAccepted++;
     else state.blocksRefused++;
     state.lastEvent = `block ${num(e.blockSolved.firstFrameId)}–${num(e.blockSolved.lastFrameId)}: ` +
-      (e.blockSolved.accepted ? "accepted" : `refused (${e.blockSolved.message})`);
+      (!e.blockSolved.accepted ? `refused (${e.blockSolved.message})`
+        : e.blockSolved.extendedFromMap ? `extended from the map (${e.blockSolved.message})` : "pasted");
   } else if (e.warning) {
     state.lastEvent = `warning: ${e.warning}`;
   } else if (e.cameraLost) {

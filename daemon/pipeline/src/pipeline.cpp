@@ -779,6 +779,7 @@ void Pipeline::PublishUpdate(const reconstruction::MapUpdate& update, bool final
     b->set_factorize_ms(update.block.factorize_seconds * 1e3);
     b->set_refine_ms(update.refine_seconds * 1e3);
     b->set_accepted(update.block.accepted);
+    b->set_extended_from_map(update.block.extended_from_map);
     b->set_message(update.block.message);
     publisher_->Event(event);
   }

@@ -296,7 +296,8 @@ Expected<MapUpdate> Mapper::SolveWindow(std::size_t first, std::size_t last, boo
       return update;
     }
     report.accepted = true;
-    report.message = why + "; extended from the map instead";
+    report.extended_from_map = true;
+    report.message = why;
     accepted_firsts_.push_back(first);
     TriangulateNewPoints(first, last, &update);
     if (Status s = RefineRange(first, false, options_.local_iterations, &update); !s.ok()) return s;

@@ -75,7 +75,17 @@ struct BlockReport {
   // The depth-reversal test was ambiguous (mirror_ambiguity_ratio) and the other mirror solution
   // was factorized and refined too (the lower reprojection error kept).
   bool refined_both_mirrors = false;
+  // Accepted, but its frames were posed by resection against the map because its factorization
+  // failed its check (message: why).
+  bool extended_from_map = false;
   std::string message;
+  // One line, outcome first: "pasted", "extended from the map (why its factorization was not
+  // used)", "refused: why".
+  std::string Outcome() const {
+    if (extended_from_map) return "extended from the map (" + message + ")";
+    if (accepted) return message.empty() ? "pasted" : "pasted (" + message + ")";
+    return "refused: " + (message.empty() ? std::string("no reason given") : message);
+  }
 };
 
 struct WindowedSummary {
