@@ -25,7 +25,7 @@ ALLOWED = {
     "common": {"Eigen3::Eigen"},
     "capture": {"opencv_core", "opencv_imgproc", "opencv_imgcodecs", "opencv_videoio", "Threads::Threads",
                 "PkgConfig::libcamera", "PkgConfig::libusb", "PkgConfig::libjpeg"},
-    "tracking": {"opencv_core", "opencv_imgproc", "Threads::Threads"},
+    "tracking": {"opencv_core", "opencv_imgproc", "opencv_features2d", "opencv_calib3d", "Threads::Threads"},
     "reconstruction": {"Ceres::ceres", "Threads::Threads"},
     "proto": {"protobuf::libprotobuf"},
     "server": {"Threads::Threads", "PkgConfig::libsystemd", "PkgConfig::libwebsockets"},
