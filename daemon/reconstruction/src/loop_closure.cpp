@@ -6,10 +6,10 @@
 #include <cmath>
 #include <random>
 
-#include <Eigen/SVD>
 #include <unordered_set>
 
 #include "parasight/reconstruction/mapper.h"
+#include "parasight/reconstruction/rotation_only.h"
 
 namespace parasight::reconstruction {
 
@@ -48,13 +48,10 @@ std::optional<Eigen::Quaterniond> TurnExplainingMost(const ResectionProblem& pro
   }
   if (static_cast<int>(world.size()) < options.min_inliers) return std::nullopt;
   const double max_angle = options.sample_inlier_px / intrinsics.fx;
-  auto fit = [&](const std::vector<std::size_t>& use) {
-    Eigen::Matrix3d h = Eigen::Matrix3d::Zero();
-    for (std::size_t k : use) h += camera[k] * world[k].transpose();
-    Eigen::JacobiSVD<Eigen::Matrix3d> svd(h, Eigen::ComputeFullU | Eigen::ComputeFullV);
-    Eigen::Matrix3d d = Eigen::Matrix3d::Identity();
-    d(2, 2) = (svd.matrixU() * svd.matrixV().transpose()).determinant() < 0 ? -1.0 : 1.0;
-    return Eigen::Matrix3d(svd.matrixU() * d * svd.matrixV().transpose());  // camera = R world
+  auto fit = [&](const std::vector<std::size_t>& use) {  // camera = R world, on the rays `use` names
+    std::vector<double> weight(world.size(), 0.0);
+    for (std::size_t k : use) weight[k] = 1.0;
+    return RotationTakingRays(world, camera, weight);
   };
   auto explained = [&](const Eigen::Matrix3d& r) {
     std::vector<std::size_t> in;
@@ -120,17 +117,15 @@ std::optional<RobustResection> ResectRobustly(const ResectionProblem& problem, c
 }
 
 void Mapper::CloseLoops(const std::vector<TrackLink>& links, MapUpdate* update) {
-  const auto start = std::chrono::steady_clock::now();
   LoopClosureSummary& summary = update->loops;
   summary = {};
+  struct AddTime {
+    std::chrono::steady_clock::time_point start = std::chrono::steady_clock::now();
+    LoopClosureSummary* summary;
+    ~AddTime() { summary->seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count(); }
+  } add_time{.summary = &summary};
   summary.links = static_cast<int>(links.size());
   const LoopClosureOptions& options = options_.loops;
-  auto index_of = [&](std::uint64_t frame_id) -> std::optional<std::size_t> {
-    auto it = std::lower_bound(frames_.begin(), frames_.end(), frame_id,
-                               [](const MapperFrame& f, std::uint64_t id) { return f.frame_id < id; });
-    if (it == frames_.end() || it->frame_id != frame_id) return std::nullopt;
-    return static_cast<std::size_t>(it - frames_.begin());
-  };
   struct Link {
     std::size_t older = 0;
     std::uint64_t old_track = 0, new_track = 0;
@@ -138,7 +133,7 @@ void Mapper::CloseLoops(const std::vector<TrackLink>& links, MapUpdate* update) 
   };
   std::map<std::size_t, std::vector<Link>> by_newer;
   for (const TrackLink& l : links) {
-    const std::optional<std::size_t> older = index_of(l.old_frame_id), newer = index_of(l.new_frame_id);
+    const std::optional<std::size_t> older = FrameIndex(l.old_frame_id), newer = FrameIndex(l.new_frame_id);
     if (!older || !newer || *older >= *newer || cameras_.count(*older) == 0 || cameras_.count(*newer) == 0) continue;
     if (points_.count(l.old_track) == 0) continue;
     const auto& seen = frames_[*newer].observations;
@@ -184,11 +179,10 @@ void Mapper::CloseLoops(const std::vector<TrackLink>& links, MapUpdate* update) 
     if (angle_deg > options.max_correction_deg) continue;
     std::size_t older = newer;
     for (std::size_t k : inliers) older = std::min(older, group[k].older);
-    const Eigen::Vector3d centre = drifted.Center();
     for (auto& [index, pose] : cameras_) {
       const double share = Share(index, older, newer);
       if (share == 0.0) continue;
-      pose = pose * Fraction(correction, centre, share).Inverse();
+      pose = pose * Fraction(correction, drifted.Center(), share).Inverse();
       update->cameras_updated.push_back(frames_[index].frame_id);
     }
     for (auto& [track, point] : points_) {
@@ -196,7 +190,7 @@ void Mapper::CloseLoops(const std::vector<TrackLink>& links, MapUpdate* update) 
       if (!median) continue;
       const double share = Share(*median, older, newer);
       if (share == 0.0) continue;
-      point.position = Fraction(correction, centre, share) * point.position;
+      point.position = Fraction(correction, drifted.Center(), share) * point.position;
       update->points_updated.push_back(track);
     }
     ++summary.corrections;
@@ -204,19 +198,12 @@ void Mapper::CloseLoops(const std::vector<TrackLink>& links, MapUpdate* update) 
     for (std::size_t k : inliers) joins.emplace_back(group[k].old_track, group[k].new_track);
   }
 
-  // Join the linked tracks: each group of linked tracks becomes its earliest-seen track.
+  // Join the linked tracks: each group of linked tracks becomes its earliest-seen track. `parent`
+  // holds the absorbed tracks only; a track not in it is kept.
   std::unordered_map<std::uint64_t, std::uint64_t> parent;
   auto find = [&](std::uint64_t t) {
-    auto it = parent.find(t);
-    if (it == parent.end()) return t;
-    std::uint64_t root = it->second;
-    while (true) {
-      auto next = parent.find(root);
-      if (next == parent.end() || next->second == root) break;
-      root = next->second;
-    }
-    parent[t] = root;
-    return root;
+    for (auto it = parent.find(t); it != parent.end(); it = parent.find(t)) t = it->second;
+    return t;
   };
   auto first_seen = [&](std::uint64_t t) {
     auto it = seen_in.find(t);
@@ -227,12 +214,8 @@ void Mapper::CloseLoops(const std::vector<TrackLink>& links, MapUpdate* update) 
     if (ra == rb) continue;
     if (std::make_pair(first_seen(rb), rb) < std::make_pair(first_seen(ra), ra)) std::swap(ra, rb);
     parent[rb] = ra;
-    parent.try_emplace(ra, ra);
   }
-  if (parent.empty()) {
-    summary.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
-    return;
-  }
+  if (parent.empty()) return;
   for (MapperFrame& frame : frames_) {
     // A frame that sees two tracks of one group (a wrong link) keeps the kept track's view, or
     // the first.
@@ -255,7 +238,6 @@ void Mapper::CloseLoops(const std::vector<TrackLink>& links, MapUpdate* update) 
   }
   for (const auto& [track, unused] : parent) {
     const std::uint64_t root = find(track);
-    if (root == track) continue;
     ++summary.tracks_joined;
     if (auto p = points_.find(track); p != points_.end()) {
       points_.try_emplace(root, p->second);
@@ -265,7 +247,6 @@ void Mapper::CloseLoops(const std::vector<TrackLink>& links, MapUpdate* update) 
     if (auto c = colours_.find(track); c != colours_.end()) colours_.try_emplace(root, c->second);
     update->points_updated.push_back(root);
   }
-  summary.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
 }
 
 }  // namespace parasight::reconstruction

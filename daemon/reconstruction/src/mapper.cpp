@@ -181,6 +181,14 @@ void MergeUpdates(MapUpdate* update, const MapUpdate& later) {
   update->refine_seconds += later.refine_seconds;
 }
 
+std::optional<std::size_t> Mapper::FrameIndex(std::uint64_t frame_id) const {
+  // frames_ is in increasing frame-id order.
+  auto it = std::lower_bound(frames_.begin(), frames_.end(), frame_id,
+                             [](const MapperFrame& f, std::uint64_t id) { return f.frame_id < id; });
+  if (it == frames_.end() || it->frame_id != frame_id) return std::nullopt;
+  return static_cast<std::size_t>(it - frames_.begin());
+}
+
 Expected<MapUpdate> Mapper::AddLateObservations(const std::vector<std::pair<std::uint64_t, TrackObservation>>& late,
                                                 int iterations, int* added) {
   const auto start = Clock::now();
@@ -188,16 +196,13 @@ Expected<MapUpdate> Mapper::AddLateObservations(const std::vector<std::pair<std:
   if (cameras_.empty()) return Status(StatusCode::kFailedPrecondition, "the map is empty");
   int count = 0;
   for (const auto& [frame_id, observation] : late) {
-    // frames_ is in increasing frame-id order.
-    auto it = std::lower_bound(frames_.begin(), frames_.end(), frame_id,
-                               [](const MapperFrame& f, std::uint64_t id) { return f.frame_id < id; });
-    if (it == frames_.end() || it->frame_id != frame_id) continue;
-    const auto index = static_cast<std::size_t>(it - frames_.begin());
-    if (cameras_.count(index) == 0 || points_.count(observation.track) == 0) continue;
-    const bool seen = std::any_of(it->observations.begin(), it->observations.end(),
+    const std::optional<std::size_t> index = FrameIndex(frame_id);
+    if (!index || cameras_.count(*index) == 0 || points_.count(observation.track) == 0) continue;
+    std::vector<TrackObservation>& observations = frames_[*index].observations;
+    const bool seen = std::any_of(observations.begin(), observations.end(),
                                   [&](const TrackObservation& o) { return o.track == observation.track; });
     if (seen) continue;
-    it->observations.push_back(observation);
+    observations.push_back(observation);
     ++count;
   }
   if (added != nullptr) *added = count;

@@ -256,6 +256,18 @@ Expected<RefinerSummary> Refine(BundleProblem* problem, const RefinerOptions& op
   // The state before the release, for a release the outlier pass below makes implausible.
   std::vector<Intrinsics> held_intrinsics;
   Blocks held_blocks;
+  // A released solution whose intrinsics are no longer a plausible lens is refused: the state
+  // before the release comes back. True when it was refused.
+  auto refuse_if_implausible = [&] {
+    std::string why;
+    for (std::size_t i = 0; i < problem->intrinsics.size() && why.empty(); ++i) why = ImplausibleRelease(held_intrinsics[i], problem->intrinsics[i]);
+    if (why.empty()) return false;
+    blocks = held_blocks;
+    Store(blocks, problem);
+    released = summary.intrinsics_released = false;
+    summary.release_refused = why;
+    return true;
+  };
   if (release) {
     // Shape and motion have converged with the intrinsics fixed; only now let them move. A lens
     // whose coefficients can bend any ray anywhere has a degenerate optimum (the focal length near
@@ -265,15 +277,7 @@ Expected<RefinerSummary> Refine(BundleProblem* problem, const RefinerOptions& op
     held_blocks = blocks;
     if (!solve(true)) return Status(StatusCode::kNumerical, "refiner: Ceres failed once the intrinsics were released");
     Store(blocks, problem);
-    std::string why;
-    for (std::size_t i = 0; i < problem->intrinsics.size() && why.empty(); ++i) why = ImplausibleRelease(held_intrinsics[i], problem->intrinsics[i]);
-    if (why.empty()) {
-      summary.intrinsics_released = released = true;
-    } else {
-      blocks = held_blocks;
-      Store(blocks, problem);
-      summary.release_refused = why;
-    }
+    if (!refuse_if_implausible()) summary.intrinsics_released = released = true;
   }
   if (options.outlier_factor > 0) {
     std::vector<double> errors;
@@ -297,16 +301,9 @@ Expected<RefinerSummary> Refine(BundleProblem* problem, const RefinerOptions& op
       if (!solve(released)) return Status(StatusCode::kNumerical, "refiner: Ceres failed after dropping outliers");
       Store(blocks, problem);
       // The solve after the outliers went still has the intrinsics free, and without the views
-      // that held it a lens can collapse there too: the same test, and the same refusal.
-      std::string why;
-      for (std::size_t i = 0; released && i < problem->intrinsics.size() && why.empty(); ++i) {
-        why = ImplausibleRelease(held_intrinsics[i], problem->intrinsics[i]);
-      }
-      if (!why.empty()) {
-        blocks = held_blocks;
-        Store(blocks, problem);
-        released = summary.intrinsics_released = false;
-        summary.release_refused = why;
+      // that held it a lens can collapse there too: the same test, and the same refusal, then
+      // the outlier-free problem solved with them held.
+      if (released && refuse_if_implausible()) {
         if (!solve(false)) return Status(StatusCode::kNumerical, "refiner: Ceres failed after dropping outliers");
         Store(blocks, problem);
       }

@@ -8,16 +8,6 @@
 namespace parasight::reconstruction {
 namespace {
 
-// The weighted least-squares rotation taking unit rays p onto q (Kabsch).
-Eigen::Matrix3d Kabsch(const std::vector<Eigen::Vector3d>& p, const std::vector<Eigen::Vector3d>& q, const std::vector<double>& weight) {
-  Eigen::Matrix3d h = Eigen::Matrix3d::Zero();
-  for (std::size_t i = 0; i < p.size(); ++i) h += weight[i] * q[i] * p[i].transpose();
-  const Eigen::JacobiSVD<Eigen::Matrix3d> svd(h, Eigen::ComputeFullU | Eigen::ComputeFullV);
-  Eigen::Matrix3d d = Eigen::Matrix3d::Identity();
-  d(2, 2) = (svd.matrixU() * svd.matrixV().transpose()).determinant() < 0 ? -1.0 : 1.0;
-  return svd.matrixU() * d * svd.matrixV().transpose();
-}
-
 // Pixel errors at `focal_px` of unit rays p turned by r against unit rays q.
 void PixelErrors(const Eigen::Matrix3d& r, const std::vector<Eigen::Vector3d>& p, const std::vector<Eigen::Vector3d>& q, double focal_px,
                  std::vector<double>* error) {
@@ -36,6 +26,16 @@ std::vector<Eigen::Vector3d> Normalized(const std::vector<Eigen::Vector3d>& rays
 
 }  // namespace
 
+Eigen::Matrix3d RotationTakingRays(const std::vector<Eigen::Vector3d>& p, const std::vector<Eigen::Vector3d>& q,
+                                   const std::vector<double>& weight) {
+  Eigen::Matrix3d h = Eigen::Matrix3d::Zero();
+  for (std::size_t i = 0; i < p.size(); ++i) h += weight[i] * q[i] * p[i].transpose();
+  const Eigen::JacobiSVD<Eigen::Matrix3d> svd(h, Eigen::ComputeFullU | Eigen::ComputeFullV);
+  Eigen::Matrix3d d = Eigen::Matrix3d::Identity();
+  d(2, 2) = (svd.matrixU() * svd.matrixV().transpose()).determinant() < 0 ? -1.0 : 1.0;
+  return svd.matrixU() * d * svd.matrixV().transpose();
+}
+
 TurnFit FitTurnRobustly(const std::vector<Eigen::Vector3d>& first, const std::vector<Eigen::Vector3d>& second, double focal_px,
                         int rounds, double min_clip_px) {
   TurnFit fit;
@@ -44,7 +44,7 @@ TurnFit FitTurnRobustly(const std::vector<Eigen::Vector3d>& first, const std::ve
   const std::vector<Eigen::Vector3d> p = Normalized(first, n), q = Normalized(second, n);
   std::vector<double> weight(n, 1.0);
   for (int round = 0; round < rounds; ++round) {
-    fit.second_from_first = Kabsch(p, q, weight);
+    fit.second_from_first = RotationTakingRays(p, q, weight);
     PixelErrors(fit.second_from_first, p, q, focal_px, &fit.error_px);
     std::vector<double> sorted = fit.error_px;
     std::nth_element(sorted.begin(), sorted.begin() + static_cast<std::ptrdiff_t>(n / 2), sorted.end());
@@ -68,7 +68,7 @@ RotationOnlySummary EstimateRotationOnly(const std::vector<Eigen::Vector3d>& fir
   for (std::size_t i = 0; i < n; ++i) weight[i] = error[i] <= options.inlier_px ? 1.0 : 0.0;
   if (std::count(weight.begin(), weight.end(), 1.0) >= 2) {
     const std::vector<Eigen::Vector3d> p = Normalized(first, n), q = Normalized(second, n);
-    r = Kabsch(p, q, weight);
+    r = RotationTakingRays(p, q, weight);
     PixelErrors(r, p, q, focal_px, &error);
   }
   double squared = 0;

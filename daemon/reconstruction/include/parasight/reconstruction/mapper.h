@@ -202,6 +202,8 @@ class Mapper {
   // `anchor_frames` before held fixed. `whole` = every camera and point, the focal length released.
   Status RefineRange(std::size_t free_first, bool whole, int iterations, MapUpdate* update);
   void Publish(double rms_px);
+  // The index in frames_ of the frame with this id; nullopt when the map does not hold it.
+  std::optional<std::size_t> FrameIndex(std::uint64_t frame_id) const;
   // loop_closure.h; defined in loop_closure.cpp.
   void CloseLoops(const std::vector<TrackLink>& links, MapUpdate* update);
 

@@ -27,6 +27,10 @@ struct RotationOnlySummary {
   double rms_px = 0;  // over the inliers
 };
 
+// The weighted least-squares rotation R taking unit rays p onto q (q = R p; Kabsch).
+Eigen::Matrix3d RotationTakingRays(const std::vector<Eigen::Vector3d>& p, const std::vector<Eigen::Vector3d>& q,
+                                   const std::vector<double>& weight);
+
 // The reweighted fit under both EstimateRotationOnly and the rotation-based focal length search
 // (rotation_focal.h): `rounds` weighted Kabsch fits, each followed by the rays' errors in pixels
 // at `focal_px` and new weights, clip / error for a ray past clip = max(min_clip_px, 2.5 medians)
