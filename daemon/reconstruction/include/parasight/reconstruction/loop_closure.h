@@ -1,8 +1,8 @@
 #pragma once
 // Loop closure on the streaming map (Mapper::Finish): a hand-held camera swings away and comes back,
-// and by then the chain of blocks has drifted by degrees (TUM fr1_rpy: about 8 deg after its first
-// 90 deg swing). Links found by appearance between an old keyframe's track and a new keyframe's
-// (tracking::LoopFinder, converted by the caller) say both tracks are one scene point. For each
+// and by then the chain of blocks has drifted by degrees. Links found by appearance between an old
+// keyframe's track and a new keyframe's (tracking::LoopFinder, converted by the caller) say both
+// tracks are one scene point. For each
 // newer keyframe in sequence order, its camera is resected against the old tracks' map points; the
 // rigid correction that takes it there is spread over the cameras between the old keyframe and it
 // (a fraction growing linearly with the frame index, about the newer camera's centre; cameras after
