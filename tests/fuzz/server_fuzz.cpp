@@ -3,7 +3,9 @@
 // pieces (each piece's first byte picks the client and whether it half-closes), interleaved with
 // publishing, so greetings, subscriptions, control requests, garbage and disconnects of several
 // connections meet in one loop. A Hello is offered first to two of them so that the input reaches
-// past the handshake. Built by `scripts/dev fuzz` (clang).
+// past the handshake. The loop is turned on this thread (ServerOptions::own_thread false) until it
+// has nothing left to do after each piece, so an input's coverage is its own and a crash replays.
+// Built by `scripts/dev fuzz` (clang).
 
 #include <poll.h>
 #include <sys/socket.h>
@@ -17,6 +19,8 @@
 #include <memory>
 #include <string>
 
+#include <google/protobuf/stubs/logging.h>
+
 #include "parasight/proto/framing.h"
 #include "parasight/server/server.h"
 
@@ -25,10 +29,13 @@ namespace {
 parasight::server::Server* TheServer() {
   static std::unique_ptr<parasight::server::Server> server;
   if (!server) {
+    // Clients may send strings that are not UTF-8; protobuf's log line for each costs more than the run.
+    google::protobuf::SetLogHandler(nullptr);
     parasight::server::ServerOptions options;
     options.socket_activation = false;
     options.log = [](const std::string&) {};
     options.handshake_timeout_s = 0.5;
+    options.own_thread = false;
     auto control = [](const parasight::v1::ControlRequest& request, parasight::v1::Error* error) {
       parasight::v1::ControlReply reply;
       reply.set_request_id(request.request_id());
@@ -48,8 +55,14 @@ parasight::server::Server* TheServer() {
   return server.get();
 }
 
+// Turns the loop until nothing is waiting: every byte sent so far has been read and answered.
+void Settle(parasight::server::Server* server) {
+  for (int turn = 0; turn < 64 && server->RunOnce(0) > 0; ++turn) {
+  }
+}
+
 void Drain(int fd) {
-  char buffer[65536];
+  static char buffer[65536];  // static: ASan would poison and unpoison 64 KiB of stack on every call
   pollfd p{fd, POLLIN, 0};
   while (::poll(&p, 1, 0) > 0 && (p.revents & POLLIN)) {
     if (::read(fd, buffer, sizeof(buffer)) <= 0) return;
@@ -67,6 +80,7 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
     fd = pair[0];
     (void)server->AdoptClient(pair[1], false, "fuzz");
   }
+  Settle(server);
   parasight::v1::Envelope hello;
   hello.mutable_hello()->mutable_version()->set_major(parasight::proto::kProtocolMajor);
   hello.mutable_hello()->set_client_name("fuzz");
@@ -85,11 +99,13 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
     parasight::v1::FramePose pose;
     pose.set_frame_id(frame++);
     server->PublishPose(pose);
+    Settle(server);
     for (int fd : fds) Drain(fd);
   }
   for (int fd : fds) {
     Drain(fd);
     ::close(fd);
   }
+  Settle(server);
   return 0;
 }

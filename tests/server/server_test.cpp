@@ -125,6 +125,26 @@ TEST(Server, GreetsAClientAndStreamsWhatItSubscribedTo) {
   EXPECT_EQ(peer.Receive(&e, 200).code(), StatusCode::kTimeout);
 }
 
+TEST(Server, AServerWithoutItsOwnThreadAnswersOnlyWhenTheCallerTurnsItsLoop) {
+  auto options = Quiet();
+  options.own_thread = false;
+  Expected<std::unique_ptr<Server>> server = Server::Start(options);
+  ASSERT_TRUE(server.ok()) << server.status().ToString();
+  Peer peer(**server);
+  v1::Envelope hello;
+  hello.mutable_hello()->mutable_version()->set_major(proto::kProtocolMajor);
+  hello.mutable_hello()->set_client_name("test");
+  peer.Send(hello);
+  v1::Envelope answer;
+  EXPECT_FALSE(peer.Receive(&answer, 100).ok()) << "nothing turned the loop, yet it answered";
+  int events = 0;
+  for (int turn = 0; turn < 8; ++turn) events += (*server)->RunOnce(10);
+  EXPECT_GT(events, 0);
+  ASSERT_TRUE(peer.Receive(&answer, 1000).ok());
+  EXPECT_TRUE(answer.has_welcome());
+  EXPECT_EQ((*server)->Stats().clients, 1u);
+}
+
 TEST(Server, AClientThatSendsGarbageIsRefusedAloneAndOthersCarryOn) {
   Expected<std::unique_ptr<Server>> server = Server::Start(Quiet());
   ASSERT_TRUE(server.ok());

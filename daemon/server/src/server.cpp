@@ -19,6 +19,7 @@
 #include <cstdlib>
 #include <cstring>
 #include <algorithm>
+#include <array>
 #include <chrono>
 #include <deque>
 #include <map>
@@ -785,12 +786,19 @@ struct Server::Impl {
   }
 
   void Loop() {
-    std::vector<epoll_event> events(64);
-    while (!stop) {
-      const int n = ::epoll_wait(epoll_fd, events.data(), static_cast<int>(events.size()), 200);
+    while (!stop && Turn(200) >= 0) {
+    }
+  }
+
+  // One turn of the loop: waits up to `timeout_ms` for sockets or published messages, handles
+  // what came, flushes every client. Returns how many events it handled, -1 when epoll failed.
+  int Turn(int timeout_ms) {
+    std::array<epoll_event, 64> events{};
+    {
+      const int n = ::epoll_wait(epoll_fd, events.data(), static_cast<int>(events.size()), timeout_ms);
       if (n < 0 && errno != EINTR) {
         Log("epoll_wait: " + ErrnoMessage(errno));
-        break;
+        return -1;
       }
       std::vector<int> gone;
       for (int i = 0; i < n; ++i) {
@@ -831,6 +839,7 @@ struct Server::Impl {
       ReturnFreedMemory();
       std::lock_guard lock(stats_mutex);
       stats.buffered_bytes = buffered;
+      return std::max(n, 0);
     }
   }
 
@@ -901,8 +910,13 @@ Expected<std::unique_ptr<Server>> Server::Start(ServerOptions options, ControlHa
   for (const WebListener& l : impl->web_listeners) impl->web_addresses.push_back(l.address);
   if (Status s = impl->StartGateway(); !s.ok()) return s;
   Impl* raw = impl.get();
-  impl->thread = std::thread([raw] { raw->Loop(); });
+  if (impl->options.own_thread) impl->thread = std::thread([raw] { raw->Loop(); });
   return std::unique_ptr<Server>(new Server(std::move(impl)));
+}
+
+int Server::RunOnce(int timeout_ms) {
+  if (impl_->options.own_thread) return 0;
+  return impl_->Turn(timeout_ms);
 }
 
 Status Server::SetToken(std::string token) {

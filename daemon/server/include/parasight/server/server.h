@@ -58,6 +58,10 @@ struct ServerOptions {
   std::string server_name = "parasightd";
   std::string session_id;
   std::string source_uri;
+  // The loop runs on a thread of its own. False: nothing runs until the caller turns the loop with
+  // RunOnce() (one thread for everything: the fuzz target uses this so that each input's coverage
+  // is its own and runs are repeatable).
+  bool own_thread = true;
   // Log lines (connections, refusals); default: stderr.
   std::function<void(const std::string&)> log;
 };
@@ -119,6 +123,10 @@ class Server {
   // What the listeners are bound to, e.g. "tcp:127.0.0.1:40211" for a port-0 request.
   std::vector<std::string> listening() const;
   ServerStats Stats() const;
+  // Only with ServerOptions::own_thread false: one turn of the loop on the caller's thread, waiting
+  // up to `timeout_ms` for work. Returns the number of events it handled (0: nothing was waiting),
+  // -1 when the loop cannot wait any more. With its own thread this does nothing and returns 0.
+  int RunOnce(int timeout_ms = 0);
 
   struct Impl;
 
