@@ -1,5 +1,6 @@
 #include "parasight/capture/synthetic_source.h"
 
+#include <cstdio>
 #include <thread>
 
 #include <opencv2/imgproc.hpp>
@@ -10,7 +11,7 @@ Expected<SyntheticSourceOptions> SyntheticSourceOptions::FromUri(const SourceUri
   if (uri.scheme() != "synthetic") return InvalidArgument("not a synthetic: URI: " + uri.text());
   if (Status s = uri.CheckKnownKeys({"frames", "seed", "noise", "width", "height", "fps", "fov", "lens", "k1",
                                      "k2", "p1", "p2", "k3", "k4", "kappa", "flicker", "blur", "shake", "roll", "supersample", "rate",
-                                     "colour", "color"});
+                                     "colour", "color", "blackout", "whip", "hold", "exposure"});
       !s.ok()) {
     return s;
   }
@@ -67,6 +68,30 @@ Expected<SyntheticSourceOptions> SyntheticSourceOptions::FromUri(const SourceUri
   o.camera.k3 = get_double("k3", 0.0);
   o.camera.k4 = get_double("k4", 0.0);
   o.camera.kappa = get_double("kappa", 0.0);
+  // START:FRAMES[:VALUE] stretches (synthetic_camera.h): blackout, whip (VALUE: degrees), hold,
+  // exposure (VALUE: the gain reached).
+  auto get_stretch = [&](const char* key, synthetic::SyntheticCameraOptions::Stretch* stretch, double* value) -> Status {
+    if (!uri.Has(key)) return Status::Ok();
+    const std::string text = uri.GetString(key, "");
+    long long start = -1, length = -1;
+    double v = value ? *value : 0.0;
+    char extra = 0;
+    const int got = value ? std::sscanf(text.c_str(), "%lld:%lld:%lf%c", &start, &length, &v, &extra)
+                          : std::sscanf(text.c_str(), "%lld:%lld%c", &start, &length, &extra);
+    const int wanted_min = 2, wanted_max = value ? 3 : 2;
+    if (got < wanted_min || got > wanted_max || start < 0 || length < 1) {
+      return InvalidArgument(std::string(key) + "=" + text + ": use " + key + "=START:FRAMES" + (value ? "[:VALUE]" : "") +
+                             " with START >= 0 and FRAMES >= 1");
+    }
+    stretch->start = start;
+    stretch->frames = length;
+    if (value) *value = v;
+    return Status::Ok();
+  };
+  if (Status s = get_stretch("blackout", &o.camera.blackout, nullptr); !s.ok()) return s;
+  if (Status s = get_stretch("whip", &o.camera.whip, &o.camera.whip_degrees); !s.ok()) return s;
+  if (Status s = get_stretch("hold", &o.camera.hold, nullptr); !s.ok()) return s;
+  if (Status s = get_stretch("exposure", &o.camera.exposure_ramp, &o.camera.exposure_gain); !s.ok()) return s;
   const std::string rate = uri.GetString("rate", "fast");
   if (rate != "fast" && rate != "realtime") {
     return InvalidArgument("rate must be fast or realtime, not '" + rate + "'");

@@ -192,6 +192,48 @@ TEST(SyntheticCamera, FlickerChangesBrightnessAndBlurRemovesDetail) {
   EXPECT_LT(gradient_energy(blurred.Render(40).grey), 0.98 * gradient_energy(plain.Render(40).grey));
 }
 
+TEST(SyntheticCamera, ABlackoutIsBlackAndAnExposureRampDimsTheImageAndStays) {
+  SyntheticCameraOptions o = Options(SceneKind::kObject);
+  SyntheticCamera plain(o);
+  o.blackout = {10, 3};
+  o.exposure_ramp = {20, 4};
+  o.exposure_gain = 0.5;
+  SyntheticCamera events(o);
+  EXPECT_EQ(cv::countNonZero(events.Render(11).grey), 0);
+  EXPECT_GT(cv::countNonZero(events.Render(13).grey), 1000);
+  EXPECT_EQ(events.CamFromWorld(11).translation(), plain.CamFromWorld(11).translation()) << "the truth goes on";
+  const double before = cv::mean(events.Render(19).grey)[0] / cv::mean(plain.Render(19).grey)[0];
+  const double midway = cv::mean(events.Render(21).grey)[0] / cv::mean(plain.Render(21).grey)[0];
+  const double after = cv::mean(events.Render(40).grey)[0] / cv::mean(plain.Render(40).grey)[0];
+  EXPECT_NEAR(before, 1.0, 0.01);
+  EXPECT_NEAR(midway, 0.75, 0.02);  // two of four frames into the ramp
+  EXPECT_NEAR(after, 0.5, 0.02);
+}
+
+TEST(SyntheticCamera, AHoldTurnsInPlaceAndAWhipSwingsAwayAndBackWithoutJumps) {
+  SyntheticCameraOptions o = Options(SceneKind::kObject);
+  SyntheticCamera plain(o);
+  o.hold = {30, 20};
+  o.whip = {80, 10};
+  o.whip_degrees = 90.0;
+  SyntheticCamera events(o);
+  // The hold: the centre stays at frame 30's while the camera keeps turning as on the path.
+  for (int i = 30; i < 50; ++i) {
+    EXPECT_LT((events.CamFromWorld(i).Center() - plain.CamFromWorld(30).Center()).norm(), 1e-9) << i;
+    EXPECT_LT(events.CamFromWorld(i).rotation().angularDistance(plain.CamFromWorld(i).rotation()), 1e-9) << i;
+  }
+  EXPECT_GT((plain.CamFromWorld(49).Center() - plain.CamFromWorld(30).Center()).norm(), 1.0) << "the path itself moves";
+  // Afterwards the centre goes on from where it stopped: no jump between frames.
+  const double step = (events.CamFromWorld(51).Center() - events.CamFromWorld(50).Center()).norm();
+  EXPECT_LT((events.CamFromWorld(50).Center() - events.CamFromWorld(49).Center()).norm(), 3 * step);
+  EXPECT_LT((events.CamFromWorld(60).Center() - plain.CamFromWorld(40).Center()).norm(), 1e-9);
+  // The whip: 90 degrees away from the path at its middle, back on it when it ends.
+  const double deg = 180.0 / M_PI;
+  EXPECT_NEAR(events.CamFromWorld(85).rotation().angularDistance(plain.CamFromWorld(85).rotation()) * deg, 90.0, 1e-6);
+  EXPECT_LT(events.CamFromWorld(90).rotation().angularDistance(plain.CamFromWorld(90).rotation()) * deg, 1e-6);
+  EXPECT_LT(events.CamFromWorld(79).rotation().angularDistance(plain.CamFromWorld(79).rotation()) * deg, 1e-6);
+}
+
 TEST(SyntheticCamera, SupersamplingSmoothsButDoesNotShiftTheImage) {
   SyntheticCameraOptions o = Options(SceneKind::kRoom);
   o.supersample = 1;

@@ -239,6 +239,29 @@ def test_strong_brown_and_fisheye_lenses_are_posed_throughout(parasight, tmp_pat
     assert report["ground_truth"]["rotation_mean_deg"] < 0.2
 
 
+@pytest.mark.parametrize("event, unposed", [
+    ("blackout=100:10", 10),   # a covered lens: its black frames cannot be posed, every other frame is
+    ("whip=100:12:90", 8),     # 90 degrees away and back in 12 frames: every track is lost
+    ("hold=80:60", 0),         # two seconds of turning in place
+    ("exposure=60:30:0.4", 0),  # auto exposure darkening the image to 40 %
+])
+def test_what_breaks_real_footage_leaves_the_rest_of_the_sequence_posed_in_one_map(parasight, tmp_path, event, unposed):
+    out = tmp_path / "events"
+    result = run(parasight, "reconstruct", f"synthetic:object?frames=200&noise=0.5&{event}", "--out", out, timeout=600)
+    assert result.returncode == 0, result.stderr
+    report = json.loads((out / "report.json").read_text())
+    assert report["frames_posed"] >= 200 - unposed, report["frames_posed"]
+    # One similarity takes every posed camera onto the truth: one map, not pieces.
+    truth = report["ground_truth"]
+    assert truth["trajectory_rms_percent"] < 0.05, truth
+    assert truth["rotation_mean_deg"] < 0.2, truth
+    if event.startswith(("blackout", "whip")):
+        # After the gap the tracker starts over with new tracks; they were linked to the map's.
+        assert "relinked" in result.stderr
+        times = [float(line.split()[0]) for line in (out / "poses.tum").read_text().splitlines() if line and line[0] != "#"]
+        assert max(times) == pytest.approx(199 / 30, abs=1e-3), "the frames after the gap are posed"
+
+
 def test_a_calibration_for_another_image_size_is_refused_naming_both(parasight, tmp_path):
     """A 1280x720 calibration on a 640x480 camera would be another camera's focal length and
     principal point: refused (exit 2) before any frame is read, both sizes in the message."""

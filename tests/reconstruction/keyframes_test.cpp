@@ -78,6 +78,27 @@ TEST(KeyframeSelector, LosingTheSceneMakesAKeyframeByTrackSurvival) {
   EXPECT_NEAR(d.shared, 0.75, 1e-12);
 }
 
+TEST(KeyframeSelector, FramesTrackingAlmostNothingAreNeverKeyframesAndTheFirstToTrackAgainIsOne) {
+  KeyframeSelectorOptions options;
+  options.max_interval = 2;
+  options.fixed_interval = 0;
+  KeyframeSelector selector(options);
+  EXPECT_FALSE(selector.Consider(Tracks(3, 0.0)).keyframe) << "a first frame with almost nothing tracked";
+  ASSERT_TRUE(selector.Consider(Tracks(200, 0.0)).keyframe);
+  EXPECT_FALSE(selector.Consider(Tracks(200, 0.0)).keyframe);
+  // A blackout: nothing tracked for five frames, though the longest interval has long passed.
+  for (int frame = 0; frame < 5; ++frame) EXPECT_FALSE(selector.Consider({}).keyframe);
+  const KeyframeDecision back = selector.Consider(Tracks(200, 0.0, 5000));  // all new tracks
+  EXPECT_TRUE(back.keyframe);
+  EXPECT_EQ(back.reason, KeyframeReason::kTrackSurvival);
+  EXPECT_EQ(selector.summary().without_tracks, 6);
+  EXPECT_NE(selector.summary().Describe(options).find("6 frames tracking fewer than 8 features"), std::string::npos);
+  options.fixed_interval = 1;
+  KeyframeSelector fixed(options);
+  EXPECT_TRUE(fixed.Consider(Tracks(200, 0.0)).keyframe);
+  EXPECT_FALSE(fixed.Consider({}).keyframe) << "not even with a fixed interval";
+}
+
 TEST(KeyframeSelector, AFixedIntervalOverridesTheMotionRule) {
   KeyframeSelectorOptions options;
   options.fixed_interval = 3;

@@ -259,6 +259,22 @@ TEST(LoopFinder, LinksTheTracksOfAPlaceSeenAgainUnderNewIdsAndNothingInAnotherSc
   EXPECT_EQ(summary.pairs_tested, 1);
 }
 
+TEST(FeatureDetector, AnImageOfSensorNoiseOnlyHasNoFeaturesWhileTheSameNoiseOnATextureDoesNotHideAny) {
+  // A covered lens: a dark frame and half a grey level of noise. Its best corner is noise too, so a
+  // threshold relative to the best alone would fill the frame with features that track nothing.
+  cv::Mat noise(240, 320, CV_32F);
+  cv::RNG rng(5);
+  rng.fill(noise, cv::RNG::NORMAL, 0.0, 0.5);
+  cv::Mat dark;
+  cv::Mat(noise + 12.0).convertTo(dark, CV_8U);
+  EXPECT_TRUE(DetectFeatures(dark, {}, 250, {}).empty());
+  cv::Mat textured_float;
+  Texture(320, 240, 3).convertTo(textured_float, CV_32F);
+  cv::Mat textured;
+  cv::Mat(textured_float + noise).convertTo(textured, CV_8U);
+  EXPECT_GT(DetectFeatures(textured, {}, 250, {}).size(), 150u);
+}
+
 TEST(FeatureDetector, AFlatImageHasNoFeaturesAndATexturedOneIsFilledWithoutOverlap) {
   EXPECT_TRUE(DetectFeatures(cv::Mat(100, 100, CV_8U, cv::Scalar(7)), {}, 50, {}).empty());
   const cv::Mat texture = Texture(320, 240, 3);

@@ -49,6 +49,11 @@ bool SyntheticCameraOptions::IsValid(std::string* error) const {
   if (!(shake >= 0.0 && shake <= 100.0)) return fail("shake must be in [0, 100]");
   if (!(roll >= 0.0 && roll <= 1.0)) return fail("roll must be in [0, 1]");
   if (supersample < 1 || supersample > 4) return fail("supersample must be between 1 and 4");
+  for (const Stretch* stretch : {&blackout, &whip, &hold, &exposure_ramp}) {
+    if (stretch->start < 0 || stretch->frames < 0) return fail("blackout, whip, hold and exposure ramp need a start and length >= 0");
+  }
+  if (!(std::abs(whip_degrees) <= 180.0)) return fail("the whip must turn at most 180 degrees");
+  if (!(exposure_gain > 0.0 && exposure_gain <= 4.0)) return fail("the exposure gain must be in (0, 4]");
   const bool polynomial = distortion == DistortionModel::kBrown || distortion == DistortionModel::kFisheye;
   if (!polynomial && (k1 != 0.0 || k2 != 0.0 || k3 != 0.0)) return fail("k1/k2/k3 need the brown or fisheye lens");
   if (distortion != DistortionModel::kBrown && (p1 != 0.0 || p2 != 0.0)) return fail("p1/p2 need the brown lens");
@@ -115,9 +120,31 @@ void SyntheticCamera::PrepareDistortionMaps() {
   map_y_ += static_cast<float>(top);
 }
 
+Pose SyntheticCamera::CamFromWorldAt(double t) const {
+  const SyntheticCameraOptions& o = options_;
+  const Pose on_path = path_.CamFromWorldAt(t);
+  Eigen::Vector3d centre = on_path.Center();
+  if (o.hold.frames > 0) {
+    // The centre's clock stops during the hold and runs late by its length afterwards.
+    const double start = TimeOf(o.hold.start), length = TimeOf(o.hold.frames);
+    if (t >= start) centre = path_.CamFromWorldAt(t >= start + length ? t - length : start).Center();
+  }
+  Eigen::Matrix3d cam_from_world = on_path.rotation().toRotationMatrix();
+  if (o.whip.frames > 0) {
+    const double start = TimeOf(o.whip.start), length = TimeOf(o.whip.frames);
+    if (t > start && t < start + length) {
+      const double s = std::sin(M_PI * (t - start) / length);
+      const double angle = o.whip_degrees * M_PI / 180.0 * s * s;
+      // About the camera's own vertical (image y) axis: the view pans sideways and comes back.
+      cam_from_world = Eigen::AngleAxisd(angle, Eigen::Vector3d::UnitY()).toRotationMatrix() * cam_from_world;
+    }
+  }
+  return Pose(cam_from_world, -(cam_from_world * centre));
+}
+
 SyntheticCamera::Rendered SyntheticCamera::Render(std::int64_t index) {
   const double t = TimeOf(index);
-  const Pose cam_from_world = path_.CamFromWorldAt(t);
+  const Pose cam_from_world = CamFromWorldAt(t);
 
   // Motion blur: average an odd number of renders spread over the exposure; the middle one is at
   // the frame's own time and provides the depth map.
@@ -132,7 +159,7 @@ SyntheticCamera::Rendered SyntheticCamera::Render(std::int64_t index) {
     const int half = blur_samples / 2;
     const int offset = k < half ? k - half : (k < 2 * half ? k - half + 1 : 0);
     const double ts = blur_samples == 1 ? t : t + exposure * offset / (blur_samples - 1);
-    const Pose pose = offset == 0 ? cam_from_world : path_.CamFromWorldAt(ts);
+    const Pose pose = offset == 0 ? cam_from_world : CamFromWorldAt(ts);
     rasterizer_.Render(*scene_, pose, render_intrinsics_, &image);
     if (blur_samples == 1) break;
     if (accumulated.empty()) {
@@ -164,6 +191,12 @@ SyntheticCamera::Rendered SyntheticCamera::Render(std::int64_t index) {
     gain += options_.flicker * (0.6 * std::sin(2.0 * M_PI * 0.37 * t + static_cast<double>(options_.seed % 7)) +
                                 0.4 * rng.uniform(-1.0, 1.0));
   }
+  if (options_.exposure_ramp.frames > 0 && index >= options_.exposure_ramp.start) {
+    const double progress = std::min(1.0, static_cast<double>(index - options_.exposure_ramp.start + 1) /
+                                              static_cast<double>(options_.exposure_ramp.frames));
+    gain *= 1.0 + (options_.exposure_gain - 1.0) * progress;
+  }
+  if (options_.blackout.active(index)) gain = 0.0;
   if (gain != 1.0) image *= gain;
   if (options_.noise_sigma > 0.0) {
     cv::Mat noise(image.size(), CV_32F);

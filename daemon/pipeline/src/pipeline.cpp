@@ -460,7 +460,7 @@ void Pipeline::TrackingLoop() {
       if (status == v1::POSE_TRACKING && options_.refind_map_points) {
         const Pose next = last_motion ? *last_motion * *last_good : *last_good;
         for (FeatureId id : tracker.RefindableIds()) {
-          auto it = map->points.find(id.value());
+          auto it = map->points.find(map->MapTrack(id.value()));
           if (it == map->points.end()) continue;
           const Eigen::Vector3d in_camera = next * it->second.position;
           if (in_camera.z() <= 0) continue;
@@ -576,6 +576,19 @@ void Pipeline::ReconstructionLoop() {
     // order each run: its final refinement stays on one thread.
     if (options_.lockstep_replay && !info_.live) mapper_options.final_threads = 1;
     reconstruction::Mapper mapper(*start, mapper_options);
+    // A block after a blackout or a whip shares no tracks with the map: the loop finder's
+    // descriptors of the keyframes link its tracks to the map's by appearance (mapper.h).
+    const tracking::LoopFinder* finder_after_tracking = nullptr;  // once tracking has ended
+    mapper.SetRelinkSource([this, &finder_after_tracking](std::uint64_t new_frame_id, const std::vector<std::uint64_t>& old_frame_ids) {
+      std::vector<reconstruction::TrackLink> links;
+      std::lock_guard lock(reobserver_mutex_);
+      const tracking::LoopFinder* finder = finder_after_tracking != nullptr ? finder_after_tracking : loop_finder_.get();
+      if (finder == nullptr) return links;
+      for (const tracking::LoopLink& l : finder->LinkTo(new_frame_id, old_frame_ids)) {
+        links.push_back({l.old_frame_id, l.new_frame_id, l.old_id.value(), l.new_id.value()});
+      }
+      return links;
+    });
     const std::size_t window = static_cast<std::size_t>(mapper_options.windows.window);
     while (true) {
       std::optional<reconstruction::MapperFrame> frame = mapper_frames_.Pop(std::chrono::milliseconds(200));
@@ -625,6 +638,7 @@ void Pipeline::ReconstructionLoop() {
       {
         std::lock_guard lock(reobserver_mutex_);
         loop_finder = std::move(loop_finder_);  // tracking has ended: no more keyframes
+        finder_after_tracking = loop_finder.get();
       }
       tracking::LoopFinderSummary loop_search;
       reconstruction::LoopSource find_loops;
@@ -659,6 +673,8 @@ void Pipeline::ReconstructionLoop() {
         event.set_warning("no final map: " + final_update.status().message());
         publisher_->Event(event);
       }
+      std::lock_guard lock(reobserver_mutex_);
+      finder_after_tracking = nullptr;  // loop_finder goes now
     }
   }
   {

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cstdio>
+#include <cstring>
 
 namespace parasight::reconstruction {
 
@@ -14,11 +15,12 @@ bool KeyframeSelectorOptions::IsValid(std::string* error) const {
   if (!(min_shared_tracks >= 0.0 && min_shared_tracks <= 1.0)) return fail("keyframes: min_shared_tracks must be in [0, 1]");
   if (max_interval < 1) return fail("keyframes: max_interval must be at least 1");
   if (fixed_interval < 0) return fail("keyframes: fixed_interval must be >= 0 (0: by image motion)");
+  if (min_tracks < 0) return fail("keyframes: min_tracks must be >= 0");
   return true;
 }
 
 std::string KeyframeSelectorSummary::Describe(const KeyframeSelectorOptions& o) const {
-  char line[320];
+  char line[400];
   if (o.fixed_interval > 0) {
     std::snprintf(line, sizeof line, "%d keyframes of %d frames: every %d-th frame (fixed interval)", keyframes, frames,
                   o.fixed_interval);
@@ -29,6 +31,11 @@ std::string KeyframeSelectorSummary::Describe(const KeyframeSelectorOptions& o) 
                   keyframes, frames, by_motion, o.min_motion_px, by_track_survival, 100 * o.min_shared_tracks, by_max_interval,
                   o.max_interval);
   }
+  if (without_tracks > 0) {
+    const std::size_t used = std::strlen(line);
+    std::snprintf(line + used, sizeof line - used, "; %d frames tracking fewer than %d features were not keyframes", without_tracks,
+                  o.min_tracks);
+  }
   return line;
 }
 
@@ -36,10 +43,12 @@ KeyframeSelector::KeyframeSelector(KeyframeSelectorOptions options) : options_(o
 
 KeyframeDecision KeyframeSelector::Consider(const std::vector<TrackObservation>& observations) {
   KeyframeDecision d;
-  const bool first = summary_.frames == 0;
+  const bool first = summary_.keyframes == 0;
   ++summary_.frames;
   ++since_last_;
-  if (first) {
+  if (static_cast<int>(observations.size()) < options_.min_tracks) {
+    ++summary_.without_tracks;
+  } else if (first) {
     d.keyframe = true;
     d.reason = KeyframeReason::kFirst;
   } else if (options_.fixed_interval > 0) {

@@ -7,6 +7,7 @@
 #include <limits>
 #include <map>
 #include <set>
+#include <unordered_set>
 #include <thread>
 
 #include <Eigen/Geometry>
@@ -48,11 +49,96 @@ Status Mapper::AddFrame(MapperFrame frame) {
     return InvalidArgument("frame " + std::to_string(frame.frame_id) + " does not follow frame " +
                            std::to_string(frames_.back().frame_id));
   }
+  if (!aliases_.empty()) {
+    // Relinked tracks go on under the map's id (a frame that sees both keeps the map's own).
+    std::unordered_set<std::uint64_t> seen;
+    for (const TrackObservation& o : frame.observations) {
+      if (aliases_.count(o.track) == 0) seen.insert(o.track);
+    }
+    std::erase_if(frame.observations, [&](TrackObservation& o) {
+      auto it = aliases_.find(o.track);
+      if (it == aliases_.end()) return false;
+      if (!seen.insert(it->second).second) return true;
+      o.track = it->second;
+      return false;
+    });
+  }
   for (const TrackObservation& o : frame.observations) {
     if (o.colour_rgb != 0) colours_.try_emplace(o.track, o.colour_rgb);
   }
   frames_.push_back(std::move(frame));
   return Status::Ok();
+}
+
+int Mapper::Relink(std::size_t first, std::size_t last) {
+  relink_undo_ = {};
+  if (!relink_ || cameras_.empty()) return 0;
+  auto shares_little = [&](std::size_t f) {
+    const auto shared = std::count_if(frames_[f].observations.begin(), frames_[f].observations.end(),
+                                      [&](const TrackObservation& o) { return points_.count(o.track) != 0; });
+    return !frames_[f].observations.empty() && shared < options_.relink_below;
+  };
+  // The window's first frames after the gap, and the map's newest keyframes before them.
+  std::vector<std::size_t> new_frames;
+  for (std::size_t f = first; f < last && static_cast<int>(new_frames.size()) < options_.relink_new_keyframes; ++f) {
+    if (shares_little(f)) new_frames.push_back(f);
+  }
+  if (new_frames.empty()) return 0;
+  std::vector<std::uint64_t> old_ids;
+  for (auto it = cameras_.rbegin(); it != cameras_.rend() && static_cast<int>(old_ids.size()) < options_.relink_keyframes; ++it) {
+    if (it->first < new_frames.front()) old_ids.push_back(frames_[it->first].frame_id);
+  }
+  if (old_ids.empty()) return 0;
+  // Votes: new track -> map track -> links naming that pair.
+  std::map<std::uint64_t, std::map<std::uint64_t, int>> votes;
+  for (std::size_t f : new_frames) {
+    for (const TrackLink& link : relink_(frames_[f].frame_id, old_ids)) {
+      const std::uint64_t old_track = MapTrack(link.old_track);
+      if (points_.count(old_track) == 0 || points_.count(link.new_track) != 0 || aliases_.count(link.new_track) != 0) continue;
+      ++votes[link.new_track][old_track];
+    }
+  }
+  // Each new track to the map track most of its links name; a map track claimed by two new tracks
+  // goes to the one with more votes (ties: the lower id, so runs repeat).
+  std::map<std::uint64_t, std::pair<int, std::uint64_t>> claims;  // map track -> (votes, new track)
+  for (const auto& [new_track, counts] : votes) {
+    auto best = std::max_element(counts.begin(), counts.end(), [](const auto& a, const auto& b) { return a.second < b.second; });
+    auto [it, inserted] = claims.try_emplace(best->first, best->second, new_track);
+    if (!inserted && best->second > it->second.first) it->second = {best->second, new_track};
+  }
+  if (static_cast<int>(claims.size()) < options_.relink_min_links) return 0;
+  std::unordered_map<std::uint64_t, std::uint64_t> renamed;  // new track -> map track
+  for (const auto& [map_track, claim] : claims) renamed[claim.second] = map_track;
+  relink_undo_.first = first;
+  for (std::size_t f = first; f < frames_.size(); ++f) {
+    // (frames before the gap do not see the new tracks; renaming there is a no-op)
+    relink_undo_.observations.push_back(frames_[f].observations);
+    std::vector<TrackObservation>& observations = frames_[f].observations;
+    std::unordered_set<std::uint64_t> seen;
+    for (const TrackObservation& o : observations) {
+      if (renamed.count(o.track) == 0) seen.insert(o.track);
+    }
+    std::erase_if(observations, [&](TrackObservation& o) {
+      auto it = renamed.find(o.track);
+      if (it == renamed.end()) return false;
+      if (!seen.insert(it->second).second) return true;
+      o.track = it->second;
+      return false;
+    });
+  }
+  for (const auto& [new_track, map_track] : renamed) {
+    aliases_[new_track] = map_track;
+    relink_undo_.added_aliases.push_back(new_track);
+  }
+  return static_cast<int>(renamed.size());
+}
+
+void Mapper::UndoRelink() {
+  for (std::size_t i = 0; i < relink_undo_.observations.size(); ++i) {
+    frames_[relink_undo_.first + i].observations = std::move(relink_undo_.observations[i]);
+  }
+  for (std::uint64_t track : relink_undo_.added_aliases) aliases_.erase(track);
+  relink_undo_ = {};
 }
 
 std::size_t Mapper::ReadyWindowLength() const {
@@ -150,7 +236,13 @@ Expected<MapUpdate> Mapper::Finish(const LoopSource& find_loops) {
   if (find_loops && options_.loops.enabled) {
     std::map<std::uint64_t, Pose> poses;
     for (const auto& [index, pose] : cameras_) poses[frames_[index].frame_id] = pose;
-    CloseLoops(find_loops(poses), &update);
+    std::vector<TrackLink> links = find_loops(poses);
+    for (TrackLink& link : links) {
+      link.old_track = MapTrack(link.old_track);
+      link.new_track = MapTrack(link.new_track);
+    }
+    std::erase_if(links, [](const TrackLink& link) { return link.old_track == link.new_track; });
+    CloseLoops(links, &update);
   }
   const Intrinsics before = intrinsics_;
   if (Status s = RefineRange(0, true, options_.final_iterations, &update); !s.ok()) return s;
@@ -195,7 +287,8 @@ Expected<MapUpdate> Mapper::AddLateObservations(const std::vector<std::pair<std:
   MapUpdate update;
   if (cameras_.empty()) return Status(StatusCode::kFailedPrecondition, "the map is empty");
   int count = 0;
-  for (const auto& [frame_id, observation] : late) {
+  for (auto [frame_id, observation] : late) {
+    observation.track = MapTrack(observation.track);
     const std::optional<std::size_t> index = FrameIndex(frame_id);
     if (!index || cameras_.count(*index) == 0 || points_.count(observation.track) == 0) continue;
     std::vector<TrackObservation>& observations = frames_[*index].observations;
@@ -240,6 +333,28 @@ Expected<MapUpdate> Mapper::SolveWindow(std::size_t first, std::size_t last, boo
     if (count >= min_views) tracks.push_back(track);
   }
   std::sort(tracks.begin(), tracks.end());
+  if (!cameras_.empty() && !relinking_ && options_.relink_below > 0 && relink_) {
+    // What the window's newest frame shares with the map: a window reaching back before a blackout
+    // still shares its first frames' tracks, but its new tracks would be a block of their own.
+    const auto shared = std::count_if(frames_[last - 1].observations.begin(), frames_[last - 1].observations.end(),
+                                      [&](const TrackObservation& o) { return points_.count(o.track) != 0; });
+    if (shared < options_.relink_below) {
+      if (const int relinked = Relink(first, last); relinked > 0) {
+        relinking_ = true;
+        Expected<MapUpdate> again = SolveWindow(first, last, bootstrap);
+        relinking_ = false;
+        if (!again.ok() || !again->block.accepted) {
+          UndoRelink();
+        } else {
+          std::string& message = again->block.message;
+          message += (message.empty() ? "" : "; ") + std::string("relinked ") + std::to_string(relinked) +
+                     " tracks to the map by appearance (" + std::to_string(shared) + " shared)";
+          again->seconds = Since(start);
+          return again;
+        }
+      }
+    }
+  }
   report.points = static_cast<int>(tracks.size());
   if (report.points < options_.windows.min_points_in_window) {
     report.message = "too few points seen often enough (" + std::to_string(report.points) + ")";
@@ -672,6 +787,7 @@ void Mapper::Publish(double rms_px) {
   next->intrinsics = intrinsics_;
   next->blocks_accepted = static_cast<int>(accepted_firsts_.size());
   next->rms_px = rms_px;
+  next->track_aliases = aliases_;
   for (const auto& [index, pose] : cameras_) next->cameras[frames_[index].frame_id] = {frames_[index].time_ns, pose};
   next->points.reserve(points_.size());
   for (const auto& [track, state] : points_) {
@@ -737,7 +853,7 @@ Expected<ResectionSummary> LocalizeFrame(const MapSnapshot& map, const std::vect
   if (map.empty()) return FailedPrecondition("the map is empty");
   ResectionProblem problem;
   for (const TrackObservation& o : observations) {
-    if (auto it = map.points.find(o.track); it != map.points.end()) {
+    if (auto it = map.points.find(map.MapTrack(o.track)); it != map.points.end()) {
       problem.points.push_back(it->second.position);
       problem.pixels.push_back(o.pixel);
       problem.confidences.push_back(o.confidence);
@@ -747,7 +863,7 @@ Expected<ResectionSummary> LocalizeFrame(const MapSnapshot& map, const std::vect
   // ones): they join only when the map's points in view are few.
   if (extra != nullptr && static_cast<int>(problem.points.size()) < extra_below) {
     for (const TrackObservation& o : observations) {
-      if (map.points.count(o.track) != 0) continue;
+      if (map.points.count(map.MapTrack(o.track)) != 0) continue;
       if (auto e = extra->find(o.track); e != extra->end()) {
         problem.points.push_back(e->second);
         problem.pixels.push_back(o.pixel);

@@ -70,8 +70,12 @@ std::vector<DetectedFeature> DetectFeatures(const cv::Mat& grey, const std::vect
                         cv::BORDER_REPLICATE);
   double best = 0;
   cv::minMaxLoc(eigen, nullptr, &best);
-  if (best <= 0) return out;
-  const double threshold = options.relative_threshold * best;
+  // cornerMinEigenVal scales 8-bit Sobel derivatives by 1 / (4 * window * 255) and sums their
+  // products over the window, so a gradient of g grey levels per pixel (Sobel: 8 g) in every pixel
+  // of it gives lambda_min = 4 g^2 / 255^2, whatever the window's size.
+  const double floor = 4.0 * options.min_gradient * options.min_gradient / (255.0 * 255.0);
+  if (best <= 0 || best < floor) return out;
+  const double threshold = std::max(options.relative_threshold * best, floor);
   // Local maxima only: a window beats its 3x3 neighbours (ties keep the first).
   cv::Mat dilated;
   cv::dilate(eigen, dilated, cv::Mat());

@@ -139,4 +139,24 @@ std::vector<LoopLink> LoopFinder::Find(const std::map<std::uint64_t, Pose>& cam_
   return links;
 }
 
+std::vector<LoopLink> LoopFinder::LinkTo(std::uint64_t new_frame_id, const std::vector<std::uint64_t>& old_frame_ids) const {
+  auto find = [&](std::uint64_t id) -> const Keyframe* {
+    auto it = std::lower_bound(keyframes_.begin(), keyframes_.end(), id,
+                               [](const Keyframe& k, std::uint64_t frame) { return k.frame_id < frame; });
+    return it != keyframes_.end() && it->frame_id == id ? &*it : nullptr;
+  };
+  std::vector<LoopLink> links;
+  const Keyframe* newer = find(new_frame_id);
+  if (newer == nullptr) return links;
+  for (std::uint64_t old_id : old_frame_ids) {
+    const Keyframe* older = find(old_id);
+    if (older == nullptr || older == newer) continue;
+    for (const auto& [i, j] : Match(*older, *newer)) {
+      links.push_back({older->frame_id, newer->frame_id, older->features.ids[static_cast<std::size_t>(i)],
+                       newer->features.ids[static_cast<std::size_t>(j)]});
+    }
+  }
+  return links;
+}
+
 }  // namespace parasight::tracking

@@ -16,6 +16,11 @@
 //   rate=fast|realtime [fast]  fast: as fast as the consumer reads (lossless, like a replay);
 //                              realtime: paced at fps and reported as a live source
 //   colour=0|1 [0]      also fill Frame::colour (grey replicated: the synthetic sensor is mono)
+//   What breaks real footage, each START:FRAMES (frames counted from 0):
+//   blackout=S:N        N black frames from frame S (a covered lens)
+//   whip=S:N[:DEG]      a swing of DEG [90] degrees sideways and back within N frames
+//   hold=S:N            pure rotation: the centre stays put for N frames while the camera turns
+//   exposure=S:N[:G]    the brightness gain ramps from 1 to G [0.5] over N frames and stays
 
 #include <memory>
 

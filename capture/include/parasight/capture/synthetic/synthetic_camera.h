@@ -35,6 +35,26 @@ struct SyntheticCameraOptions {
   double roll = 1.0;               // share of the rotational shake about the optical axis
   int supersample = 2;             // anti-aliasing samples per pixel along each axis (1-4)
 
+  // Events that reproduce what breaks real footage, each over frames [start, start + frames)
+  // (frames 0: none). The ground truth follows the camera through all of them.
+  struct Stretch {
+    std::int64_t start = 0;
+    std::int64_t frames = 0;
+    bool active(std::int64_t index) const { return frames > 0 && index >= start && index < start + frames; }
+  };
+  // The lens covered (or the light gone): black frames (noise still added).
+  Stretch blackout;
+  // A fast whip: the camera swings `whip_degrees` about its vertical axis and back again within
+  // the stretch (a smooth bump, fastest in its middle).
+  Stretch whip;
+  double whip_degrees = 90.0;
+  // Pure rotation: the camera centre stays where it was at the stretch's start while it keeps
+  // turning along the path; afterwards the centre moves on from there (no jump).
+  Stretch hold;
+  // Auto exposure: the brightness gain goes from 1 to `exposure_gain` over the stretch and stays.
+  Stretch exposure_ramp;
+  double exposure_gain = 0.5;
+
   bool IsValid(std::string* error) const;
 };
 
@@ -47,7 +67,7 @@ class SyntheticCamera {
   const Intrinsics& intrinsics() const { return intrinsics_; }
   const std::shared_ptr<const Scene>& scene() const { return scene_; }
   double TimeOf(std::int64_t index) const { return static_cast<double>(index) / options_.frame_rate; }
-  Pose CamFromWorld(std::int64_t index) const { return path_.CamFromWorldAt(TimeOf(index)); }
+  Pose CamFromWorld(std::int64_t index) const { return CamFromWorldAt(TimeOf(index)); }
 
   struct Rendered {
     cv::Mat grey;  // CV_8UC1
@@ -58,6 +78,8 @@ class SyntheticCamera {
 
  private:
   void PrepareDistortionMaps();
+  // The path with the whip and the hold applied, at `t` seconds.
+  Pose CamFromWorldAt(double t) const;
 
   SyntheticCameraOptions options_;
   Intrinsics intrinsics_;         // what the frames are seen through (with distortion)

@@ -31,6 +31,10 @@ struct KeyframeSelectorOptions {
   int max_interval = 2;
   // A fixed interval instead (every n-th frame), 0 = decide by the above.
   int fixed_interval = 0;
+  // A frame tracking fewer features than this (a covered lens, a blackout, a blurred whip) is never
+  // a keyframe, whatever the rules above say: it has nothing to map, and an empty row in a window
+  // breaks its factorization. The first frame tracking enough afterwards is one (track survival).
+  int min_tracks = 8;
 
   bool IsValid(std::string* error) const;
 };
@@ -47,6 +51,7 @@ struct KeyframeDecision {
 struct KeyframeSelectorSummary {
   int frames = 0, keyframes = 0;
   int by_motion = 0, by_track_survival = 0, by_max_interval = 0, by_fixed_interval = 0;
+  int without_tracks = 0;  // frames passed over for tracking fewer than min_tracks features
   // One line for logs and reports: "150 keyframes of 300 frames: 120 by image motion >= 6 px, ...".
   std::string Describe(const KeyframeSelectorOptions& options) const;
 };

@@ -68,7 +68,14 @@ struct MapSnapshot {
   std::unordered_map<std::uint64_t, MapPointEstimate> points;  // by track id
   int blocks_accepted = 0;
   double rms_px = 0;  // over the observations of the last refinement
+  // Tracks the map knows under another id (MapperOptions::relink_below): tracker id -> map track.
+  std::unordered_map<std::uint64_t, std::uint64_t> track_aliases;
   bool empty() const { return cameras.empty(); }
+  // The map's id for a tracker's track id.
+  std::uint64_t MapTrack(std::uint64_t track) const {
+    auto it = track_aliases.find(track);
+    return it == track_aliases.end() ? track : it->second;
+  }
 };
 
 struct MapperOptions {
@@ -128,7 +135,23 @@ struct MapperOptions {
   double max_paste_residual = 0.05;
   ResectionOptions resection;  // for frames extended from the map
   LoopClosureOptions loops;     // in Finish(), when it is given a LoopSource
+  // After a blackout or a whip the tracker starts over with new track ids, and the next block
+  // shares no tracks with the map: it could be neither pasted nor posed from the map, and the
+  // session would be lost. A block sharing fewer than `relink_below` tracks with the map asks the
+  // relink source (SetRelinkSource) to link the tracks of its first `relink_new_keyframes` keyframes
+  // to those of the map's newest `relink_keyframes` keyframes by appearance; with at least
+  // `relink_min_links` tracks linked (each to the map track most of its links name), those tracks
+  // take the map track's id from then on and the block is tried again. When that block is not
+  // accepted either, the renaming is undone. 0 disables.
+  int relink_below = 20;
+  int relink_keyframes = 8;
+  int relink_new_keyframes = 3;
+  int relink_min_links = 12;
 };
+
+// Links by appearance (loop_closure.h's TrackLink) between the tracks of keyframe `new_frame_id` and
+// those of each of `old_frame_ids`; the pipeline answers from tracking::LoopFinder.
+using RelinkSource = std::function<std::vector<TrackLink>(std::uint64_t new_frame_id, const std::vector<std::uint64_t>& old_frame_ids)>;
 
 struct MapUpdate {
   bool solved_window = false;  // false: a refinement only (Finish() without a tail window)
@@ -153,6 +176,9 @@ class Mapper {
 
   // Frames must arrive in increasing frame-id order; observations may be empty.
   Status AddFrame(MapperFrame frame);
+  // Where links by appearance come from when a block shares too few tracks with the map
+  // (MapperOptions::relink_below). Called on the thread that solves blocks.
+  void SetRelinkSource(RelinkSource source) { relink_ = std::move(source); }
   // Whether enough new frames have arrived for the next window.
   bool HasBlockReady() const;
   // Solves the next window (kFailedPrecondition when none is ready). A rejected block is not an
@@ -206,6 +232,15 @@ class Mapper {
   std::optional<std::size_t> FrameIndex(std::uint64_t frame_id) const;
   // loop_closure.h; defined in loop_closure.cpp.
   void CloseLoops(const std::vector<TrackLink>& links, MapUpdate* update);
+  // MapperOptions::relink_below: links the window's new tracks to map tracks by appearance and
+  // renames them in frames [first, end); returns how many tracks were renamed (0: none, nothing
+  // changed). UndoRelink() restores what the last Relink() changed.
+  int Relink(std::size_t first, std::size_t last);
+  void UndoRelink();
+  std::uint64_t MapTrack(std::uint64_t track) const {
+    auto it = aliases_.find(track);
+    return it == aliases_.end() ? track : it->second;
+  }
 
   Intrinsics intrinsics_;
   MapperOptions options_;
@@ -220,6 +255,14 @@ class Mapper {
   bool focal_released_ = false;
   std::uint64_t version_ = 0;
   std::shared_ptr<const MapSnapshot> snapshot_;
+  RelinkSource relink_;
+  std::unordered_map<std::uint64_t, std::uint64_t> aliases_;  // tracker's track id -> the map's
+  bool relinking_ = false;                                     // a relinked window is being tried again
+  struct RelinkUndo {
+    std::size_t first = 0;
+    std::vector<std::vector<TrackObservation>> observations;  // of frames [first, first + size)
+    std::vector<std::uint64_t> added_aliases;
+  } relink_undo_;
 };
 
 // The live pose (DESIGN.md "pose (same thread)"): resection of the frame's tracked features that

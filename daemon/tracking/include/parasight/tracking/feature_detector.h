@@ -19,6 +19,10 @@ struct FeatureDetectorOptions {
   // dinosaur gives longer tracks at a lower epipolar error (docs/tracking.md).
   double min_distance = 10;
   double relative_threshold = 0.01;  // lambda_min must reach this fraction of the image's best
+  // ... and the window's gradient along its weakest direction must reach this RMS, in grey levels
+  // per pixel, whatever the rest of the image holds: a covered lens or a dark room is only sensor
+  // noise (0.5 grey levels of it is 0.2 here), and features there are tracked noise.
+  double min_gradient = 1.0;
   // Even spread: the image is cut into grid x grid cells and, in a first pass, no cell takes more
   // than cell_share times its even share of the features (live plus new); the best of the rest
   // fill what is left. Without it one strongly textured region takes most slots and its features

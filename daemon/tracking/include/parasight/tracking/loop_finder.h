@@ -75,6 +75,11 @@ class LoopFinder {
   // of the newer keyframe.
   std::vector<LoopLink> Find(const std::map<std::uint64_t, Pose>& cam_from_world, LoopFinderSummary* summary = nullptr) const;
 
+  // Links between one keyframe and each of `old_frame_ids` (keyframes described here; others are
+  // passed over), whatever their poses: the mapper asks this when a block after a blackout or a
+  // whip shares no tracks with the map, naming the map's newest keyframes, while tracking goes on:
+  // the caller serialises it with AddKeyframe (the pipeline holds one lock around both).
+  std::vector<LoopLink> LinkTo(std::uint64_t new_frame_id, const std::vector<std::uint64_t>& old_frame_ids) const;
   std::size_t keyframes() const { return keyframes_.size(); }
 
   // Descriptors of `observed` in `grey` (CV_8UC1); features too near the border are left out.
