@@ -30,6 +30,7 @@ struct SynthArgs {
   int supersample = 2;
   int points = 20000;
   bool depth = false;
+  std::string blackout, whip, hold, exposure;  // START:N[:VALUE] stretches, passed on to the URI
 };
 
 std::string BuildUri(const SynthArgs& a) {
@@ -42,6 +43,10 @@ std::string BuildUri(const SynthArgs& a) {
   if (a.k1) uri << "&k1=" << *a.k1;
   if (a.k2) uri << "&k2=" << *a.k2;
   if (a.kappa) uri << "&kappa=" << *a.kappa;
+  if (!a.blackout.empty()) uri << "&blackout=" << a.blackout;
+  if (!a.whip.empty()) uri << "&whip=" << a.whip;
+  if (!a.hold.empty()) uri << "&hold=" << a.hold;
+  if (!a.exposure.empty()) uri << "&exposure=" << a.exposure;
   return uri.str();
 }
 
@@ -147,6 +152,10 @@ Runner RegisterSynth(CLI::App& app) {
   sub->add_option("--shake", args->shake, "handheld shake multiplier (0 = smooth path)")->capture_default_str();
   sub->add_option("--supersample", args->supersample, "anti-aliasing samples per pixel per axis (1-4)")->capture_default_str();
   sub->add_option("--points", args->points, "surface points written to points.ply")->capture_default_str()->check(CLI::NonNegativeNumber);
+  sub->add_option("--blackout", args->blackout, "START:N: N black frames from frame START (a covered lens)");
+  sub->add_option("--whip", args->whip, "START:N[:DEG]: a swing of DEG (90) degrees sideways and back within N frames");
+  sub->add_option("--hold", args->hold, "START:N: the camera centre stays put for N frames while it keeps turning");
+  sub->add_option("--exposure", args->exposure, "START:N[:GAIN]: the brightness gain ramps from 1 to GAIN (0.5) over N frames");
   sub->add_flag("--depth", args->depth, "also write depth maps (metres along the optical axis) as depth/NNNNNN.tiff");
   return [args] { return RunSynth(*args); };
 }

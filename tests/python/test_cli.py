@@ -156,6 +156,17 @@ def test_synth_writes_poelman_distortion_into_the_calibration(parasight, tmp_pat
     assert math.isclose(float(re.search(r"kappa:\s*([-0-9.e]+)", calib).group(1)), 0.1)
 
 
+def test_synth_renders_a_blackout_and_refuses_a_malformed_stretch_by_name(parasight, tmp_path):
+    result = run(parasight, "synth", "object", "--frames", 3, "--out", tmp_path / "gap", "--blackout", "1:1",
+                 "--width", 160, "--height", 120, "--points", 10)
+    assert result.returncode == 0, result.stderr
+    assert "blackout=1:1" in (tmp_path / "gap" / "source.txt").read_text()
+    sizes = [(tmp_path / "gap" / f"{i:06d}.png").stat().st_size for i in range(3)]
+    assert sizes[1] * 5 < min(sizes[0], sizes[2]), sizes  # one flat black frame between two textured ones
+    bad = run(parasight, "synth", "object", "--frames", 3, "--out", tmp_path / "bad", "--whip", "10")
+    assert bad.returncode != 0 and "whip" in bad.stderr, bad.stderr
+
+
 def test_info_describes_the_synthetic_source(parasight):
     result = run(parasight, "info", "synthetic:terrain?frames=90&fps=15&width=320&height=240")
     assert result.returncode == 0, result.stderr
