@@ -35,6 +35,22 @@ void DropRemovedPoints(MapUpdate* update) {
   std::erase_if(update->points_updated, [&](std::uint64_t id) { return removed.count(id) != 0; });
 }
 
+// Observations of a track in `renamed` take the name it maps to; when the frame already observes
+// that track under its own name, the renamed observation is dropped (the map's own wins).
+void RenameTracks(std::vector<TrackObservation>* observations, const std::unordered_map<std::uint64_t, std::uint64_t>& renamed) {
+  std::unordered_set<std::uint64_t> seen;
+  for (const TrackObservation& o : *observations) {
+    if (renamed.count(o.track) == 0) seen.insert(o.track);
+  }
+  std::erase_if(*observations, [&](TrackObservation& o) {
+    auto it = renamed.find(o.track);
+    if (it == renamed.end()) return false;
+    if (!seen.insert(it->second).second) return true;
+    o.track = it->second;
+    return false;
+  });
+}
+
 }  // namespace
 
 Mapper::Mapper(const Intrinsics& initial, MapperOptions options)
@@ -49,20 +65,8 @@ Status Mapper::AddFrame(MapperFrame frame) {
     return InvalidArgument("frame " + std::to_string(frame.frame_id) + " does not follow frame " +
                            std::to_string(frames_.back().frame_id));
   }
-  if (!aliases_.empty()) {
-    // Relinked tracks go on under the map's id (a frame that sees both keeps the map's own).
-    std::unordered_set<std::uint64_t> seen;
-    for (const TrackObservation& o : frame.observations) {
-      if (aliases_.count(o.track) == 0) seen.insert(o.track);
-    }
-    std::erase_if(frame.observations, [&](TrackObservation& o) {
-      auto it = aliases_.find(o.track);
-      if (it == aliases_.end()) return false;
-      if (!seen.insert(it->second).second) return true;
-      o.track = it->second;
-      return false;
-    });
-  }
+  // Relinked tracks go on under the map's id.
+  if (!aliases_.empty()) RenameTracks(&frame.observations, aliases_);
   for (const TrackObservation& o : frame.observations) {
     if (o.colour_rgb != 0) colours_.try_emplace(o.track, o.colour_rgb);
   }
@@ -113,18 +117,7 @@ int Mapper::Relink(std::size_t first, std::size_t last) {
   for (std::size_t f = first; f < frames_.size(); ++f) {
     // (frames before the gap do not see the new tracks; renaming there is a no-op)
     relink_undo_.observations.push_back(frames_[f].observations);
-    std::vector<TrackObservation>& observations = frames_[f].observations;
-    std::unordered_set<std::uint64_t> seen;
-    for (const TrackObservation& o : observations) {
-      if (renamed.count(o.track) == 0) seen.insert(o.track);
-    }
-    std::erase_if(observations, [&](TrackObservation& o) {
-      auto it = renamed.find(o.track);
-      if (it == renamed.end()) return false;
-      if (!seen.insert(it->second).second) return true;
-      o.track = it->second;
-      return false;
-    });
+    RenameTracks(&frames_[f].observations, renamed);
   }
   for (const auto& [new_track, map_track] : renamed) {
     aliases_[new_track] = map_track;
