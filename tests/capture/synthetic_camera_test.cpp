@@ -202,12 +202,10 @@ TEST(SyntheticCamera, ABlackoutIsBlackAndAnExposureRampDimsTheImageAndStays) {
   EXPECT_EQ(cv::countNonZero(events.Render(11).grey), 0);
   EXPECT_GT(cv::countNonZero(events.Render(13).grey), 1000);
   EXPECT_EQ(events.CamFromWorld(11).translation(), plain.CamFromWorld(11).translation()) << "the truth goes on";
-  const double before = cv::mean(events.Render(19).grey)[0] / cv::mean(plain.Render(19).grey)[0];
-  const double midway = cv::mean(events.Render(21).grey)[0] / cv::mean(plain.Render(21).grey)[0];
-  const double after = cv::mean(events.Render(40).grey)[0] / cv::mean(plain.Render(40).grey)[0];
-  EXPECT_NEAR(before, 1.0, 0.01);
-  EXPECT_NEAR(midway, 0.75, 0.02);  // two of four frames into the ramp
-  EXPECT_NEAR(after, 0.5, 0.02);
+  auto brightness = [&](int frame) { return cv::mean(events.Render(frame).grey)[0] / cv::mean(plain.Render(frame).grey)[0]; };
+  EXPECT_NEAR(brightness(19), 1.0, 0.01);   // before the ramp
+  EXPECT_NEAR(brightness(21), 0.75, 0.02);  // two of four frames into it
+  EXPECT_NEAR(brightness(40), 0.5, 0.02);   // after it
 }
 
 TEST(SyntheticCamera, AHoldTurnsInPlaceAndAWhipSwingsAwayAndBackWithoutJumps) {

@@ -77,15 +77,10 @@ Status Mapper::AddFrame(MapperFrame frame) {
 int Mapper::Relink(std::size_t first, std::size_t last) {
   relink_undo_ = {};
   if (!relink_ || cameras_.empty()) return 0;
-  auto shares_little = [&](std::size_t f) {
-    const auto shared = std::count_if(frames_[f].observations.begin(), frames_[f].observations.end(),
-                                      [&](const TrackObservation& o) { return points_.count(o.track) != 0; });
-    return !frames_[f].observations.empty() && shared < options_.relink_below;
-  };
   // The window's first frames after the gap, and the map's newest keyframes before them.
   std::vector<std::size_t> new_frames;
   for (std::size_t f = first; f < last && static_cast<int>(new_frames.size()) < options_.relink_new_keyframes; ++f) {
-    if (shares_little(f)) new_frames.push_back(f);
+    if (!frames_[f].observations.empty() && MapPointsSeenIn(f) < options_.relink_below) new_frames.push_back(f);
   }
   if (new_frames.empty()) return 0;
   std::vector<std::uint64_t> old_ids;
@@ -124,6 +119,11 @@ int Mapper::Relink(std::size_t first, std::size_t last) {
     relink_undo_.added_aliases.push_back(new_track);
   }
   return static_cast<int>(renamed.size());
+}
+
+int Mapper::MapPointsSeenIn(std::size_t f) const {
+  return static_cast<int>(std::count_if(frames_[f].observations.begin(), frames_[f].observations.end(),
+                                        [&](const TrackObservation& o) { return points_.count(o.track) != 0; }));
 }
 
 void Mapper::UndoRelink() {
@@ -329,8 +329,7 @@ Expected<MapUpdate> Mapper::SolveWindow(std::size_t first, std::size_t last, boo
   if (!cameras_.empty() && !relinking_ && options_.relink_below > 0 && relink_) {
     // What the window's newest frame shares with the map: a window reaching back before a blackout
     // still shares its first frames' tracks, but its new tracks would be a block of their own.
-    const auto shared = std::count_if(frames_[last - 1].observations.begin(), frames_[last - 1].observations.end(),
-                                      [&](const TrackObservation& o) { return points_.count(o.track) != 0; });
+    const int shared = MapPointsSeenIn(last - 1);
     if (shared < options_.relink_below) {
       if (const int relinked = Relink(first, last); relinked > 0) {
         relinking_ = true;

@@ -794,53 +794,51 @@ struct Server::Impl {
   // what came, flushes every client. Returns how many events it handled, -1 when epoll failed.
   int Turn(int timeout_ms) {
     std::array<epoll_event, 64> events{};
-    {
-      const int n = ::epoll_wait(epoll_fd, events.data(), static_cast<int>(events.size()), timeout_ms);
-      if (n < 0 && errno != EINTR) {
-        Log("epoll_wait: " + ErrnoMessage(errno));
-        return -1;
-      }
-      std::vector<int> gone;
-      for (int i = 0; i < n; ++i) {
-        const int fd = events[static_cast<std::size_t>(i)].data.fd;
-        const std::uint32_t what = events[static_cast<std::size_t>(i)].events;
-        if (fd == wake_fd) {
-          std::uint64_t count;
-          (void)!::read(wake_fd, &count, sizeof(count));
-          DrainInbox();
-          continue;
-        }
-        bool is_listener = false;
-        for (const Listener& l : listeners) {
-          if (l.fd == fd) {
-            Accept(l);
-            is_listener = true;
-          }
-        }
-        if (is_listener) continue;
-        auto it = clients.find(fd);
-        if (it == clients.end()) continue;
-        Client& client = it->second;
-        if ((what & (EPOLLIN | EPOLLRDHUP | EPOLLHUP | EPOLLERR)) != 0 && !Read(client)) {
-          gone.push_back(fd);
-          continue;
-        }
-      }
-      for (int fd : gone) CloseClient(fd, "connection closed");
-      RefuseSilentStrangers();
-      std::vector<std::pair<int, bool>> done;
-      std::uint64_t buffered = 0;
-      for (auto& [fd, client] : clients) {
-        const bool refused = client.closing;
-        if (!Flush(client)) done.emplace_back(fd, refused);
-        buffered += client.buffered();
-      }
-      for (auto [fd, refused] : done) CloseClient(fd, refused ? "refused" : "connection closed");
-      ReturnFreedMemory();
-      std::lock_guard lock(stats_mutex);
-      stats.buffered_bytes = buffered;
-      return std::max(n, 0);
+    const int n = ::epoll_wait(epoll_fd, events.data(), static_cast<int>(events.size()), timeout_ms);
+    if (n < 0 && errno != EINTR) {
+      Log("epoll_wait: " + ErrnoMessage(errno));
+      return -1;
     }
+    std::vector<int> gone;
+    for (int i = 0; i < n; ++i) {
+      const int fd = events[static_cast<std::size_t>(i)].data.fd;
+      const std::uint32_t what = events[static_cast<std::size_t>(i)].events;
+      if (fd == wake_fd) {
+        std::uint64_t count;
+        (void)!::read(wake_fd, &count, sizeof(count));
+        DrainInbox();
+        continue;
+      }
+      bool is_listener = false;
+      for (const Listener& l : listeners) {
+        if (l.fd == fd) {
+          Accept(l);
+          is_listener = true;
+        }
+      }
+      if (is_listener) continue;
+      auto it = clients.find(fd);
+      if (it == clients.end()) continue;
+      Client& client = it->second;
+      if ((what & (EPOLLIN | EPOLLRDHUP | EPOLLHUP | EPOLLERR)) != 0 && !Read(client)) {
+        gone.push_back(fd);
+        continue;
+      }
+    }
+    for (int fd : gone) CloseClient(fd, "connection closed");
+    RefuseSilentStrangers();
+    std::vector<std::pair<int, bool>> done;
+    std::uint64_t buffered = 0;
+    for (auto& [fd, client] : clients) {
+      const bool refused = client.closing;
+      if (!Flush(client)) done.emplace_back(fd, refused);
+      buffered += client.buffered();
+    }
+    for (auto [fd, refused] : done) CloseClient(fd, refused ? "refused" : "connection closed");
+    ReturnFreedMemory();
+    std::lock_guard lock(stats_mutex);
+    stats.buffered_bytes = buffered;
+    return std::max(n, 0);
   }
 
   ~Impl() {

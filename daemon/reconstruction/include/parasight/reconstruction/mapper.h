@@ -61,6 +61,12 @@ struct MapCameraEstimate {
   Pose cam_from_world;
 };
 
+// `track` under the name `aliases` gives it (itself when it has none).
+inline std::uint64_t AliasedTrack(const std::unordered_map<std::uint64_t, std::uint64_t>& aliases, std::uint64_t track) {
+  auto it = aliases.find(track);
+  return it == aliases.end() ? track : it->second;
+}
+
 struct MapSnapshot {
   std::uint64_t version = 0;  // 0: empty
   Intrinsics intrinsics;
@@ -72,10 +78,7 @@ struct MapSnapshot {
   std::unordered_map<std::uint64_t, std::uint64_t> track_aliases;
   bool empty() const { return cameras.empty(); }
   // The map's id for a tracker's track id.
-  std::uint64_t MapTrack(std::uint64_t track) const {
-    auto it = track_aliases.find(track);
-    return it == track_aliases.end() ? track : it->second;
-  }
+  std::uint64_t MapTrack(std::uint64_t track) const { return AliasedTrack(track_aliases, track); }
 };
 
 struct MapperOptions {
@@ -237,10 +240,9 @@ class Mapper {
   // changed). UndoRelink() restores what the last Relink() changed.
   int Relink(std::size_t first, std::size_t last);
   void UndoRelink();
-  std::uint64_t MapTrack(std::uint64_t track) const {
-    auto it = aliases_.find(track);
-    return it == aliases_.end() ? track : it->second;
-  }
+  std::uint64_t MapTrack(std::uint64_t track) const { return AliasedTrack(aliases_, track); }
+  // How many of frame `f`'s observations are of tracks the map has a point for.
+  int MapPointsSeenIn(std::size_t f) const;
 
   Intrinsics intrinsics_;
   MapperOptions options_;
