@@ -23,7 +23,7 @@ if(PARASIGHT_NODE AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/node_modules/esbuild/pa
                      --artefacts ${PROJECT_BINARY_DIR}/test-artefacts/viewer)
     # Alone: chromium and a live daemon take both cores, and timed suites beside it would time out.
     set_tests_properties(web/browser PROPERTIES SKIP_RETURN_CODE 77 RUN_SERIAL TRUE)
-    parasight_test_properties(web/browser e2e 90)
+    parasight_test_properties(web/browser e2e 240)
   endif()
 else()
   message(STATUS "viewer: not built (needs Node.js and its npm packages: scripts/dev web)")

@@ -75,6 +75,20 @@ function control(request: object) {
   send({ controlRequest: { requestId: requestId++, ...request } } as Envelope);
 }
 
+// The round trip of a request that costs the daemon nothing (list_sources), in milliseconds: what
+// the socket, the daemon's loop and this page's own event loop add to every reply. Scripts and the
+// browser test compare a through-the-lens solve's round trip with it.
+const pings = new Map<number, () => void>();
+function emptyRoundTrip(): Promise<number> {
+  const id = requestId++;
+  const sent = performance.now();
+  return new Promise((resolve) => {
+    pings.set(id, () => resolve(performance.now() - sent));
+    send({ controlRequest: { requestId: id, listSources: {} } } as Envelope);
+  });
+}
+(window as any).parasightEmptyRoundTrip = emptyRoundTrip;
+
 function connect() {
   const scheme = location.protocol === "https:" ? "wss:" : "ws:";
   socket = new WebSocket(`${scheme}//${location.host}/ws`, "parasight.v1");
@@ -135,6 +149,10 @@ function receive(m: Envelope) {
     state.solveMs.push(state.lastSolve.ms);
     if (state.solveMs.length > 200) state.solveMs.shift();
     view.solveAnswered();
+  } else if (m.controlReply && pings.has(num(m.controlReply.requestId))) {
+    const done = pings.get(num(m.controlReply.requestId))!;
+    pings.delete(num(m.controlReply.requestId));
+    done();
   } else if (m.controlReply) {
     const r = m.controlReply;
     if (r.session) state.sessionId = r.session.sessionId ?? state.sessionId;
