@@ -27,6 +27,11 @@ target_link_libraries(bench_factorization_protocol PRIVATE parasight_reconstruct
 target_include_directories(bench_factorization_protocol PRIVATE ${PROJECT_SOURCE_DIR}/tests/reconstruction)
 parasight_warnings(bench_factorization_protocol)
 add_test(NAME bench/factorization_protocol COMMAND bench_factorization_protocol --quick)
+add_executable(bench_projective_protocol projective_protocol.cpp)
+target_link_libraries(bench_projective_protocol PRIVATE parasight_reconstruction)
+target_include_directories(bench_projective_protocol PRIVATE ${PROJECT_SOURCE_DIR}/tests/reconstruction)
+parasight_warnings(bench_projective_protocol)
+add_test(NAME bench/projective_protocol COMMAND bench_projective_protocol --quick)
 
 # The tracker against OpenCV's goodFeaturesToTrack + calcOpticalFlowPyrLK on the same frames.
 add_executable(bench_tracking_eval tracking_eval.cpp)
@@ -61,3 +66,4 @@ foreach(_t IN LISTS _bench_tests)
   parasight_test_properties(${_t} e2e 15)
 endforeach()
 parasight_test_properties(bench/factorization_protocol e2e 60)
+parasight_test_properties(bench/projective_protocol e2e 60)

@@ -12,3 +12,4 @@ parasight_add_test(reconstruction rotation_focal rotation_focal_test.cpp LINK pa
 parasight_add_test(reconstruction rotation_only rotation_only_test.cpp LINK parasight_reconstruction)
 parasight_add_test(reconstruction view_control view_control_test.cpp LINK parasight_reconstruction)
 parasight_add_test(reconstruction camera_path camera_path_test.cpp LINK parasight_reconstruction)
+parasight_add_test(reconstruction projective projective_test.cpp LINK parasight_reconstruction)
