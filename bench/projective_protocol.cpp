@@ -89,5 +89,16 @@ int main(int argc, char** argv) {
       }
     }
   }
+  // Speed: a mapper-sized block, 40 frames x 400 tracks, 70 % filled, at distance 5.
+  for (unsigned seed = 0; seed < seeds; ++seed) {
+    testing::SequenceOptions o;
+    o.frames = 40;
+    o.points = 400;
+    o.fill = 0.7;
+    o.depth = 5.0;
+    o.noise_pixels = 0.5;
+    o.seed = seed;
+    Rows("speed", o);
+  }
   return 0;
 }

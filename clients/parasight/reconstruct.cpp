@@ -197,6 +197,7 @@ struct SourceArgs {
   bool no_live_triangulation = false;
   bool refine_intrinsics = false;
   bool scale_calibration = false;
+  reconstruction::BlockModel block_model = pipeline::PipelineOptions().mapper.windows.block_model;
 };
 
 int ReconstructSource(const SourceArgs& args) {
@@ -229,6 +230,7 @@ int ReconstructSource(const SourceArgs& args) {
   options.pipeline.reobserver.max_residue_rms = args.reobserve_residue;
   options.pipeline.live_triangulation = !args.no_live_triangulation;
   options.pipeline.mapper.windows.block_refinement_iterations = args.block_iterations;
+  options.pipeline.mapper.windows.block_model = args.block_model;
   if (args.window > 0) options.pipeline.mapper.windows.window = args.window;
   if (args.overlap > 0) options.pipeline.mapper.windows.overlap = args.overlap;
   if (options.pipeline.mapper.windows.overlap >= options.pipeline.mapper.windows.window) {
@@ -484,6 +486,16 @@ Runner RegisterReconstruct(CLI::App& app) {
   sub->add_option("--overlap", args->options.overlap, "frames shared by neighbouring blocks (--tracks default 4, SOURCE 10)")
       ->check(CLI::Range(1, 999))
       ->each([args](const std::string&) { args->overlap_given = true; });
+  sub->add_option("--block-model", source_args->block_model,
+                  "factorization of each block: paraperspective (Poelman 2.3), projective (4.1, started from the "
+                  "paraperspective block; that block when the projective normalization refuses) or auto (both where "
+                  "the scene's depth spans at least 5 % of its distance; the lower reprojection error wins)")
+      ->transform(CLI::CheckedTransformer(std::map<std::string, reconstruction::BlockModel>{
+                                              {"paraperspective", reconstruction::BlockModel::kParaperspective},
+                                              {"projective", reconstruction::BlockModel::kProjective},
+                                              {"auto", reconstruction::BlockModel::kAuto}},
+                                          CLI::ignore_case))
+      ->default_str(reconstruction::BlockModelName(source_args->block_model));
   sub->add_option("--threads", args->options.refiner.threads, "Ceres threads (--tracks)")->check(CLI::Range(1, 64))->capture_default_str();
   return [args, source_args] {
     if (args->tracks.empty() == source_args->source.empty()) {
@@ -499,6 +511,7 @@ Runner RegisterReconstruct(CLI::App& app) {
       if (args->overlap_given) source_args->overlap = args->options.overlap;
       return ReconstructSource(*source_args);
     }
+    args->options.block_model = source_args->block_model;
     const auto start = std::chrono::steady_clock::now();
     Expected<std::string> text = io::ReadWholeFile(args->tracks);
     if (!text.ok()) {

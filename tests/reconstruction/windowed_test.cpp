@@ -62,6 +62,24 @@ TEST(ReconstructWindows, AFirstBlockWhoseDepthReversalTestChoseWrongIsRefinedBot
   EXPECT_FALSE(refined_both);
 }
 
+TEST(ReconstructWindows, WithProjectiveBlocksEveryAcceptedBlockSaysItIsProjectiveAndTheMapStaysAsAccurate) {
+  const Sequence s = MakeSequence(30, 1500, 0.3, 1);
+  WindowedOptions options;
+  options.block_model = BlockModel::kProjective;
+  WindowedSummary summary;
+  Expected<Reconstruction> r = ReconstructWindows(s.pixels, s.intrinsics, options, &summary);
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  EXPECT_EQ(summary.frames_posed, 30);
+  int projective = 0;
+  for (const BlockReport& b : summary.blocks) {
+    if (!b.accepted || b.extended_from_map) continue;
+    EXPECT_GT(b.foreshortening, 0.0);
+    projective += b.block_model == "projective";
+  }
+  EXPECT_GT(projective, 4);
+  EXPECT_LT(CentreRmsOverRadius(*r, s.truth), 0.005);
+}
+
 TEST(ReconstructWindows, FindsAPlausibleFocalLengthFromABadGuess) {
   const Sequence s = MakeSequence(30, 1500, 0.3, 2);
   Intrinsics guess = s.intrinsics;

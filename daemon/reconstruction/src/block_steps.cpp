@@ -8,6 +8,7 @@
 #include <Eigen/Dense>
 
 #include "parasight/reconstruction/factorizer.h"
+#include "parasight/reconstruction/projective.h"
 #include "parasight/reconstruction/refiner.h"
 
 namespace parasight::reconstruction::detail {
@@ -69,6 +70,23 @@ Intrinsics SearchFocal(const MeasurementBlock& window_pixels, const Intrinsics& 
 
 namespace {
 
+// Mean |k_f . s_p| / z_f over a block's observations: how much of its depth the scene spans.
+double Foreshortening(const EuclideanReconstruction& recon, const MeasurementBlock& block) {
+  double sum = 0.0;
+  int n = 0;
+  for (int f = 0; f < block.frames(); ++f) {
+    const Pose& pose = recon.cam_from_world[static_cast<std::size_t>(f)];
+    const Eigen::Vector3d centroid = pose.translation();  // the world origin is the centroid
+    if (!(centroid.z() > 0)) continue;
+    for (int p = 0; p < block.points(); ++p) {
+      if (block.confidence(f, p) <= 0 || !recon.points.col(p).allFinite()) continue;
+      sum += std::abs((pose.rotation_matrix() * recon.points.col(p)).z()) / centroid.z();
+      ++n;
+    }
+  }
+  return n > 0 ? sum / n : 0.0;
+}
+
 // A factorized block refined with the intrinsics fixed: its cameras, points and RMS in `out`.
 Status RefineFactorizedBlock(const EuclideanReconstruction& recon, const WindowObservations& window,
                              const Intrinsics& intrinsics, const WindowedOptions& options, SolvedBlock* out) {
@@ -120,12 +138,35 @@ SolvedBlock SolveBlock(const WindowObservations& window, const Intrinsics& intri
     out.message = recon.ok() ? fs.BriefReport() : recon.status().ToString();
     return out;
   }
+  out.foreshortening = Foreshortening(*recon, window.normalized);
   if (const Status refined = RefineFactorizedBlock(*recon, window, intrinsics, options, &out); !refined.ok()) {
     out.message = refined.message();
     return out;
   }
+  const bool try_projective = options.block_model == BlockModel::kProjective ||
+                              (options.block_model == BlockModel::kAuto && out.foreshortening >= options.projective_foreshortening);
+  if (try_projective) {
+    ProjectiveSummary ps;
+    const auto again = std::chrono::steady_clock::now();
+    Expected<ProjectiveFactorization> pf = DecomposeProjective(window.normalized, ProjectiveFromEuclidean(*recon), options.projective, &ps);
+    Expected<EuclideanReconstruction> projective = pf.ok() ? NormalizeProjective(window.normalized, *pf, options.projective, &ps)
+                                                           : Expected<EuclideanReconstruction>(pf.status());
+    SolvedBlock candidate;
+    Status refined = projective.ok() ? RefineFactorizedBlock(*projective, window, intrinsics, options, &candidate) : projective.status();
+    out.factorize_seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - again).count();
+    if (!refined.ok()) {
+      out.projective_note = "projective " + std::string(ProjectiveStatusName(ps.status)) + ": " + refined.message();
+    } else if (options.block_model == BlockModel::kProjective || candidate.rms_px < out.rms_px) {
+      candidate.factorize_seconds = out.factorize_seconds;
+      candidate.foreshortening = out.foreshortening;
+      candidate.block_model = "projective";
+      out = std::move(candidate);
+    } else {
+      out.projective_note = "projective block reprojects worse";
+    }
+  }
   const NormalizationSummary& ns = fs.normalization;
-  if (starts_map && options.mirror_ambiguity_ratio > 0 && ns.reprojection_rms > 0 &&
+  if (starts_map && std::string(out.block_model) == "paraperspective" && options.mirror_ambiguity_ratio > 0 && ns.reprojection_rms > 0 &&
       ns.mirrored_reprojection_rms < options.mirror_ambiguity_ratio * ns.reprojection_rms) {
     // The depth-reversal test could not tell the mirror solutions apart: refine the other as well
     // (the factorization is deterministic, so this is the same decomposition mirrored).

@@ -32,6 +32,9 @@ struct SolvedBlock {
   double rms_px = 0;                 // perspective reprojection RMS after the block's own refinement
   double factorize_seconds = 0;
   bool refined_both_mirrors = false;  // WindowedOptions::mirror_ambiguity_ratio
+  const char* block_model = "paraperspective";  // WindowedOptions::block_model: which one was kept
+  double foreshortening = 0;                    // of the paraperspective block
+  std::string projective_note;                  // why the projective block was not kept, if tried
 };
 
 // Factorization, a few Ceres iterations with the intrinsics fixed (the paraperspective solution is

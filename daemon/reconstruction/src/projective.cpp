@@ -243,6 +243,7 @@ double EuclideanRms(const MeasurementBlock& block, const EuclideanCandidate& c) 
     for (int p = 0; p < block.points(); ++p) {
       const double g = block.confidence(f, p);
       if (g <= 0) continue;
+      if (!c.points.col(p).allFinite()) continue;
       const Eigen::Vector3d x = c.rotation[static_cast<std::size_t>(f)] * c.points.col(p) + c.translation[static_cast<std::size_t>(f)];
       const double du = x.x() / x.z() - block.u(f, p), dv = x.y() / x.z() - block.v(f, p);
       sum += g * (du * du + dv * dv);
@@ -361,6 +362,7 @@ double ProjectiveRms(const MeasurementBlock& block, const ProjectiveFactorizatio
     for (int p = 0; p < block.points(); ++p) {
       const double g = block.confidence(f, p);
       if (g <= 0) continue;
+      if (!pf.shape.col(p).allFinite()) continue;
       const Eigen::Vector3d x = pf.motion[static_cast<std::size_t>(f)] * pf.shape.col(p);
       const double du = x.x() / x.z() - block.u(f, p), dv = x.y() / x.z() - block.v(f, p);
       sum += g * (du * du + dv * dv);
@@ -620,7 +622,15 @@ Expected<EuclideanReconstruction> NormalizeBalanced(const MeasurementBlock& bloc
 
   // World axes along the first camera, origin at the centroid, the centroid at depth 1 there.
   EuclideanReconstruction out;
-  const Eigen::Vector3d centroid = best.points.rowwise().mean();
+  Eigen::Vector3d centroid = Eigen::Vector3d::Zero();
+  int finite = 0;
+  for (int p = 0; p < best.points.cols(); ++p) {
+    if (!best.points.col(p).allFinite()) continue;
+    centroid += best.points.col(p);
+    ++finite;
+  }
+  if (finite == 0) return fail(ProjectiveStatus::kInconsistent, FailedPrecondition("no point of the block is finite"));
+  centroid /= finite;
   const Eigen::Matrix3d r0 = best.rotation.front();
   const Eigen::Vector3d t0 = r0 * centroid + best.translation.front();
   const double scale = t0.z() > 0 ? 1.0 / t0.z() : 1.0;

@@ -12,6 +12,16 @@
 #include "parasight/reconstruction/similarity.h"
 
 namespace parasight::reconstruction {
+
+const char* BlockModelName(BlockModel model) {
+  switch (model) {
+    case BlockModel::kParaperspective: return "paraperspective";
+    case BlockModel::kProjective: return "projective";
+    case BlockModel::kAuto: return "auto";
+  }
+  return "?";
+}
+
 namespace {
 
 using Clock = std::chrono::steady_clock;
@@ -109,6 +119,8 @@ Expected<Reconstruction> ReconstructWindows(const MeasurementBlock& pixels, cons
     const detail::SolvedBlock solved = detail::SolveBlock(window.observations, start_intrinsics, options, empty_map);
     report.factorize_seconds = solved.factorize_seconds;
     report.refined_both_mirrors = solved.refined_both_mirrors;
+    report.block_model = solved.block_model;
+    report.foreshortening = solved.foreshortening;
     s.factorize_seconds += solved.factorize_seconds;
     report.rms_px = solved.rms_px;
     if (!solved.usable) {

@@ -13,10 +13,14 @@
 #include "parasight/reconstruction/factorizer.h"
 #include "parasight/reconstruction/rotation_focal.h"
 #include "parasight/reconstruction/measurement_block.h"
+#include "parasight/reconstruction/projective.h"
 #include "parasight/reconstruction/refiner.h"
 #include "parasight/reconstruction/track_merging.h"
 
 namespace parasight::reconstruction {
+
+enum class BlockModel { kParaperspective, kProjective, kAuto };
+const char* BlockModelName(BlockModel model);
 
 struct WindowedOptions {
   // After the refinement over everything: rounds of joining the tracks of one point across a loop
@@ -53,6 +57,15 @@ struct WindowedOptions {
     f.varpro.function_tolerance = 1e-6;
     return f;
   }();
+  // Which factorization a block gets. kParaperspective: Poelman 2.3 only. kProjective: the
+  // projective factorization (4.1) started from the paraperspective block, that block itself when
+  // the projective normalization refuses. kAuto: the paraperspective block, and the projective one
+  // too when the paraperspective block's foreshortening (mean |k_f . s_p| / z_f over its
+  // observations) is at least projective_foreshortening; both are refined and the lower
+  // reprojection RMS wins.
+  BlockModel block_model = BlockModel::kParaperspective;
+  double projective_foreshortening = 0.05;
+  ProjectiveOptions projective;
   RefinerOptions refiner;       // the final refinement
   bool refine_focal = true;     // release the focal length in the final refinement
   // Release the lens's distortion coefficients too (off: a calibration's lens is trusted as given).
@@ -78,12 +91,15 @@ struct BlockReport {
   // Accepted, but its frames were posed by resection against the map because its factorization
   // failed its check (message: why).
   bool extended_from_map = false;
+  std::string block_model = "paraperspective";  // the factorization the block's cameras came from
+  double foreshortening = 0;                    // of its paraperspective block (see block_model)
   std::string message;
   // One line, outcome first: "pasted", "extended from the map (why its factorization was not
   // used)", "refused: why".
   std::string Outcome() const {
     if (extended_from_map) return "extended from the map (" + message + ")";
-    if (accepted) return message.empty() ? "pasted" : "pasted (" + message + ")";
+    const std::string model = block_model == "paraperspective" ? "" : " [" + block_model + " block]";
+    if (accepted) return (message.empty() ? "pasted" : "pasted (" + message + ")") + model;
     return "refused: " + (message.empty() ? std::string("no reason given") : message);
   }
 };
