@@ -25,8 +25,12 @@ def main():
         sys.exit("usage: plot_projective.py projective.csv out.md")
     rows = list(csv.DictReader(open(sys.argv[1])))
     groups = defaultdict(list)
+    speed = defaultdict(list)
     for r in rows:
-        groups[(float(r["noise_px"]), float(r["depth"]), r["method"])].append(r)
+        if r["experiment"] == "speed":
+            speed[r["method"]].append(r)
+        else:
+            groups[(float(r["noise_px"]), float(r["depth"]), r["method"])].append(r)
     noises = sorted({k[0] for k in groups})
     depths = sorted({k[1] for k in groups})
     out = ["# Projective factorization on the synthetic protocol (Poelman 4.4)", "",
@@ -55,6 +59,24 @@ def main():
                     cells.append(cell)
                 out.append(f"| {depth:g} | " + " | ".join(cells) + " |")
             out.append("")
+    if speed:
+        out.append("## A mapper-sized block: 40 frames x 400 tracks, 70 % filled, distance 5, noise 0.5 px")
+        out.append("")
+        out.append("Seconds per solve (median over the seeds; the projective rows exclude the paraperspective start "
+                   "they begin from), and the errors as above.")
+        out.append("")
+        out.append("| method | seconds | shape error | rotation error (deg) |")
+        out.append("|---|---|---|---|")
+        for m in METHODS:
+            g = speed.get(m, [])
+            if not g:
+                continue
+            ok = [r for r in g if not math.isnan(float(r["shape"]))]
+            sec = statistics.median(float(r["seconds"]) for r in g)
+            shape = statistics.fmean(float(r["shape"]) for r in ok) if ok else float("nan")
+            rot = statistics.fmean(float(r["rotation_deg"]) for r in ok) if ok else float("nan")
+            out.append(f"| {NAMES[m]} | {sec:.3f} | {shape:.4f} | {rot:.3f} |")
+        out.append("")
     open(sys.argv[2], "w").write("\n".join(out))
 
 

@@ -10,6 +10,8 @@
 #include <Eigen/Cholesky>
 #include <Eigen/QR>
 
+#include "parasight/common/time.h"
+
 namespace parasight::reconstruction {
 namespace {
 
@@ -54,9 +56,6 @@ struct Observations {
   int RowCount(int i) const { return row_start[static_cast<std::size_t>(i) + 1] - row_start[static_cast<std::size_t>(i)]; }
 };
 
-double SecondsSince(Clock::time_point start) {
-  return std::chrono::duration<double>(Clock::now() - start).count();
-}
 
 // Reusable buffers for the small per-column least squares (no allocation per column).
 struct ColumnWorkspace {

@@ -16,12 +16,12 @@
 #include "parasight/reconstruction/factorizer.h"
 #include "parasight/reconstruction/refiner.h"
 #include "parasight/reconstruction/rotation_only.h"
+#include "parasight/common/time.h"
 
 namespace parasight::reconstruction {
 namespace {
 
 using Clock = std::chrono::steady_clock;
-double Since(Clock::time_point t) { return std::chrono::duration<double>(Clock::now() - t).count(); }
 
 void SortUnique(std::vector<std::uint64_t>* ids) {
   std::sort(ids->begin(), ids->end());
@@ -244,7 +244,7 @@ Expected<MapUpdate> Mapper::Finish(const LoopSource& find_loops) {
   SortUnique(&update.points_removed);
   SortUnique(&update.cameras_updated);
   DropRemovedPoints(&update);
-  update.seconds = Since(start);
+  update.seconds = SecondsSince(start);
   return update;
 }
 
@@ -299,7 +299,7 @@ Expected<MapUpdate> Mapper::AddLateObservations(const std::vector<std::pair<std:
     SortUnique(&update.points_updated);
     SortUnique(&update.cameras_updated);
   }
-  update.seconds = Since(start);
+  update.seconds = SecondsSince(start);
   return update;
 }
 
@@ -341,7 +341,7 @@ Expected<MapUpdate> Mapper::SolveWindow(std::size_t first, std::size_t last, boo
           std::string& message = again->block.message;
           message += (message.empty() ? "" : "; ") + std::string("relinked ") + std::to_string(relinked) +
                      " tracks to the map by appearance (" + std::to_string(shared) + " shared)";
-          again->seconds = Since(start);
+          again->seconds = SecondsSince(start);
           return again;
         }
       }
@@ -350,7 +350,7 @@ Expected<MapUpdate> Mapper::SolveWindow(std::size_t first, std::size_t last, boo
   report.points = static_cast<int>(tracks.size());
   if (report.points < options_.windows.min_points_in_window) {
     report.message = "too few points seen often enough (" + std::to_string(report.points) + ")";
-    update.seconds = Since(start);
+    update.seconds = SecondsSince(start);
     return update;
   }
   std::unordered_map<std::uint64_t, Eigen::Index> column;
@@ -387,7 +387,7 @@ Expected<MapUpdate> Mapper::SolveWindow(std::size_t first, std::size_t last, boo
   Expected<MeasurementBlock> normalized = window.pixels.Normalized(intrinsics_);
   if (!normalized.ok()) {
     report.message = normalized.status().message();
-    update.seconds = Since(start);
+    update.seconds = SecondsSince(start);
     return update;
   }
   window.normalized = std::move(*normalized);
@@ -400,13 +400,13 @@ Expected<MapUpdate> Mapper::SolveWindow(std::size_t first, std::size_t last, boo
   auto extend_instead = [&](const std::string& why) -> Expected<MapUpdate> {
     report.message = why;
     if (cameras_.empty()) {
-      update.seconds = Since(start);
+      update.seconds = SecondsSince(start);
       return update;
     }
     const int posed = ExtendFromMap(first, last, &update);
     if (posed * 2 < n) {
       report.message = why + "; and only " + std::to_string(posed) + " frames could be posed from the map";
-      update.seconds = Since(start);
+      update.seconds = SecondsSince(start);
       return update;
     }
     report.accepted = true;
@@ -415,7 +415,7 @@ Expected<MapUpdate> Mapper::SolveWindow(std::size_t first, std::size_t last, boo
     accepted_firsts_.push_back(first);
     TriangulateNewPoints(first, last, &update);
     if (Status s = RefineRange(first, false, options_.local_iterations, &update); !s.ok()) return s;
-    update.seconds = Since(start);
+    update.seconds = SecondsSince(start);
     return update;
   };
   if (!solved.usable) return extend_instead(solved.message);
@@ -429,7 +429,7 @@ Expected<MapUpdate> Mapper::SolveWindow(std::size_t first, std::size_t last, boo
       std::snprintf(why, sizeof why, "a first block of %d frames turns %.1f deg, below %.1f: waiting for more", n, span_deg,
                     options_.bootstrap_min_rotation_deg);
       report.message = why;
-      update.seconds = Since(start);
+      update.seconds = SecondsSince(start);
       return update;
     }
   }
@@ -507,7 +507,7 @@ Expected<MapUpdate> Mapper::SolveWindow(std::size_t first, std::size_t last, boo
   std::erase_if(update.cameras_updated, [&](std::uint64_t id) { return added_cameras.count(id) != 0; });
   SortUnique(&update.points_updated);
   SortUnique(&update.cameras_updated);
-  update.seconds = Since(start);
+  update.seconds = SecondsSince(start);
   return update;
 }
 
@@ -654,7 +654,7 @@ Status Mapper::RefineRange(std::size_t free_first, bool whole, int iterations, M
   struct AddTime {
     Clock::time_point start;
     MapUpdate* update;
-    ~AddTime() { update->refine_seconds += Since(start); }
+    ~AddTime() { update->refine_seconds += SecondsSince(start); }
   } add_time{start, update};
   const std::size_t anchor_first =
       whole ? 0 : (free_first > static_cast<std::size_t>(options_.anchor_frames) ? free_first - static_cast<std::size_t>(options_.anchor_frames) : 0);

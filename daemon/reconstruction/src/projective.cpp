@@ -12,6 +12,8 @@
 #include <Eigen/Dense>
 #include <ceres/ceres.h>
 
+#include "parasight/common/time.h"
+
 namespace parasight::reconstruction {
 
 namespace {
@@ -104,9 +106,6 @@ struct DepthShapeResidual {
   }
 };
 
-double ElapsedSeconds(std::chrono::steady_clock::time_point start) {
-  return std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
-}
 
 // The 10 unique entries of a symmetric 4x4 Q, upper triangle row by row.
 constexpr int kQIndex[4][4] = {{0, 1, 2, 3}, {1, 4, 5, 6}, {2, 5, 7, 8}, {3, 6, 8, 9}};
@@ -382,7 +381,7 @@ Expected<ProjectiveFactorization> DecomposeProjective(const MeasurementBlock& bl
   auto fail = [&](ProjectiveStatus status, Status error) -> Status {
     s.status = status;
     s.message = error.message();
-    s.seconds = ElapsedSeconds(started);
+    s.seconds = SecondsSince(started);
     return error;
   };
   std::string why;
@@ -510,7 +509,7 @@ Expected<ProjectiveFactorization> DecomposeProjective(const MeasurementBlock& bl
   s.projective_rms = ProjectiveRms(block, result);
   s.status = ProjectiveStatus::kOk;
   s.message = behind_at_start ? std::to_string(behind_at_start) + " observations behind their camera at the start left out" : "";
-  s.seconds = ElapsedSeconds(started);
+  s.seconds = SecondsSince(started);
   return result;
 }
 
@@ -529,7 +528,7 @@ Expected<EuclideanReconstruction> NormalizeProjective(const MeasurementBlock& bl
   auto fail = [&](ProjectiveStatus status, Status error) -> Status {
     s.status = status;
     s.message = error.message();
-    s.seconds = seconds_before + ElapsedSeconds(started);
+    s.seconds = seconds_before + SecondsSince(started);
     return error;
   };
   std::string why;
@@ -563,7 +562,7 @@ Expected<EuclideanReconstruction> NormalizeBalanced(const MeasurementBlock& bloc
   auto fail = [&](ProjectiveStatus status, Status error) -> Status {
     s.status = status;
     s.message = error.message();
-    s.seconds = seconds_before + ElapsedSeconds(started);
+    s.seconds = seconds_before + SecondsSince(started);
     return error;
   };
   const int frames = block.frames();
@@ -642,7 +641,7 @@ Expected<EuclideanReconstruction> NormalizeBalanced(const MeasurementBlock& bloc
     out.depth.push_back(t.z());
   }
   s.status = ProjectiveStatus::kOk;
-  s.seconds = seconds_before + ElapsedSeconds(started);
+  s.seconds = seconds_before + SecondsSince(started);
   return out;
 }
 }  // namespace

@@ -10,6 +10,7 @@
 
 #include "block_steps.h"
 #include "parasight/reconstruction/similarity.h"
+#include "parasight/common/time.h"
 
 namespace parasight::reconstruction {
 
@@ -25,7 +26,6 @@ const char* BlockModelName(BlockModel model) {
 namespace {
 
 using Clock = std::chrono::steady_clock;
-double Since(Clock::time_point t) { return std::chrono::duration<double>(Clock::now() - t).count(); }
 
 // The columns (tracks) seen at least `min_views` times in frames [first, last), and the sub-blocks.
 struct WindowBlock {
@@ -149,7 +149,7 @@ Expected<Reconstruction> ReconstructWindows(const MeasurementBlock& pixels, cons
       if (!aligned.ok()) {
         report.message = "cannot paste: " + aligned.status().message();
         s.blocks.push_back(report);
-        s.paste_seconds += Since(paste_start);
+        s.paste_seconds += SecondsSince(paste_start);
         continue;
       }
       to_map = *aligned;
@@ -163,7 +163,7 @@ Expected<Reconstruction> ReconstructWindows(const MeasurementBlock& pixels, cons
       auto& slot = map.points[static_cast<std::size_t>(columns[static_cast<std::size_t>(c)])];
       if (!slot && solved.points.col(c).allFinite()) slot = to_map(solved.points.col(c));
     }
-    s.paste_seconds += Since(paste_start);
+    s.paste_seconds += SecondsSince(paste_start);
     report.accepted = true;
     s.blocks.push_back(report);
   }
@@ -234,7 +234,7 @@ Expected<Reconstruction> ReconstructWindows(const MeasurementBlock& pixels, cons
     if (!again.ok()) return again.status();
     s.refinement = *again;
   }
-  s.refine_seconds = Since(refine_start);
+  s.refine_seconds = SecondsSince(refine_start);
   for (int f = 0; f < frames; ++f) {
     const int c = camera_of_frame[static_cast<std::size_t>(f)];
     if (c >= 0) map.cam_from_world[static_cast<std::size_t>(f)] = problem.cameras[static_cast<std::size_t>(c)].cam_from_world;
@@ -247,7 +247,7 @@ Expected<Reconstruction> ReconstructWindows(const MeasurementBlock& pixels, cons
   map.observations = problem.observations;
   s.frames_posed = static_cast<int>(problem.cameras.size());
   s.points = static_cast<int>(problem.points.size());
-  s.total_seconds = Since(start_time);
+  s.total_seconds = SecondsSince(start_time);
   return map;
 }
 

@@ -41,4 +41,7 @@ inline std::int64_t WallClockNanoseconds() {
 using SteadyClock = std::chrono::steady_clock;
 using SteadyTime = SteadyClock::time_point;
 
+// Seconds on the monotonic clock since `start`: how long a step took.
+inline double SecondsSince(SteadyTime start) { return std::chrono::duration<double>(SteadyClock::now() - start).count(); }
+
 }  // namespace parasight
