@@ -47,6 +47,7 @@ class CollectingPublisher final : public pipeline::Publisher {
         report.accepted = b.accepted();
         report.extended_from_map = b.extended_from_map();
         report.message = b.message();
+        if (!b.block_model().empty()) report.block_model = b.block_model();
         std::fprintf(stderr, "\n  block frames %llu-%llu: %s; %u points, factorization %.2f px, %.0f ms\n",
                      static_cast<unsigned long long>(b.first_frame_id()), static_cast<unsigned long long>(b.last_frame_id()),
                      report.Outcome().c_str(), b.points(), b.rms_error_px(), b.solve_ms());

@@ -796,6 +796,7 @@ void Pipeline::PublishUpdate(const reconstruction::MapUpdate& update, bool final
     b->set_refine_ms(update.refine_seconds * 1e3);
     b->set_accepted(update.block.accepted);
     b->set_extended_from_map(update.block.extended_from_map);
+    b->set_block_model(update.block.block_model);
     b->set_message(update.block.message);
     publisher_->Event(event);
   }
