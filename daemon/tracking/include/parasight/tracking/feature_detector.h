@@ -26,8 +26,8 @@ struct FeatureDetectorOptions {
   // Even spread: the image is cut into grid x grid cells and, in a first pass, no cell takes more
   // than cell_share times its even share of the features (live plus new); the best of the rest
   // fill what is left. Without it one strongly textured region takes most slots and its features
-  // leave the view together: with it the synthetic object's tracks are 91.4 frames long on
-  // average instead of 82.6 (docs/tracking.md). 0 turns it off.
+  // leave the view together (the synthetic object's busy background wall, docs/tracking.md).
+  // 0 turns it off.
   int grid = 4;
   double cell_share = 1.5;
   // Expected time in view: when the image motion of live features is known (FeatureMotion), a
@@ -35,9 +35,8 @@ struct FeatureDetectorOptions {
   // loss_hazard), T the frames until the local motion (the 4 nearest live features',
   // inverse-distance weighted, on 16 px cells) carries it out of the image at its present rate.
   // A feature born where the view is leaving dies within a few frames and its replacement starts
-  // another short track: on the synthetic terrain, whose lower third leaves the view first,
-  // replenished tracks last 77 frames on average instead of 60 (session 9, horizon 150;
-  // docs/tracking.md). 0 turns it off (and the edge margin below with it).
+  // another short track (on the synthetic terrain the image's lower third leaves the view first).
+  // 0 turns it off (and the edge margin below with it).
   double lifetime_horizon = 400;
   // Losses other than by leaving the image, per feature per frame (occlusion, appearance
   // changes): with such a hazard h a feature that would leave the image after T frames is
