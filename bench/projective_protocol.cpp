@@ -64,6 +64,16 @@ void Rows(const char* experiment, const testing::SequenceOptions& o) {
     Print(experiment, v.name, o, seq, result, summary.projective_rms, summary.euclidean_rms, ProjectiveStatusName(summary.status), summary.sigma,
           summary.iterations, summary.seconds);
   }
+  // The comparison the thesis draws in 4.2: the same decomposition from a start that knows nothing
+  // of the scene (identity cameras, points on their first rays).
+  ProjectiveOptions options;
+  options.max_iterations = 300;
+  ProjectiveSummary summary;
+  const Expected<ProjectiveFactorization> pf = DecomposeProjective(seq.block, RaysProjectiveStart(seq.block, 0.05, o.seed), options, &summary);
+  const Expected<EuclideanReconstruction> result =
+      pf.ok() ? NormalizeProjective(seq.block, *pf, options, &summary) : Expected<EuclideanReconstruction>(pf.status());
+  Print(experiment, "projective-rays", o, seq, result, summary.projective_rms, summary.euclidean_rms, ProjectiveStatusName(summary.status),
+        summary.sigma, summary.iterations, summary.seconds);
 }
 
 }  // namespace

@@ -37,14 +37,14 @@ SCENES = ["object", "room", "terrain"]
 
 
 def synth_truth(folder):
-    """groundtruth.tum of `parasight synth` (time = frame index): {frame: (world_from_cam R, centre)}."""
+    """groundtruth.tum of `parasight synth` (one line per frame, in frame order; time in seconds):
+    {frame: (world_from_cam R, centre)}."""
     truth = {}
-    for line in (folder / "groundtruth.tum").read_text().splitlines():
-        if not line.strip() or line.startswith("#"):
-            continue
+    rows = [line for line in (folder / "groundtruth.tum").read_text().splitlines() if line.strip() and not line.startswith("#")]
+    for frame, line in enumerate(rows):
         v = [float(x) for x in line.split()]
         qx, qy, qz, qw = v[4:8]
-        truth[int(round(v[0]))] = (rs.quat_to_matrix(qw, qx, qy, qz), np.array(v[1:4]))
+        truth[frame] = (rs.quat_to_matrix(qw, qx, qy, qz), np.array(v[1:4]))
     return truth
 
 

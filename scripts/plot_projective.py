@@ -15,9 +15,10 @@ import statistics
 import sys
 from collections import defaultdict
 
-METHODS = ["paraperspective", "projective-sigma1", "projective", "depth-shape"]
+METHODS = ["paraperspective", "projective-sigma1", "projective", "depth-shape", "projective-rays"]
 NAMES = {"paraperspective": "paraperspective", "projective-sigma1": "projective, sigma 1 (4.1.4)",
-         "projective": "projective, weighted (4.1.5)", "depth-shape": "depth-shape (4.1.3)"}
+         "projective": "projective, weighted (4.1.5)", "depth-shape": "depth-shape (4.1.3)",
+         "projective-rays": "projective from identity cameras"}
 
 
 def main():
@@ -38,7 +39,8 @@ def main():
            "Protocol: thesis 2.5.1 (60 frames, 60 points in a unit cube, 30 degrees each of roll, pitch and yaw, "
            "one object size across and half the initial distance away, the largest focal length that keeps the "
            "object in a 512x512 image, Gaussian noise). Each projective solve starts from the paraperspective "
-           "block of the same row. Errors as in 2.5.2, for the better member of the depth-reversal pair; "
+           "block of the same row, except the last column's, which starts from identity cameras with the points "
+           "on the rays of their first observations (`RaysProjectiveStart`). Errors as in 2.5.2, for the better member of the depth-reversal pair; "
            "mean over the seeds whose solve returned a block; `refused n` counts the others (the normalization "
            "found no Euclidean block that reprojects within 3 times the projective error).", ""]
     for noise in noises:

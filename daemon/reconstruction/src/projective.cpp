@@ -37,6 +37,25 @@ Motion FromParameters(const double* p) {
   return m;
 }
 
+// Weighted image RMS per coordinate (normalized units) of the points `in_camera(f, p)` gives in
+// frame f's camera coordinates, over the block's observations; non-finite points are left out.
+template <typename InCamera>
+double WeightedImageRms(const MeasurementBlock& block, InCamera in_camera) {
+  double sum = 0.0, weight = 0.0;
+  for (int f = 0; f < block.frames(); ++f) {
+    for (int p = 0; p < block.points(); ++p) {
+      const double g = block.confidence(f, p);
+      if (g <= 0) continue;
+      const Eigen::Vector3d x = in_camera(f, p);
+      if (!x.allFinite()) continue;
+      const double du = x.x() / x.z() - block.u(f, p), dv = x.y() / x.z() - block.v(f, p);
+      sum += g * (du * du + dv * dv);
+      weight += g;
+    }
+  }
+  return weight > 0 ? std::sqrt(sum / (2.0 * weight)) : 0.0;
+}
+
 // A step that brings a point to (or through) a camera's focal plane is refused (4.1.2): Ceres
 // counts a failed evaluation as an unsuccessful step and raises the damping.
 constexpr double kMinDepth = 1e-9;
@@ -237,19 +256,9 @@ EuclideanCandidate ApplyTransform(const MeasurementBlock& block, const Projectiv
 }
 
 double EuclideanRms(const MeasurementBlock& block, const EuclideanCandidate& c) {
-  double sum = 0.0, weight = 0.0;
-  for (int f = 0; f < block.frames(); ++f) {
-    for (int p = 0; p < block.points(); ++p) {
-      const double g = block.confidence(f, p);
-      if (g <= 0) continue;
-      if (!c.points.col(p).allFinite()) continue;
-      const Eigen::Vector3d x = c.rotation[static_cast<std::size_t>(f)] * c.points.col(p) + c.translation[static_cast<std::size_t>(f)];
-      const double du = x.x() / x.z() - block.u(f, p), dv = x.y() / x.z() - block.v(f, p);
-      sum += g * (du * du + dv * dv);
-      weight += g;
-    }
-  }
-  return weight > 0 ? std::sqrt(sum / (2.0 * weight)) : 0.0;
+  return WeightedImageRms(block, [&](int f, int p) -> Eigen::Vector3d {
+    return c.rotation[static_cast<std::size_t>(f)] * c.points.col(p) + c.translation[static_cast<std::size_t>(f)];
+  });
 }
 
 }  // namespace
@@ -356,19 +365,7 @@ ProjectiveFactorization RaysProjectiveStart(const MeasurementBlock& block, doubl
 }
 
 double ProjectiveRms(const MeasurementBlock& block, const ProjectiveFactorization& pf) {
-  double sum = 0.0, weight = 0.0;
-  for (int f = 0; f < block.frames(); ++f) {
-    for (int p = 0; p < block.points(); ++p) {
-      const double g = block.confidence(f, p);
-      if (g <= 0) continue;
-      if (!pf.shape.col(p).allFinite()) continue;
-      const Eigen::Vector3d x = pf.motion[static_cast<std::size_t>(f)] * pf.shape.col(p);
-      const double du = x.x() / x.z() - block.u(f, p), dv = x.y() / x.z() - block.v(f, p);
-      sum += g * (du * du + dv * dv);
-      weight += g;
-    }
-  }
-  return weight > 0 ? std::sqrt(sum / (2.0 * weight)) : 0.0;
+  return WeightedImageRms(block, [&](int f, int p) -> Eigen::Vector3d { return pf.motion[static_cast<std::size_t>(f)] * pf.shape.col(p); });
 }
 
 Expected<ProjectiveFactorization> DecomposeProjective(const MeasurementBlock& block, const ProjectiveFactorization& start,
