@@ -212,6 +212,17 @@ def run_live(parasight, folder, calib, out, busy):
     return report["live_pose"], report["frames"]
 
 
+def colmap_available(who):
+    """Whether pycolmap imports (it is optional); quiets COLMAP's per-image logging when it does."""
+    os.environ.setdefault("GLOG_minloglevel", "2")
+    try:
+        import pycolmap  # noqa: F401
+        return True
+    except ImportError:
+        print(f"{who}: pycolmap is not importable: COLMAP rows skipped", file=sys.stderr)
+        return False
+
+
 def pycolmap_version():
     try:
         import pycolmap
@@ -283,14 +294,7 @@ def main():
     if not data.is_dir():
         print(f"real_sequences: {data} is absent: skipped", file=sys.stderr)
         return 77
-    colmap = not args.no_colmap
-    if colmap:
-        os.environ.setdefault("GLOG_minloglevel", "2")  # COLMAP logs every image otherwise
-        try:
-            import pycolmap  # noqa: F401
-        except ImportError:
-            print("real_sequences: pycolmap is not importable: COLMAP rows skipped", file=sys.stderr)
-            colmap = False
+    colmap = not args.no_colmap and colmap_available("real_sequences")
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="parasight-real-"))
     work.mkdir(parents=True, exist_ok=True)
     table = ["| sequence | method | frames posed | rot. mean ° | rot. median ° | rot. max ° | centres (aligned RMS) | time | frames/s |",

@@ -62,14 +62,7 @@ def main():
     parser.add_argument("--markdown", help="also write the table to this file")
     parser.add_argument("--keep", help="keep the outputs in this folder (default: a temporary one)")
     args = parser.parse_args()
-    colmap = not args.no_colmap
-    if colmap:
-        os.environ.setdefault("GLOG_minloglevel", "2")
-        try:
-            import pycolmap  # noqa: F401
-        except ImportError:
-            print("synthetic_scenes: pycolmap is not importable: COLMAP rows skipped", file=sys.stderr)
-            colmap = False
+    colmap = not args.no_colmap and rs.colmap_available("synthetic_scenes")
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="parasight-synthetic-"))
     work.mkdir(parents=True, exist_ok=True)
     source_rows = ["| scene | frames posed | trajectory RMS (max), % of the scene | rotation mean / max ° | point error median (p90), % | frames/s | live pose tracking |",

@@ -13,6 +13,17 @@ using testing::MakeSequence;
 using testing::Measure;
 using testing::SequenceOptions;
 
+// 30 frames at distance 3 (the object's depth spread a third of its distance), 30 % of the
+// observations missing.
+SequenceOptions CloseRange(double noise_pixels) {
+  SequenceOptions o;
+  o.depth = 3.0;
+  o.noise_pixels = noise_pixels;
+  o.fill = 0.7;
+  o.frames = 30;
+  return o;
+}
+
 TEST(Projective, AnalyticJacobiansMatchCentralDifferences) {
   std::mt19937 rng(3);
   std::normal_distribution<double> gauss;
@@ -46,12 +57,7 @@ TEST(Projective, AnalyticJacobiansMatchCentralDifferences) {
 // observations missing, no noise: from the paraperspective start, both parametrizations end on
 // the true shape and motion.
 TEST(Projective, RecoversANoiselessCloseRangeBlockWithMissingDataExactly) {
-  SequenceOptions o;
-  o.depth = 3.0;
-  o.noise_pixels = 0.0;
-  o.fill = 0.7;
-  o.frames = 30;
-  const auto seq = MakeSequence(o);
+  const auto seq = MakeSequence(CloseRange(0.0));
   for (ProjectiveParametrization parametrization : {ProjectiveParametrization::kFull, ProjectiveParametrization::kDepthShape}) {
     ProjectiveOptions options;
     options.parametrization = parametrization;
@@ -67,12 +73,7 @@ TEST(Projective, RecoversANoiselessCloseRangeBlockWithMissingDataExactly) {
 }
 
 TEST(Projective, TheDepthShapeFormMatchesEachPointsFirstObservationExactly) {
-  SequenceOptions o;
-  o.depth = 3.0;
-  o.noise_pixels = 1.0;
-  o.fill = 0.7;
-  o.frames = 30;
-  const auto seq = MakeSequence(o);
+  const auto seq = MakeSequence(CloseRange(1.0));
   ProjectiveOptions options;
   options.parametrization = ProjectiveParametrization::kDepthShape;
   ProjectiveSummary summary;

@@ -7,6 +7,7 @@
 
 #include <Eigen/Dense>
 
+#include "parasight/common/time.h"
 #include "parasight/reconstruction/factorizer.h"
 #include "parasight/reconstruction/projective.h"
 #include "parasight/reconstruction/refiner.h"
@@ -147,26 +148,23 @@ SolvedBlock SolveBlock(const WindowObservations& window, const Intrinsics& intri
                               (options.block_model == BlockModel::kAuto && out.foreshortening >= options.projective_foreshortening);
   if (try_projective) {
     ProjectiveSummary ps;
-    const auto again = std::chrono::steady_clock::now();
+    const SteadyTime again = SteadyClock::now();
     Expected<ProjectiveFactorization> pf = DecomposeProjective(window.normalized, ProjectiveFromEuclidean(*recon), options.projective, &ps);
     Expected<EuclideanReconstruction> projective = pf.ok() ? NormalizeProjective(window.normalized, *pf, options.projective, &ps)
                                                            : Expected<EuclideanReconstruction>(pf.status());
     SolvedBlock candidate;
-    Status refined = projective.ok() ? RefineFactorizedBlock(*projective, window, intrinsics, options, &candidate) : projective.status();
-    out.factorize_seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - again).count();
-    if (!refined.ok()) {
-      out.projective_note = "projective " + std::string(ProjectiveStatusName(ps.status)) + ": " + refined.message();
-    } else if (options.block_model == BlockModel::kProjective || candidate.rms_px < out.rms_px) {
+    const bool refined = projective.ok() && RefineFactorizedBlock(*projective, window, intrinsics, options, &candidate).ok();
+    out.factorize_seconds += SecondsSince(again);
+    // A refused or unrefinable projective block leaves the paraperspective one in place.
+    if (refined && (options.block_model == BlockModel::kProjective || candidate.rms_px < out.rms_px)) {
       candidate.factorize_seconds = out.factorize_seconds;
       candidate.foreshortening = out.foreshortening;
-      candidate.block_model = "projective";
+      candidate.block_model = BlockModel::kProjective;
       out = std::move(candidate);
-    } else {
-      out.projective_note = "projective block reprojects worse";
     }
   }
   const NormalizationSummary& ns = fs.normalization;
-  if (starts_map && std::string(out.block_model) == "paraperspective" && options.mirror_ambiguity_ratio > 0 && ns.reprojection_rms > 0 &&
+  if (starts_map && out.block_model == BlockModel::kParaperspective && options.mirror_ambiguity_ratio > 0 && ns.reprojection_rms > 0 &&
       ns.mirrored_reprojection_rms < options.mirror_ambiguity_ratio * ns.reprojection_rms) {
     // The depth-reversal test could not tell the mirror solutions apart: refine the other as well
     // (the factorization is deterministic, so this is the same decomposition mirrored).

@@ -32,9 +32,8 @@ struct SolvedBlock {
   double rms_px = 0;                 // perspective reprojection RMS after the block's own refinement
   double factorize_seconds = 0;
   bool refined_both_mirrors = false;  // WindowedOptions::mirror_ambiguity_ratio
-  const char* block_model = "paraperspective";  // WindowedOptions::block_model: which one was kept
-  double foreshortening = 0;                    // of the paraperspective block
-  std::string projective_note;                  // why the projective block was not kept, if tried
+  BlockModel block_model = BlockModel::kParaperspective;  // which factorization was kept (never kAuto)
+  double foreshortening = 0;                              // of the paraperspective block
 };
 
 // Factorization, a few Ceres iterations with the intrinsics fixed (the paraperspective solution is

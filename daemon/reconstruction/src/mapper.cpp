@@ -394,7 +394,7 @@ Expected<MapUpdate> Mapper::SolveWindow(std::size_t first, std::size_t last, boo
   const detail::SolvedBlock solved = detail::SolveBlock(window, intrinsics_, options_.windows, cameras_.empty());
   report.factorize_seconds = solved.factorize_seconds;
   report.refined_both_mirrors = solved.refined_both_mirrors;
-  report.block_model = solved.block_model;
+  report.block_model = BlockModelName(solved.block_model);
   report.foreshortening = solved.foreshortening;
   report.rms_px = solved.rms_px;
   auto extend_instead = [&](const std::string& why) -> Expected<MapUpdate> {

@@ -2,7 +2,6 @@
 
 #include <algorithm>
 #include <array>
-#include <chrono>
 #include <cmath>
 #include <limits>
 #include <memory>
@@ -261,6 +260,47 @@ double EuclideanRms(const MeasurementBlock& block, const EuclideanCandidate& c) 
   });
 }
 
+// The same factorization in a balanced frame, M_f D and D^-1 s_p with D = diag(c, c, c, 1): the
+// first three columns of M_f scale with 1 / distance and the fourth does not, so at a distance the
+// metric constraints on Q's 3x3 block would weigh (distance)^-2 of those on its fourth row. The
+// Euclidean block normalized from either is the same.
+ProjectiveFactorization Balanced(const ProjectiveFactorization& pf) {
+  double column_norms = 0.0, translations = 0.0;
+  for (const Motion& m : pf.motion) {
+    column_norms += m.leftCols<3>().norm();
+    translations += std::abs(m(2, 3));
+  }
+  const double c = column_norms > 0 && translations > 0 ? std::sqrt(3.0) * translations / column_norms : 1.0;
+  const Eigen::Vector4d d(c, c, c, 1.0);
+  ProjectiveFactorization balanced = pf;
+  for (Motion& m : balanced.motion) m = m * d.asDiagonal();
+  for (int p = 0; p < balanced.shape.cols(); ++p) balanced.shape.col(p) = balanced.shape.col(p).cwiseQuotient(d);
+  return balanced;
+}
+
+// 4.1.5: the weight of the third row's constraints, eq. (121), from the shape and motion that the
+// scaled-orthographic constraints (122) give; 1 when those give no transform.
+double EstimatedSigma(const MeasurementBlock& block, const ProjectiveFactorization& pf) {
+  const MetricSolution so = SolveMetricConstraints(pf.motion, 1.0, true);
+  Eigen::Matrix4d A;
+  Eigen::Vector4d values;
+  if (!TransformFromQ(so.Q, &A, &values, /*clamp=*/true)) return 1.0;
+  const Eigen::Matrix4d inverse = A.inverse();
+  double numerator = 0.0, denominator = 0.0;
+  for (int f = 0; f < block.frames(); ++f) {
+    Motion m = pf.motion[static_cast<std::size_t>(f)] * A;
+    m /= 0.5 * (m.row(0).head<3>().norm() + m.row(1).head<3>().norm());
+    for (int p = 0; p < block.points(); ++p) {
+      if (block.confidence(f, p) <= 0) continue;
+      const Eigen::Vector4d x = inverse * pf.shape.col(p);
+      if (!(std::abs(x(3)) > 1e-12)) continue;
+      numerator += std::abs(m.row(2).head<3>().dot(x.head<3>() / x(3)));
+      denominator += std::abs(m(2, 3));
+    }
+  }
+  return denominator > 0 && std::isfinite(numerator) ? std::clamp(numerator / denominator, 1e-3, 1.0) : 1.0;
+}
+
 }  // namespace
 
 Eigen::Vector2d ProjectHomogeneous(const Eigen::Matrix<double, 3, 4>& m, const Eigen::Vector3d& s,
@@ -370,7 +410,7 @@ double ProjectiveRms(const MeasurementBlock& block, const ProjectiveFactorizatio
 
 Expected<ProjectiveFactorization> DecomposeProjective(const MeasurementBlock& block, const ProjectiveFactorization& start,
                                                       const ProjectiveOptions& options, ProjectiveSummary* summary) {
-  const auto started = std::chrono::steady_clock::now();
+  const SteadyTime started = SteadyClock::now();
   ProjectiveSummary local;
   ProjectiveSummary& s = summary ? *summary : local;
   s.parametrization = options.parametrization;
@@ -510,15 +550,9 @@ Expected<ProjectiveFactorization> DecomposeProjective(const MeasurementBlock& bl
   return result;
 }
 
-namespace {
-Expected<EuclideanReconstruction> NormalizeBalanced(const MeasurementBlock& block, const ProjectiveFactorization& pf,
-                                                   const ProjectiveOptions& options, ProjectiveSummary& s, double seconds_before,
-                                                   std::chrono::steady_clock::time_point started);
-}  // namespace
-
-Expected<EuclideanReconstruction> NormalizeProjective(const MeasurementBlock& block, const ProjectiveFactorization& pf,
+Expected<EuclideanReconstruction> NormalizeProjective(const MeasurementBlock& block, const ProjectiveFactorization& input,
                                                       const ProjectiveOptions& options, ProjectiveSummary* summary) {
-  const auto started = std::chrono::steady_clock::now();
+  const SteadyTime started = SteadyClock::now();
   ProjectiveSummary local;
   ProjectiveSummary& s = summary ? *summary : local;
   const double seconds_before = s.seconds;
@@ -531,63 +565,13 @@ Expected<EuclideanReconstruction> NormalizeProjective(const MeasurementBlock& bl
   std::string why;
   if (!options.IsValid(&why)) return fail(ProjectiveStatus::kInvalidInput, InvalidArgument("projective options: " + why));
   const int frames = block.frames();
-  if (static_cast<int>(pf.motion.size()) != frames || pf.shape.cols() != block.points() || frames < 2) {
+  if (static_cast<int>(input.motion.size()) != frames || input.shape.cols() != block.points() || frames < 2) {
     return fail(ProjectiveStatus::kInvalidInput, InvalidArgument("the projective factorization does not match the block"));
   }
-  if (s.projective_rms == 0.0) s.projective_rms = ProjectiveRms(block, pf);
-  // Balance the projective frame before the metric constraints: the first three columns of M_f
-  // scale with 1 / distance and the fourth does not, so at a distance the constraints on Q's 3x3
-  // block would weigh (distance)^-2 of those on its fourth row. M D and D^-1 s with
-  // D = diag(c, c, c, 1) are the same factorization; the A found for them is D^-1 A' here.
-  double column_norms = 0.0, translations = 0.0;
-  for (const Motion& m : pf.motion) {
-    column_norms += m.leftCols<3>().norm();
-    translations += std::abs(m(2, 3));
-  }
-  const double c = column_norms > 0 && translations > 0 ? std::sqrt(3.0) * translations / column_norms : 1.0;
-  const Eigen::Vector4d d(c, c, c, 1.0);
-  ProjectiveFactorization balanced = pf;
-  for (Motion& m : balanced.motion) m = m * d.asDiagonal();
-  for (int p = 0; p < balanced.shape.cols(); ++p) balanced.shape.col(p) = balanced.shape.col(p).cwiseQuotient(d);
-  return NormalizeBalanced(block, balanced, options, s, seconds_before, started);
-}
+  if (s.projective_rms == 0.0) s.projective_rms = ProjectiveRms(block, input);
+  const ProjectiveFactorization pf = Balanced(input);
 
-namespace {
-Expected<EuclideanReconstruction> NormalizeBalanced(const MeasurementBlock& block, const ProjectiveFactorization& pf,
-                                                   const ProjectiveOptions& options, ProjectiveSummary& s, double seconds_before,
-                                                   std::chrono::steady_clock::time_point started) {
-  auto fail = [&](ProjectiveStatus status, Status error) -> Status {
-    s.status = status;
-    s.message = error.message();
-    s.seconds = seconds_before + SecondsSince(started);
-    return error;
-  };
-  const int frames = block.frames();
-
-  // 4.1.5: sigma from the shape and motion that the scaled-orthographic constraints (122) give.
-  double sigma = options.sigma;
-  if (sigma < 0) {
-    const MetricSolution so = SolveMetricConstraints(pf.motion, 1.0, true);
-    Eigen::Matrix4d A;
-    Eigen::Vector4d values;
-    sigma = 1.0;
-    if (TransformFromQ(so.Q, &A, &values, /*clamp=*/true)) {
-      const Eigen::Matrix4d inverse = A.inverse();
-      double numerator = 0.0, denominator = 0.0;
-      for (int f = 0; f < frames; ++f) {
-        Motion m = pf.motion[static_cast<std::size_t>(f)] * A;
-        m /= 0.5 * (m.row(0).head<3>().norm() + m.row(1).head<3>().norm());
-        for (int p = 0; p < block.points(); ++p) {
-          if (block.confidence(f, p) <= 0) continue;
-          const Eigen::Vector4d x = inverse * pf.shape.col(p);
-          if (!(std::abs(x(3)) > 1e-12)) continue;
-          numerator += std::abs(m.row(2).head<3>().dot(x.head<3>() / x(3)));  // eq. (121)
-          denominator += std::abs(m(2, 3));
-        }
-      }
-      if (denominator > 0 && std::isfinite(numerator)) sigma = std::clamp(numerator / denominator, 1e-3, 1.0);
-    }
-  }
+  const double sigma = options.sigma < 0 ? EstimatedSigma(block, pf) : options.sigma;
   s.sigma = sigma;
 
   const MetricSolution metric = SolveMetricConstraints(pf.motion, sigma, false);
@@ -641,7 +625,6 @@ Expected<EuclideanReconstruction> NormalizeBalanced(const MeasurementBlock& bloc
   s.seconds = seconds_before + SecondsSince(started);
   return out;
 }
-}  // namespace
 
 Expected<EuclideanReconstruction> FactorizeBlockProjective(const MeasurementBlock& block, const FactorizerOptions& start_options,
                                                            const ProjectiveOptions& options, ProjectiveSummary* summary,

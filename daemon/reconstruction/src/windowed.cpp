@@ -119,7 +119,7 @@ Expected<Reconstruction> ReconstructWindows(const MeasurementBlock& pixels, cons
     const detail::SolvedBlock solved = detail::SolveBlock(window.observations, start_intrinsics, options, empty_map);
     report.factorize_seconds = solved.factorize_seconds;
     report.refined_both_mirrors = solved.refined_both_mirrors;
-    report.block_model = solved.block_model;
+    report.block_model = BlockModelName(solved.block_model);
     report.foreshortening = solved.foreshortening;
     s.factorize_seconds += solved.factorize_seconds;
     report.rms_px = solved.rms_px;
