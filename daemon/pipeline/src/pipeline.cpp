@@ -651,16 +651,30 @@ void Pipeline::ReconstructionLoop() {
           return links;
         };
       }
-      Expected<reconstruction::MapUpdate> final_update = mapper.Finish(find_loops);
+      // reobserve_after_replay: the first round of re-observation joins the final refinement;
+      // further rounds each refine again.
+      std::unique_ptr<tracking::Reobserver> reobserver;
+      {
+        std::lock_guard lock(reobserver_mutex_);
+        reobserver = std::move(reobserver_);  // tracking has ended: no more keyframes
+      }
+      reconstruction::LateObservationSource find_late;
+      if (reobserver && options_.reobserve_rounds > 0) {
+        find_late = [&](const MapSnapshot& map) { return FindLateObservations(map, reobserver.get()); };
+      }
+      Expected<reconstruction::MapUpdate> final_update = mapper.Finish(find_loops, find_late);
       if (final_update.ok()) {
         {
           std::lock_guard lock(stats_mutex_);
           stats_.final_seconds = final_update->seconds;
           stats_.loop_search = loop_search;
           stats_.loop_closure = final_update->loops;
+          stats_.reobservations += static_cast<std::uint64_t>(final_update->late_observations);
         }
-        if (std::optional<reconstruction::MapUpdate> again = Reobserve(&mapper)) {
-          reconstruction::MergeUpdates(&*final_update, *again);
+        if (reobserver && final_update->late_observations > 0 && options_.reobserve_rounds > 1) {
+          if (std::optional<reconstruction::MapUpdate> again = Reobserve(&mapper, reobserver.get(), options_.reobserve_rounds - 1)) {
+            reconstruction::MergeUpdates(&*final_update, *again);
+          }
         }
         {
           std::lock_guard lock(map_mutex_);
@@ -687,13 +701,9 @@ void Pipeline::ReconstructionLoop() {
   finished_cv_.notify_all();
 }
 
-std::optional<reconstruction::MapUpdate> Pipeline::Reobserve(reconstruction::Mapper* mapper) {
-  std::unique_ptr<tracking::Reobserver> reobserver;
-  {
-    std::lock_guard lock(reobserver_mutex_);
-    reobserver = std::move(reobserver_);  // tracking has ended: no more keyframes
-  }
-  if (!reobserver || stop_) return std::nullopt;
+reconstruction::LateObservations Pipeline::FindLateObservations(const MapSnapshot& map, tracking::Reobserver* reobserver) {
+  reconstruction::LateObservations late;
+  if (map.empty() || stop_) return late;
   const auto start = std::chrono::steady_clock::now();
   struct AddTime {
     std::chrono::steady_clock::time_point start;
@@ -705,54 +715,59 @@ std::optional<reconstruction::MapUpdate> Pipeline::Reobserve(reconstruction::Map
   } add_time{start, this};
   const double min_cosine = std::cos(options_.reobserve_max_angle_deg * M_PI / 180.0);
   const double margin = options_.tracker.window / 2 + 1;
+  const Intrinsics& k = map.intrinsics;
+  // Each point's keyframes (indices in order): a keyframe close to them saw the point leave the
+  // view or the tracker lose it a moment ago; only revisits are worth the search.
+  const std::vector<std::uint64_t> keyframes = reobserver->Keyframes();
+  std::unordered_map<std::uint64_t, std::vector<int>> seen_at;
+  for (int i = 0; i < static_cast<int>(keyframes.size()); ++i) {
+    for (const auto& [track, point] : map.points) {
+      if (reobserver->Observed(keyframes[static_cast<std::size_t>(i)], FeatureId(track))) seen_at[track].push_back(i);
+    }
+  }
+  const int gap = options_.reobserve_min_gap_keyframes;
+  std::vector<tracking::Prediction> predictions;
+  for (int i = 0; i < static_cast<int>(keyframes.size()); ++i) {
+    const std::uint64_t frame_id = keyframes[static_cast<std::size_t>(i)];
+    auto camera = map.cameras.find(frame_id);
+    if (camera == map.cameras.end()) continue;
+    const Pose& cam_from_world = camera->second.cam_from_world;
+    const Eigen::Vector3d centre = cam_from_world.Center();
+    for (const auto& [track, point] : map.points) {
+      const FeatureId id(track);
+      std::uint64_t birth_frame = 0;
+      if (reobserver->Observed(frame_id, id) || !reobserver->BirthFrame(id, &birth_frame)) continue;
+      if (!reconstruction::IsRevisit(seen_at[track], i, gap)) continue;
+      auto birth_camera = map.cameras.find(birth_frame);
+      if (birth_camera == map.cameras.end()) continue;
+      const Eigen::Vector3d in_camera = cam_from_world * point.position;
+      if (in_camera.z() <= 0) continue;
+      const Eigen::Vector2d pixel = k.Project(in_camera);
+      if (pixel.x() < margin || pixel.y() < margin || pixel.x() > k.width - 1 - margin || pixel.y() > k.height - 1 - margin) {
+        continue;
+      }
+      const Eigen::Vector3d now = (point.position - centre).normalized();
+      const Eigen::Vector3d then = (point.position - birth_camera->second.cam_from_world.Center()).normalized();
+      if (now.dot(then) < min_cosine) continue;
+      predictions.push_back({frame_id, id, pixel});
+    }
+  }
+  const std::vector<tracking::Reobservation> found = reobserver->Find(predictions);
+  late.reserve(found.size());
+  for (const tracking::Reobservation& r : found) {
+    late.push_back({r.frame_id, {r.id.value(), Eigen::Vector2d(r.x, r.y), r.confidence}});
+    reobserver->MarkObserved(r.frame_id, r.id);
+  }
+  return late;
+}
+
+std::optional<reconstruction::MapUpdate> Pipeline::Reobserve(reconstruction::Mapper* mapper, tracking::Reobserver* reobserver,
+                                                             int rounds) {
   std::optional<reconstruction::MapUpdate> merged;
-  for (int round = 0; round < options_.reobserve_rounds && !stop_; ++round) {
+  for (int round = 0; round < rounds && !stop_; ++round) {
     const std::shared_ptr<const MapSnapshot> map = mapper->snapshot();
     if (!map || map->empty()) break;
-    const Intrinsics& k = map->intrinsics;
-    // Each point's keyframes (indices in order): a keyframe close to them saw the point leave the
-    // view or the tracker lose it a moment ago; only revisits are worth the search.
-    const std::vector<std::uint64_t> keyframes = reobserver->Keyframes();
-    std::unordered_map<std::uint64_t, std::vector<int>> seen_at;
-    for (int i = 0; i < static_cast<int>(keyframes.size()); ++i) {
-      for (const auto& [track, point] : map->points) {
-        if (reobserver->Observed(keyframes[static_cast<std::size_t>(i)], FeatureId(track))) seen_at[track].push_back(i);
-      }
-    }
-    const int gap = options_.reobserve_min_gap_keyframes;
-    std::vector<tracking::Prediction> predictions;
-    for (int i = 0; i < static_cast<int>(keyframes.size()); ++i) {
-      const std::uint64_t frame_id = keyframes[static_cast<std::size_t>(i)];
-      auto camera = map->cameras.find(frame_id);
-      if (camera == map->cameras.end()) continue;
-      const Pose& cam_from_world = camera->second.cam_from_world;
-      const Eigen::Vector3d centre = cam_from_world.Center();
-      for (const auto& [track, point] : map->points) {
-        const FeatureId id(track);
-        std::uint64_t birth_frame = 0;
-        if (reobserver->Observed(frame_id, id) || !reobserver->BirthFrame(id, &birth_frame)) continue;
-        if (!reconstruction::IsRevisit(seen_at[track], i, gap)) continue;
-        auto birth_camera = map->cameras.find(birth_frame);
-        if (birth_camera == map->cameras.end()) continue;
-        const Eigen::Vector3d in_camera = cam_from_world * point.position;
-        if (in_camera.z() <= 0) continue;
-        const Eigen::Vector2d pixel = k.Project(in_camera);
-        if (pixel.x() < margin || pixel.y() < margin || pixel.x() > k.width - 1 - margin || pixel.y() > k.height - 1 - margin) {
-          continue;
-        }
-        const Eigen::Vector3d now = (point.position - centre).normalized();
-        const Eigen::Vector3d then = (point.position - birth_camera->second.cam_from_world.Center()).normalized();
-        if (now.dot(then) < min_cosine) continue;
-        predictions.push_back({frame_id, id, pixel});
-      }
-    }
-    const std::vector<tracking::Reobservation> found = reobserver->Find(predictions);
-    std::vector<std::pair<std::uint64_t, reconstruction::TrackObservation>> late;
-    late.reserve(found.size());
-    for (const tracking::Reobservation& r : found) {
-      late.push_back({r.frame_id, {r.id.value(), Eigen::Vector2d(r.x, r.y), r.confidence}});
-      reobserver->MarkObserved(r.frame_id, r.id);
-    }
+    const reconstruction::LateObservations late = FindLateObservations(*map, reobserver);
     int added = 0;
     Expected<reconstruction::MapUpdate> update = mapper->AddLateObservations(late, options_.reobserve_iterations, &added);
     {

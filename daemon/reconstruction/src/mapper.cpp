@@ -211,13 +211,19 @@ std::optional<Pose> PoseByTurn(const Pose& from_pose, const std::vector<TrackObs
   return Pose(rotation, -(rotation * from_pose.Center()));
 }
 
-Expected<MapUpdate> Mapper::Finish(const LoopSource& find_loops) {
+Expected<MapUpdate> Mapper::Finish(const LoopSource& find_loops, const LateObservationSource& find_late) {
   const auto start = Clock::now();
   MapUpdate update;
   finishing_ = true;
   const std::size_t window = static_cast<std::size_t>(options_.windows.window);
   if (solved_until_ < frames_.size() && frames_.size() >= 4) {
-    const std::size_t first = frames_.size() > window ? frames_.size() - window : 0;
+    // The tail is the window the streaming mapper would have tried next, widened to a short
+    // window's length when only a few frames are left (a full window there re-solves frames the
+    // map already has, and a long block of a fast-turning camera shares too little between its
+    // ends to factorize). Without a map the tail is the newest full window.
+    const std::size_t shortest = std::min(frames_.size(), static_cast<std::size_t>(std::max(4, options_.min_window)));
+    std::size_t first = frames_.size() > window ? frames_.size() - window : 0;
+    if (!cameras_.empty()) first = std::max(first, std::min(next_first_, frames_.size() - shortest));
     Expected<MapUpdate> tail = SolveWindow(first, frames_.size());
     if (!tail.ok()) return tail.status();
     update = std::move(*tail);
@@ -238,6 +244,12 @@ Expected<MapUpdate> Mapper::Finish(const LoopSource& find_loops) {
     CloseLoops(links, &update);
   }
   const Intrinsics before = intrinsics_;
+  if (find_late) {
+    // The late observations join before the one refinement of the whole map, which then moves
+    // them with everything else (a second whole-map refinement after it would cost as much again).
+    Publish(snapshot_ ? snapshot_->rms_px : 0.0);
+    update.late_observations = AddObservations(find_late(*snapshot_));
+  }
   if (Status s = RefineRange(0, true, options_.final_iterations, &update); !s.ok()) return s;
   update.intrinsics_changed = update.intrinsics_changed || before.fx != intrinsics_.fx;
   SortUnique(&update.points_updated);
@@ -274,11 +286,7 @@ std::optional<std::size_t> Mapper::FrameIndex(std::uint64_t frame_id) const {
   return static_cast<std::size_t>(it - frames_.begin());
 }
 
-Expected<MapUpdate> Mapper::AddLateObservations(const std::vector<std::pair<std::uint64_t, TrackObservation>>& late,
-                                                int iterations, int* added) {
-  const auto start = Clock::now();
-  MapUpdate update;
-  if (cameras_.empty()) return Status(StatusCode::kFailedPrecondition, "the map is empty");
+int Mapper::AddObservations(const LateObservations& late) {
   int count = 0;
   for (auto [frame_id, observation] : late) {
     observation.track = MapTrack(observation.track);
@@ -291,6 +299,15 @@ Expected<MapUpdate> Mapper::AddLateObservations(const std::vector<std::pair<std:
     observations.push_back(observation);
     ++count;
   }
+  return count;
+}
+
+Expected<MapUpdate> Mapper::AddLateObservations(const LateObservations& late,
+                                                int iterations, int* added) {
+  const auto start = Clock::now();
+  MapUpdate update;
+  if (cameras_.empty()) return Status(StatusCode::kFailedPrecondition, "the map is empty");
+  const int count = AddObservations(late);
   if (added != nullptr) *added = count;
   if (count > 0) {
     const Intrinsics before = intrinsics_;

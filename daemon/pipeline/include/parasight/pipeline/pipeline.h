@@ -93,8 +93,8 @@ struct PipelineOptions {
   bool lockstep_replay = true;
   // Finite sources (replays, the synthetic camera): after the final map, each map point is looked
   // for in the keyframes that did not observe it, where the map predicts it, by its window at birth
-  // (tracking::Reobserver); matches become observations and the whole map is refined again, up to
-  // `reobserve_rounds` times. This closes loops the frame-to-frame tracker cannot (a turntable's
+  // (tracking::Reobserver); matches become observations, refined with the final map (the first
+  // round) and then again after each further round, up to `reobserve_rounds` rounds. This closes loops the frame-to-frame tracker cannot (a turntable's
   // last frame beside its first). Only revisits are searched: keyframes at least
   // `reobserve_min_gap_keyframes` from every keyframe that observed the point (nearer ones saw it
   // leave a moment ago) that see it within `reobserve_max_angle_deg` of its birth view (beyond, the
@@ -102,7 +102,7 @@ struct PipelineOptions {
   bool reobserve_after_replay = true;
   int reobserve_rounds = 1;
   int reobserve_min_gap_keyframes = 8;
-  int reobserve_iterations = 10;  // of the whole-map refinement after each round (it starts converged)
+  int reobserve_iterations = 10;  // of the whole-map refinement after each further round (it starts converged)
   double reobserve_max_angle_deg = 25.0;
   tracking::ReobserverOptions reobserver;
   // Every source: each keyframe's tracked features get appearance descriptors
@@ -175,8 +175,10 @@ class Pipeline {
   void MaybePublishPreview(const capture::Frame& frame);  // tracking thread
   void ReconstructionLoop();
   void PublishUpdate(const reconstruction::MapUpdate& update, bool final);
-  // reobserve_after_replay: re-observation rounds on the final map; returns the last update.
-  std::optional<reconstruction::MapUpdate> Reobserve(reconstruction::Mapper* mapper);
+  // reobserve_after_replay: the map's points found again in the keyframes that had lost them.
+  reconstruction::LateObservations FindLateObservations(const reconstruction::MapSnapshot& map, tracking::Reobserver* reobserver);
+  // Further rounds of it on the final map, each refined; returns their merged update.
+  std::optional<reconstruction::MapUpdate> Reobserve(reconstruction::Mapper* mapper, tracking::Reobserver* reobserver, int rounds);
   std::shared_ptr<const reconstruction::MapSnapshot> CurrentMap() const;
 
   std::unique_ptr<capture::FrameSource> source_;

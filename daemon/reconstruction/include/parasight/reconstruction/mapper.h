@@ -156,6 +156,11 @@ struct MapperOptions {
 // those of each of `old_frame_ids`; the pipeline answers from tracking::LoopFinder.
 using RelinkSource = std::function<std::vector<TrackLink>(std::uint64_t new_frame_id, const std::vector<std::uint64_t>& old_frame_ids)>;
 
+// Observations found late on a map (the pipeline's tracking::Reobserver: old points seen again in
+// keyframes that had lost them), as (frame id, observation) with the tracker's track ids.
+using LateObservations = std::vector<std::pair<std::uint64_t, TrackObservation>>;
+using LateObservationSource = std::function<LateObservations(const MapSnapshot& map)>;
+
 struct MapUpdate {
   bool solved_window = false;  // false: a refinement only (Finish() without a tail window)
   BlockReport block;
@@ -167,6 +172,7 @@ struct MapUpdate {
   double seconds = 0;         // everything
   double refine_seconds = 0;  // of which the local (and any whole-map) refinement
   LoopClosureSummary loops;   // Finish() with a LoopSource
+  int late_observations = 0;  // Finish() with a LateObservationSource: how many it added
 };
 
 // `later` applied after `update`: the union of what each changed, points removed by either not
@@ -189,16 +195,17 @@ class Mapper {
   Expected<MapUpdate> SolveNextBlock();
   // Solves the frames after the last window and refines the whole map with the focal length
   // released. kNumerical when no block was ever accepted. With `find_loops`, the loops it finds on
-  // the solved map are closed before that refinement (loop_closure.h).
-  Expected<MapUpdate> Finish(const LoopSource& find_loops = {});
+  // the solved map are closed before that refinement (loop_closure.h); then, with `find_late`,
+  // the observations it finds on that map are added as AddLateObservations adds them, so that one
+  // refinement settles both.
+  Expected<MapUpdate> Finish(const LoopSource& find_loops = {}, const LateObservationSource& find_late = {});
 
   // Observations found after the map was solved (tracking::Reobserver after a replay: old points
   // seen again in keyframes that had lost them), as (frame id, observation). Each is added to its
   // frame, skipping frames the map does not hold, tracks the map has no point for, and tracks
   // already observed in that frame; then the whole map is refined for `iterations` (the focal
   // length refined as in Finish()). `added` (optional) receives how many were added.
-  Expected<MapUpdate> AddLateObservations(const std::vector<std::pair<std::uint64_t, TrackObservation>>& late,
-                                          int iterations, int* added = nullptr);
+  Expected<MapUpdate> AddLateObservations(const LateObservations& late, int iterations, int* added = nullptr);
   // A live source whose blocks take longer to solve than frames take to arrive: give up the windows
   // not yet solved and make the next one the newest `window` frames (their poses stay live-only).
   // Returns the number of frames skipped.
@@ -222,6 +229,7 @@ class Mapper {
   // frames by resection against the map (each from its predecessor), triangulate its new points.
   // Returns how many frames were posed.
   int ExtendFromMap(std::size_t first, std::size_t last, MapUpdate* update);
+  int AddObservations(const LateObservations& late);  // without refining; returns how many
   void TriangulateNewPoints(std::size_t first, std::size_t last, MapUpdate* update);
   bool finishing_ = false;  // Finish() has been called: refinements use final_threads
   // rotation_only_fallback: `to` posed by the turn its tracks show from frame `from`.
