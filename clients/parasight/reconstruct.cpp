@@ -186,6 +186,7 @@ struct SourceArgs {
   int final_iterations = pipeline::PipelineOptions().mapper.final_iterations;
   int block_iterations = pipeline::PipelineOptions().mapper.windows.block_refinement_iterations;
   bool free_running = false;
+  int lockstep_lag = pipeline::PipelineOptions().lockstep_lag_keyframes;
   bool no_refind = false;
   bool no_align = false;
   bool no_reobserve = false;
@@ -217,6 +218,7 @@ int ReconstructSource(const SourceArgs& args) {
   options.pipeline.keyframe_interval = args.keyframe_interval;
   options.pipeline.keyframes = args.keyframes;
   options.pipeline.lockstep_replay = !args.free_running;
+  options.pipeline.lockstep_lag_keyframes = args.lockstep_lag;
   options.pipeline.mapper.min_track_survival = args.min_track_survival;
   options.pipeline.mapper.bootstrap_window = args.bootstrap_window;
   options.pipeline.mapper.final_iterations = args.final_iterations;
@@ -456,6 +458,12 @@ Runner RegisterReconstruct(CLI::App& app) {
   sub->add_flag("--free-running", source_args->free_running,
                "SOURCE: do not make the tracker wait for the mapper on replays (as with a live camera: "
                "lower pose latency, results that depend on thread timing)");
+  sub->add_option("--lockstep-lag", source_args->lockstep_lag,
+                  "SOURCE replay: the tracker runs up to this many keyframes ahead of the mapper, the live pose "
+                  "seeing the map as it was that many keyframes back (the same result every run, and faster on "
+                  "two cores, but fewer lost features are found again and the map is less accurate)")
+      ->check(CLI::Range(0, 1000))
+      ->capture_default_str();
   sub->add_option("--tracks", args->tracks, "tracks in the layout of ../shared/data/dinosaur/tracks.txt (parasight track writes it)")
       ->check(CLI::ExistingFile);
   sub->add_option("--calib", args->calib,

@@ -114,6 +114,23 @@ def test_the_object_stays_accurate_where_its_corners_hide_tracked_points(parasig
     assert report["rms_reprojection_px"] < 1.5, report
 
 
+def test_a_replay_with_a_lockstep_lag_gives_the_same_map_every_run(parasight, tmp_path):
+    # The tracker runs ahead of the mapper, but each frame sees the map as it was a fixed number of
+    # keyframes back, never whatever the mapper has finished by then. (A lag this long leaves the
+    # tracker waiting seldom, so a frame that took the newest map would differ between runs.)
+    poses = []
+    for run_index in range(3):
+        out = tmp_path / f"run{run_index}"
+        result = run(parasight, "reconstruct", "synthetic:room?frames=80&noise=0.5", "--lockstep-lag", "20",
+                     "--out", out, timeout=600)
+        assert result.returncode == 0, result.stderr
+        report = json.loads((out / "report.json").read_text())
+        assert report["frames_posed"] == 80, report
+        assert report["live_pose"]["tracking"] >= 30, report["live_pose"]
+        poses.append((out / "poses.tum").read_text())
+    assert poses[0] == poses[1] == poses[2]
+
+
 def test_reconstruct_wants_a_source_or_tracks_not_both(parasight, tmp_path):
     neither = run(parasight, "reconstruct", "--out", tmp_path / "o")
     assert neither.returncode == 2 and "either a SOURCE or --tracks" in neither.stderr

@@ -282,6 +282,20 @@ std::shared_ptr<const MapSnapshot> Pipeline::CurrentMap() const {
   return map_;
 }
 
+std::shared_ptr<const MapSnapshot> Pipeline::LockstepMap() {
+  std::unique_lock lock(lockstep_mutex_);
+  const auto lag = static_cast<std::uint64_t>(std::max(0, options_.lockstep_lag_keyframes));
+  const std::uint64_t needed = keyframes_sent_ > lag ? keyframes_sent_ - lag : 0;
+  if (needed == 0) return nullptr;  // no keyframe mapped yet: no map
+  lockstep_cv_.wait(lock, [&] { return keyframes_done_ >= needed || mapper_gone_ || stop_; });
+  if (keyframes_done_ < needed) return CurrentMap();  // stopping, or the mapper has gone
+  auto it = map_after_keyframes_.find(needed);
+  if (it == map_after_keyframes_.end()) return CurrentMap();
+  std::shared_ptr<const MapSnapshot> map = it->second;
+  map_after_keyframes_.erase(map_after_keyframes_.begin(), it);  // later frames need later maps
+  return map;
+}
+
 void Pipeline::CaptureLoop() {
   // Live sources drop the oldest queued frame rather than wait; replays wait and lose nothing.
   const Overflow overflow = info_.live ? Overflow::kDropOldest : Overflow::kBlock;
@@ -358,8 +372,10 @@ void Pipeline::TrackingLoop() {
   bool previous_frame_posed = false;                                    // ... and whether last_good is its pose
   reconstruction::LivePoints live_points(options_.live_points);
   std::shared_ptr<const MapSnapshot> live_points_map;  // the snapshot live_points was last reconciled with
-  // Only when the tracker runs ahead of the mapper (a live source, or a replay not in lockstep).
-  const bool live_triangulation = options_.live_triangulation && !(options_.lockstep_replay && !info_.live);
+  const bool lockstep = options_.lockstep_replay && !info_.live;
+  // Only when the tracker runs ahead of the mapper (a live source, a replay not in lockstep or
+  // with a lag).
+  const bool live_triangulation = options_.live_triangulation && !(lockstep && options_.lockstep_lag_keyframes <= 0);
   Intrinsics intrinsics;           // as used for the live pose (the map's once there is one)
   reconstruction::KeyframeSelectorOptions keyframe_options = options_.keyframes;
   keyframe_options.fixed_interval = options_.keyframe_interval;
@@ -417,7 +433,7 @@ void Pipeline::TrackingLoop() {
     v1::FramePose pose;
     pose.set_frame_id(frame->id.value());
     pose.set_device_time_ns(frame->device_time.nanoseconds());
-    const std::shared_ptr<const MapSnapshot> map = options_.reconstruct ? CurrentMap() : nullptr;
+    const std::shared_ptr<const MapSnapshot> map = !options_.reconstruct ? nullptr : lockstep ? LockstepMap() : CurrentMap();
     v1::PoseStatus status = v1::POSE_INITIALISING;
     std::uint64_t refinds = 0;
     if (map && !map->empty()) {
@@ -482,11 +498,9 @@ void Pipeline::TrackingLoop() {
     publisher_->Pose(std::move(pose));
     const bool keyframe = options_.reconstruct && keyframes.Consider(mapped.observations).keyframe;
     if (keyframe) {
-      const bool wait = options_.lockstep_replay && !info_.live;
-      std::uint64_t sent = 0;
-      if (wait) {
+      if (lockstep) {
         std::lock_guard lock(lockstep_mutex_);
-        sent = ++keyframes_sent_;
+        ++keyframes_sent_;
       }
       const bool reobserve = options_.reobserve_after_replay && !info_.live;
       if (reobserve || options_.close_loops) {
@@ -508,10 +522,6 @@ void Pipeline::TrackingLoop() {
         }
       }
       (void)mapper_frames_.Push(std::move(mapped), Overflow::kBlock);
-      if (wait) {
-        std::unique_lock lock(lockstep_mutex_);
-        lockstep_cv_.wait(lock, [&] { return keyframes_done_ >= sent || mapper_gone_ || stop_; });
-      }
     }
 
     ++window_frames;
@@ -574,7 +584,8 @@ void Pipeline::ReconstructionLoop() {
     mapper_options.windows.refine_distortion = options_.refine_given_intrinsics && start->model != DistortionModel::kNone;
     // A lockstep replay gives the same map every time, and Ceres on several threads sums in another
     // order each run: its final refinement stays on one thread.
-    if (options_.lockstep_replay && !info_.live) mapper_options.final_threads = 1;
+    const bool lockstep = options_.lockstep_replay && !info_.live;
+    if (lockstep) mapper_options.final_threads = 1;
     reconstruction::Mapper mapper(*start, mapper_options);
     // A block after a blackout or a whip shares no tracks with the map: the loop finder's
     // descriptors of the keyframes link its tracks to the map's by appearance (mapper.h).
@@ -603,6 +614,7 @@ void Pipeline::ReconstructionLoop() {
         publisher_->Event(event);
         std::lock_guard lock(lockstep_mutex_);
         ++keyframes_done_;
+        if (lockstep) map_after_keyframes_[keyframes_done_] = CurrentMap();
         lockstep_cv_.notify_all();
         continue;
       }
@@ -615,6 +627,7 @@ void Pipeline::ReconstructionLoop() {
       auto done_with_frame = [&] {
         std::lock_guard lock(lockstep_mutex_);
         ++keyframes_done_;
+        if (lockstep) map_after_keyframes_[keyframes_done_] = CurrentMap();
         lockstep_cv_.notify_all();
       };
       while (mapper.HasBlockReady() && !stop_) {
@@ -806,7 +819,7 @@ void Pipeline::PublishUpdate(const reconstruction::MapUpdate& update, bool final
     b->set_last_frame_id(static_cast<std::uint64_t>(update.block.last_frame));
     b->set_points(static_cast<std::uint32_t>(update.block.points));
     b->set_rms_error_px(update.block.rms_px);
-    b->set_solve_ms(update.seconds * 1e3);
+    b->set_solve_ms((update.window_seconds > 0 ? update.window_seconds : update.seconds) * 1e3);
     b->set_factorize_ms(update.block.factorize_seconds * 1e3);
     b->set_refine_ms(update.refine_seconds * 1e3);
     b->set_accepted(update.block.accepted);

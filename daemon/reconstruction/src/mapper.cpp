@@ -227,6 +227,7 @@ Expected<MapUpdate> Mapper::Finish(const LoopSource& find_loops, const LateObser
     Expected<MapUpdate> tail = SolveWindow(first, frames_.size());
     if (!tail.ok()) return tail.status();
     update = std::move(*tail);
+    update.window_seconds = update.seconds;
   }
   if (cameras_.empty()) {
     return Status(StatusCode::kNumerical, "no block of the sequence could be factorized and checked" +

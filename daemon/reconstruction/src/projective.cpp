@@ -1,5 +1,7 @@
 #include "parasight/reconstruction/projective.h"
 
+#include "ceres_logging.h"
+
 #include <algorithm>
 #include <array>
 #include <cmath>
@@ -518,6 +520,7 @@ Expected<ProjectiveFactorization> DecomposeProjective(const MeasurementBlock& bl
   solver.num_threads = options.threads;
   solver.logging_type = ceres::SILENT;
   ceres::Solver::Summary report;
+  detail::QuietCeresWarnings();
   ceres::Solve(solver, &problem, &report);
   s.iterations = static_cast<int>(report.iterations.size()) - 1;
   s.termination = ceres::TerminationTypeToString(report.termination_type);

@@ -1,5 +1,7 @@
 #include "parasight/reconstruction/refiner.h"
 
+#include "ceres_logging.h"
+
 #include "parasight/reconstruction/reprojection.h"
 
 #include <algorithm>
@@ -239,6 +241,7 @@ Expected<RefinerSummary> Refine(BundleProblem* problem, const RefinerOptions& op
     // solve with the intrinsics free goes on from there.
     if (release && !release_intrinsics) solver.function_tolerance = options.pre_release_function_tolerance;
     ceres::Solver::Summary report;
+    detail::QuietCeresWarnings();
     ceres::Solve(solver, &ceres_problem, &report);
     summary.iterations += static_cast<int>(report.iterations.size());
     summary.converged = report.termination_type == ceres::CONVERGENCE;

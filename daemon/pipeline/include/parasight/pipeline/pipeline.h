@@ -11,6 +11,7 @@
 #include <chrono>
 #include <condition_variable>
 #include <functional>
+#include <map>
 #include <memory>
 #include <mutex>
 #include <optional>
@@ -87,10 +88,16 @@ struct PipelineOptions {
   // A frame the live pose cannot resect gets the turn its tracks show from the frame before
   // (POSE_ROTATION_ONLY) when the frame before was posed, instead of repeating the last pose.
   bool live_rotation_only = true;
-  // Replays (not live sources): the tracker waits for the mapper after each keyframe, so the map
-  // the live pose and the re-finding see does not depend on thread timing and a replay gives the
-  // same result every time. Live sources never wait.
+  // Replays (not live sources): the live pose and the re-finding of each frame see the map as it
+  // was once the mapper had taken every keyframe but the newest `lockstep_lag_keyframes` sent
+  // before that frame; the tracker waits for that map when it is not there yet. The map each frame
+  // sees then does not depend on thread timing, and a replay gives the same result every time.
+  // Live sources never wait. A lag lets the tracker follow the next keyframes while the mapper
+  // solves a block, which is faster on two cores, but the live pose and the re-finding then see an
+  // older map: fewer lost features are found again and the final map is less accurate (so 0: the
+  // tracker waits for every keyframe to be mapped).
   bool lockstep_replay = true;
+  int lockstep_lag_keyframes = 0;
   // Finite sources (replays, the synthetic camera): after the final map, each map point is looked
   // for in the keyframes that did not observe it, where the map predicts it, by its window at birth
   // (tracking::Reobserver); matches become observations, refined with the final map (the first
@@ -207,11 +214,15 @@ class Pipeline {
   std::optional<Intrinsics> mapping_intrinsics_;
   bool search_focal_ = false;
 
-  // Lockstep: keyframes handed to the mapper and keyframes it has fully processed.
+  // Lockstep: keyframes handed to the mapper and keyframes it has fully processed, and the map
+  // after each of the latter (by that count; the tracker drops the ones it no longer needs).
   std::mutex lockstep_mutex_;
   std::condition_variable lockstep_cv_;
   std::uint64_t keyframes_sent_ = 0, keyframes_done_ = 0;
+  std::map<std::uint64_t, std::shared_ptr<const reconstruction::MapSnapshot>> map_after_keyframes_;
   bool mapper_gone_ = false;
+  // lockstep_replay: the map a frame sees (waits for it).
+  std::shared_ptr<const reconstruction::MapSnapshot> LockstepMap();
 
   mutable std::mutex map_mutex_;
   std::shared_ptr<const reconstruction::MapSnapshot> map_;  // swapped whole by the recon thread

@@ -170,6 +170,9 @@ struct MapUpdate {
   std::string intrinsics_refused;  // why a refinement's released intrinsics were refused, if one was
   std::string focal_choice;        // how the first window's focal length was found (search_focal)
   double seconds = 0;         // everything
+  // Finish() with a tail window: the seconds of that window's solve alone (`seconds` also holds the
+  // loop closure and the whole-map refinement after it); 0 otherwise.
+  double window_seconds = 0;
   double refine_seconds = 0;  // of which the local (and any whole-map) refinement
   LoopClosureSummary loops;   // Finish() with a LoopSource
   int late_observations = 0;  // Finish() with a LateObservationSource: how many it added
