@@ -131,6 +131,22 @@ def test_a_replay_with_a_lockstep_lag_gives_the_same_map_every_run(parasight, tm
     assert poses[0] == poses[1] == poses[2]
 
 
+def test_an_uncalibrated_long_lens_starts_near_its_focal_length(parasight, tmp_path):
+    # A 20 degree lens is 2.7x the default guess (50 degrees) and nearly affine: a factorization fits
+    # it about as well at any focal length, the refined first block does not.
+    frames = tmp_path / "frames"
+    result = run(parasight, "synth", "object", "--frames", "80", "--fov", "20", "--noise", "0.5", "--out", frames,
+                 timeout=600)
+    assert result.returncode == 0, result.stderr
+    out = tmp_path / "out"
+    result = run(parasight, "reconstruct", f"replay:{frames}", "--out", out, timeout=600)
+    assert result.returncode == 0, result.stderr
+    report = json.loads((out / "report.json").read_text())
+    true_focal = 640 / (2 * np.tan(np.radians(10)))
+    assert report["frames_posed"] == 80, report
+    assert abs(report["intrinsics"]["fx"] / true_focal - 1) < 0.1, (report["intrinsics"], report["focal_choice"])
+
+
 def test_reconstruct_wants_a_source_or_tracks_not_both(parasight, tmp_path):
     neither = run(parasight, "reconstruct", "--out", tmp_path / "o")
     assert neither.returncode == 2 and "either a SOURCE or --tracks" in neither.stderr

@@ -33,36 +33,30 @@ std::optional<Eigen::Vector3d> Triangulate(const std::vector<Pose>& poses, const
   return x;
 }
 
-double BlockRms(const EuclideanReconstruction& recon, const MeasurementBlock& block, double focal) {
-  double sum = 0;
-  int count = 0;
-  for (Eigen::Index c = 0; c < block.u.cols(); ++c) {
-    for (Eigen::Index f = 0; f < block.u.rows(); ++f) {
-      if (block.confidence(f, c) <= 0) continue;
-      const Pose& pose = recon.cam_from_world[static_cast<std::size_t>(f)];
-      const Eigen::Vector3d x = pose.rotation() * recon.points.col(c) + pose.translation();
-      sum += x.z() <= 0 ? 1e12 : (focal * (x.head<2>() / x.z() - Eigen::Vector2d(block.u(f, c), block.v(f, c)))).squaredNorm();
-      ++count;
-    }
-  }
-  return std::sqrt(sum / std::max(count, 1));
-}
+namespace {
+Status RefineFactorizedBlock(const EuclideanReconstruction& recon, const WindowObservations& window,
+                             const Intrinsics& intrinsics, const WindowedOptions& options, SolvedBlock* out);
+}  // namespace
 
-Intrinsics SearchFocal(const MeasurementBlock& window_pixels, const Intrinsics& guess, const FactorizerOptions& options) {
+Intrinsics SearchFocal(const MeasurementBlock& window_pixels, const Intrinsics& guess, const WindowedOptions& options) {
   Intrinsics best = guess;
   double best_rms = std::numeric_limits<double>::infinity();
-  for (double factor : {0.5, 1.0, 2.0, 4.0, 8.0}) {
+  for (double factor : options.focal_search_factors) {
     Intrinsics candidate = guess;
     candidate.fx = guess.fx * factor;
     candidate.fy = guess.fy * factor;
+    WindowObservations window;
+    window.pixels = window_pixels;
     Expected<MeasurementBlock> trial = window_pixels.Normalized(candidate);
     if (!trial.ok()) continue;
+    window.normalized = std::move(*trial);
     FactorizationSummary fs;
-    Expected<EuclideanReconstruction> recon = FactorizeBlock(*trial, options, &fs);
+    Expected<EuclideanReconstruction> recon = FactorizeBlock(window.normalized, options.factorizer, &fs);
     if (!recon.ok() || !fs.IsSolutionUsable()) continue;
-    const double rms = BlockRms(*recon, *trial, candidate.fx);
-    if (rms < best_rms) {
-      best_rms = rms;
+    SolvedBlock refined;
+    if (!RefineFactorizedBlock(*recon, window, candidate, options, &refined).ok()) continue;
+    if (refined.rms_px < best_rms) {
+      best_rms = refined.rms_px;
       best = candidate;
     }
   }

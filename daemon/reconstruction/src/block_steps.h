@@ -43,12 +43,12 @@ struct SolvedBlock {
 SolvedBlock SolveBlock(const WindowObservations& window, const Intrinsics& intrinsics, const WindowedOptions& options,
                        bool starts_map);
 
-// Unknown focal length: factorizes one window (in pixels) at the guess times 1/2, 1, 2, 4 and 8
-// and returns the intrinsics whose block reprojects best (the guess when none factorizes).
-Intrinsics SearchFocal(const MeasurementBlock& window_pixels, const Intrinsics& guess, const FactorizerOptions& options);
+// Unknown focal length: factorizes and refines one window (in pixels) at the guess times each of
+// options.focal_search_factors and returns the intrinsics whose refined block reprojects best (the
+// guess when none factorizes). Refined, because a factorization alone fits a long lens about as
+// well at any focal length: an affine camera's image scale is the focal length over the depth.
+Intrinsics SearchFocal(const MeasurementBlock& window_pixels, const Intrinsics& guess, const WindowedOptions& options);
 
-// Perspective reprojection RMS of a factorization in pixels at focal length `focal` (no refinement).
-double BlockRms(const EuclideanReconstruction& recon, const MeasurementBlock& normalized, double focal);
 
 // The similarity block -> map from shared points and shared camera centres (a camera counts as
 // many points: it is better determined than one point). kInvalidArgument when too little is shared.

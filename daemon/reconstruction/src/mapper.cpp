@@ -397,7 +397,7 @@ Expected<MapUpdate> Mapper::SolveWindow(std::size_t first, std::size_t last, boo
       intrinsics_.fx = rotation.focal_px;
       update.focal_choice = rotation.Describe();
     } else {
-      intrinsics_ = detail::SearchFocal(window.pixels, intrinsics_, options_.windows.factorizer);
+      intrinsics_ = detail::SearchFocal(window.pixels, intrinsics_, options_.windows);
       update.focal_choice = rotation.Describe() + "; from the factorization's search: " + std::to_string(intrinsics_.fx) + " px";
     }
     update.intrinsics_changed = intrinsics_.fx != guess;

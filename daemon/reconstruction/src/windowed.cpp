@@ -79,7 +79,7 @@ Expected<Reconstruction> ReconstructWindows(const MeasurementBlock& pixels, cons
     // length, only on which tracks are seen).
     const WindowBlock w = CutWindow(pixels, pixels, 0, std::min(frames, options.window), options.min_views_in_window);
     if (static_cast<int>(w.columns.size()) >= options.min_points_in_window) {
-      start_intrinsics = detail::SearchFocal(w.observations.pixels, initial, options.factorizer);
+      start_intrinsics = detail::SearchFocal(w.observations.pixels, initial, options);
     }
   }
   s.start_focal = start_intrinsics.fx;

@@ -71,12 +71,13 @@ struct WindowedOptions {
   // Release the lens's distortion coefficients too (off: a calibration's lens is trusted as given).
   bool refine_distortion = false;
   int min_views_to_triangulate = 2;
-  // When the focal length is only a guess (a webcam without calibration): factorize the first
-  // window at the guess times 1/2, 1, 2, 4 and 8 and start from the focal length whose block
-  // reprojects best; the refinement then takes it the rest of the way. The streaming mapper first
-  // asks the first window's tracks for the focal length of a rotating camera (rotation_focal.h) and
-  // uses it when they give a clear one.
+  // When the focal length is only a guess (a webcam without calibration): factorize and refine the
+  // first window at the guess times each of `focal_search_factors` and start from the focal length
+  // whose refined block reprojects best; the refinements then take it the rest of the way. The
+  // streaming mapper first asks the first window's tracks for the focal length of a rotating camera
+  // (rotation_focal.h) and uses it when they give a clear one.
   bool search_focal = false;
+  std::vector<double> focal_search_factors = {0.5, 0.71, 1.0, 1.41, 2.0, 2.83, 4.0, 5.66, 8.0};
   RotationFocalOptions rotation_focal;
 };
 
