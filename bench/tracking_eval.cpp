@@ -643,6 +643,26 @@ void Dinosaur() {
     std::printf("    %-22s tracks %5zu  length mean %5.2f  sampson median %.3f px  p90 %.3f px  (%zu pairs)\n", who,
                 l.tracks, l.mean, e.median, e.p90, e.pairs);
   }
+  // At half size (2x2 area average): pixel centres map as x/2 - 1/4, so the cameras are scaled so.
+  Sequence half;
+  for (const capture::Frame& frame : s.frames) {
+    capture::Frame small = frame;
+    cv::resize(frame.grey, small.grey, cv::Size(frame.grey.cols / 2, frame.grey.rows / 2), 0, 0, cv::INTER_AREA);
+    half.frames.push_back(std::move(small));
+  }
+  Eigen::Matrix3d to_half;
+  to_half << 0.5, 0, -0.25, 0, 0.5, -0.25, 0, 0, 1;
+  std::vector<Eigen::Matrix<double, 3, 4>> half_cameras;
+  for (const auto& P : cameras) half_cameras.push_back(to_half * P);
+  std::printf("dinosaur at half size (%dx%d)\n", half.frames.front().grey.cols, half.frames.front().grey.rows);
+  const TrackLog ours_half = RunOurs(half, {});
+  const TrackLog peer_half = RunPeer(half, {});
+  for (auto [who, log] : {std::pair<const char*, const TrackLog*>{"ours", &ours_half}, {"peer 21x21 L3", &peer_half}}) {
+    const LengthStats l = Lengths(*log);
+    const EpipolarStats e = Epipolar(*log, half_cameras);
+    std::printf("    %-22s tracks %5zu  length mean %5.2f  sampson median %.3f px  p90 %.3f px  (%zu pairs)\n", who,
+                l.tracks, l.mean, e.median, e.p90, e.pairs);
+  }
 }
 
 // `threads` 0: OpenCV's default (its parallel_for spreads the peer's calcOpticalFlowPyrLK, corner

@@ -275,11 +275,31 @@ TEST(FeatureDetector, AnImageOfSensorNoiseOnlyHasNoFeaturesWhileTheSameNoiseOnAT
   EXPECT_GT(DetectFeatures(textured, {}, 250, {}).size(), 150u);
 }
 
+TEST(FeatureDetector, ASmallImageSpacesItsFeaturesInProportionAndHoldsMoreOfThem) {
+  // 320 px wide is half the full width: 10 px apart becomes 5.
+  const cv::Mat texture = Texture(320, 240, 3);
+  FeatureDetectorOptions scaled;
+  scaled.grid = 0;
+  FeatureDetectorOptions fixed = scaled;
+  fixed.min_distance_full_width = 0;
+  EXPECT_DOUBLE_EQ(scaled.MinDistanceFor(320), 5.0);
+  EXPECT_DOUBLE_EQ(scaled.MinDistanceFor(1280), 10.0);
+  const std::vector<DetectedFeature> dense = DetectFeatures(texture, {}, 2000, scaled);
+  const std::vector<DetectedFeature> sparse = DetectFeatures(texture, {}, 2000, fixed);
+  EXPECT_GT(dense.size(), 2 * sparse.size());
+  for (std::size_t i = 0; i < dense.size(); ++i) {
+    for (std::size_t j = 0; j < i; ++j) {
+      EXPECT_GE(std::hypot(dense[i].x - dense[j].x, dense[i].y - dense[j].y), 5.0);
+    }
+  }
+}
+
 TEST(FeatureDetector, AFlatImageHasNoFeaturesAndATexturedOneIsFilledWithoutOverlap) {
   EXPECT_TRUE(DetectFeatures(cv::Mat(100, 100, CV_8U, cv::Scalar(7)), {}, 50, {}).empty());
   const cv::Mat texture = Texture(320, 240, 3);
   FeatureDetectorOptions options;
   options.min_distance = 12;
+  options.min_distance_full_width = 0;  // 12 px on this small image too
   options.grid = 0;  // plain ranking: best first throughout
   const std::vector<Eigen::Vector2d> occupied = {{160, 120}};
   const std::vector<DetectedFeature> features = DetectFeatures(texture, occupied, 200, options);

@@ -144,7 +144,8 @@ std::vector<DetectedFeature> DetectFeatures(const cv::Mat& grey, const std::vect
   std::sort(candidates.begin(), candidates.end(), [](const Candidate& a, const Candidate& b) {
     return a.value != b.value ? a.value > b.value : (a.y != b.y ? a.y < b.y : a.x < b.x);
   });
-  OccupancyGrid grid(grey.cols, grey.rows, options.min_distance);
+  const double min_distance = options.MinDistanceFor(grey.cols);
+  OccupancyGrid grid(grey.cols, grey.rows, min_distance);
   for (const Eigen::Vector2d& p : occupied) grid.Add(p.x(), p.y());
   const int cells = std::max(options.grid, 1);
   std::vector<int> per_cell(static_cast<std::size_t>(cells) * cells, 0);
@@ -160,7 +161,7 @@ std::vector<DetectedFeature> DetectFeatures(const cv::Mat& grey, const std::vect
   std::vector<const Candidate*> deferred;  // over their cell's share, best first
   for (const Candidate& c : candidates) {
     if (static_cast<int>(out.size()) >= max_count) break;
-    if (!grid.Free(c.x, c.y, options.min_distance)) continue;
+    if (!grid.Free(c.x, c.y, min_distance)) continue;
     int& in_cell = per_cell[cell_of(c.x, c.y)];
     if (in_cell >= cap) {
       deferred.push_back(&c);
@@ -172,7 +173,7 @@ std::vector<DetectedFeature> DetectFeatures(const cv::Mat& grey, const std::vect
   }
   for (const Candidate* c : deferred) {
     if (static_cast<int>(out.size()) >= max_count) break;
-    if (!grid.Free(c->x, c->y, options.min_distance)) continue;
+    if (!grid.Free(c->x, c->y, min_distance)) continue;
     grid.Add(c->x, c->y);
     out.push_back({static_cast<double>(c->x), static_cast<double>(c->y), c->value});
   }

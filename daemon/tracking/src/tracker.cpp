@@ -414,7 +414,7 @@ TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time)
     }
     bool clash = false;
     for (const Feature& f : survivors) {
-      if (std::hypot(f.x - r.x, f.y - r.y) < std::max(options_.merge_distance, options_.detector.min_distance / 2)) {
+      if (std::hypot(f.x - r.x, f.y - r.y) < std::max(options_.merge_distance, options_.detector.MinDistanceFor(image.cols) / 2)) {
         clash = true;
         break;
       }

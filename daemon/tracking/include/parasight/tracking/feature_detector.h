@@ -18,6 +18,14 @@ struct FeatureDetectorOptions {
   // overlapping at all (distance = window); 10 px lets 13 px windows overlap a little, which on the
   // dinosaur gives longer tracks at a lower epipolar error (docs/tracking.md).
   double min_distance = 10;
+  // An image narrower than this many pixels has min_distance scaled down in proportion (360 px
+  // wide: 5.6 px), so that a small image holds as many features as a large one of the same scene
+  // (the dinosaur at half size held a quarter as many with 10 px). 0: never scaled.
+  int min_distance_full_width = 640;
+  double MinDistanceFor(int image_width) const {
+    if (min_distance_full_width <= 0 || image_width >= min_distance_full_width) return min_distance;
+    return min_distance * static_cast<double>(image_width) / min_distance_full_width;
+  }
   double relative_threshold = 0.01;  // lambda_min must reach this fraction of the image's best
   // ... and the window's gradient along its weakest direction must reach this RMS, in grey levels
   // per pixel, whatever the rest of the image holds: a covered lens or a dark room is only sensor
