@@ -59,3 +59,56 @@ def test_dino_trimmed_reaches_its_best_known_optimum(parasight, shared_data):
     result = run(parasight, "factorize", shared_data / "lrmf" / "dino_trimmed.txt", "--rank", 4, "--json")
     assert result.returncode == 0, result.stderr
     assert abs(json.loads(result.stdout)["rms"] - 1.084673) < 1e-5
+
+
+def close_range_tracks(rng, frames=12, points=60, distance=3.0, focal=500.0, missing=0.2):
+    """A cube of points seen from `distance` times its half-size by cameras on an arc looking at it,
+    projected exactly (640x480, principal point at the centre): 2 rows per frame, x then y."""
+    cube = rng.uniform(-1, 1, size=(points, 3))
+    rows = np.full((2 * frames, points), np.nan)
+    for f in range(frames):
+        angle = np.radians(-20 + 40 * f / (frames - 1))
+        r = np.array([[np.cos(angle), 0, -np.sin(angle)], [0, 1, 0], [np.sin(angle), 0, np.cos(angle)]])
+        x = (r @ cube.T).T + np.array([0, 0, distance])
+        rows[2 * f] = focal * x[:, 0] / x[:, 2] + 319.5
+        rows[2 * f + 1] = focal * x[:, 1] / x[:, 2] + 239.5
+    hidden = rng.random((frames, points)) < missing
+    hidden[0] = False  # every point in the first frame (the depth-shape reference)
+    rows[0::2][hidden] = np.nan
+    rows[1::2][hidden] = np.nan
+    return rows
+
+
+def test_a_close_range_block_is_recovered_exactly_by_projective_factorization_and_not_by_paraperspective(parasight, tmp_path):
+    write_matrix(tmp_path / "tracks.txt", close_range_tracks(np.random.default_rng(3)))
+    rms = {}
+    for model in ("paraperspective", "projective", "depth-shape"):
+        out = tmp_path / model
+        result = run(parasight, "factorize", "--model", model, tmp_path / "tracks.txt", "--focal", 500,
+                     "--image-size", "640x480", "--json", "--out", out)
+        assert result.returncode == 0, result.stdout + result.stderr
+        report = json.loads(result.stdout)
+        assert report["model"] == model and report["frames"] == 12 and report["points"] == 60
+        rms[model] = report["rms_px"]
+        poses = [line for line in (out / "poses.tum").read_text().splitlines() if not line.startswith("#")]
+        assert len(poses) == 12
+    assert rms["projective"] < 1e-3 and rms["depth-shape"] < 1e-3, rms
+    assert rms["paraperspective"] > 100 * rms["projective"], rms
+
+
+def test_a_model_wants_two_rows_per_frame(parasight, tmp_path):
+    write_matrix(tmp_path / "odd.txt", np.ones((5, 8)))
+    result = run(parasight, "factorize", "--model", "projective", tmp_path / "odd.txt")
+    assert result.returncode == 2
+    assert "two rows (x, y) per frame" in result.stderr
+
+
+def test_projective_factorization_finds_the_focal_length_of_a_close_range_block(parasight, tmp_path):
+    # A wrong focal length leaves the projective fit exact but the metric normalization inconsistent:
+    # the search over it lands on the camera's own.
+    write_matrix(tmp_path / "tracks.txt", close_range_tracks(np.random.default_rng(4)))
+    result = run(parasight, "factorize", "--model", "projective", tmp_path / "tracks.txt", "--image-size", "640x480", "--json")
+    assert result.returncode == 0, result.stdout + result.stderr
+    report = json.loads(result.stdout)
+    assert abs(report["focal_px"] / 500 - 1) < 0.01, report
+    assert report["rms_px"] < 0.01, report

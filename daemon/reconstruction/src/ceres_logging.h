@@ -1,8 +1,9 @@
 #pragma once
-// Ceres reports through glog. Its warnings are about steps it retries on its own (a rank-deficient
-// linear system inside Levenberg-Marquardt, "Unable to perform dense Cholesky factorization"); the
-// solver summaries already say how each solve ended, and the warnings would reach a user's terminal
-// as lines of glog noise ("Logging before InitGoogleLogging() ..."). Errors still get through.
+// Ceres reports through glog: warnings about steps it retries on its own (a rank-deficient linear
+// system inside Levenberg-Marquardt, "Unable to perform dense Cholesky factorization") and errors
+// about solves it ends (a cost function refusing a step across a focal plane at the start). Each
+// solve's summary says how it ended, and our statuses carry that to the user; the glog lines would
+// reach a user's terminal as noise ("Logging before InitGoogleLogging() ..."). Only fatal ones stay.
 
 #include <glog/logging.h>
 
@@ -13,7 +14,7 @@ namespace parasight::reconstruction::detail {
 inline void QuietCeresWarnings() {
   static std::once_flag once;
   std::call_once(once, [] {
-    if (FLAGS_minloglevel < google::GLOG_ERROR) FLAGS_minloglevel = google::GLOG_ERROR;
+    if (FLAGS_minloglevel < google::GLOG_FATAL) FLAGS_minloglevel = google::GLOG_FATAL;
   });
 }
 
