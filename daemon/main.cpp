@@ -228,12 +228,7 @@ Status LoadConfig(const std::string& path, Config* config) {
   if (config->overlap != 0 && (config->overlap < 1 || config->overlap >= std::max(config->window, 12))) {
     return InvalidArgument(path + ": map.overlap must be at least 1 and smaller than map.window");
   }
-  const auto& k = config->tracker;
-  if (k.window % 2 == 0 || k.window < 5 || k.window > 31) return InvalidArgument(path + ": tracker.window must be odd, 5-31");
-  if (k.pyramid_levels < 1 || k.pyramid_levels > 8) return InvalidArgument(path + ": tracker.levels must be 1-8");
-  if (k.min_features < 1 || k.min_features > k.max_features) {
-    return InvalidArgument(path + ": tracker.min_features must be between 1 and max_features");
-  }
+  if (std::string why; !config->tracker.IsValid(&why)) return InvalidArgument(path + ": " + why);
   return Status::Ok();
 }
 

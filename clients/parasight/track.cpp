@@ -106,12 +106,8 @@ Runner RegisterTrack(CLI::App& app) {
                 "frame-to-frame steps only: do not correct each position by aligning the feature's reference "
                 "window (from its birth) with an affine warp (the correction that stops drift)");
   return [args] {
-    if (args->tracker.window % 2 == 0) {
-      std::fprintf(stderr, "parasight track: --window must be odd\n");
-      return kExitUsage;
-    }
-    if (args->tracker.min_features > args->tracker.max_features) {
-      std::fprintf(stderr, "parasight track: --min-features must not exceed --max-features\n");
+    if (std::string why; !args->tracker.IsValid(&why)) {
+      std::fprintf(stderr, "parasight track: %s\n", why.c_str());
       return kExitUsage;
     }
     args->tracker.initialisation = args->initialisation == "pyramidal" ? tracking::MotionInitialisation::kPyramidalLk

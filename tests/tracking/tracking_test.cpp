@@ -275,6 +275,26 @@ TEST(FeatureDetector, AnImageOfSensorNoiseOnlyHasNoFeaturesWhileTheSameNoiseOnAT
   EXPECT_GT(DetectFeatures(textured, {}, 250, {}).size(), 150u);
 }
 
+TEST(TrackerOptions, TheDefaultsAreValidAndSettingsTheTrackerCannotRunWithAreRefusedWithTheReason) {
+  std::string why;
+  EXPECT_TRUE(TrackerOptions().IsValid(&why)) << why;
+  TrackerOptions even;
+  even.window = 12;
+  EXPECT_FALSE(even.IsValid(&why));
+  EXPECT_NE(why.find("window must be odd"), std::string::npos) << why;
+  TrackerOptions inverted;
+  inverted.min_features = 400;
+  inverted.max_features = 300;
+  EXPECT_FALSE(inverted.IsValid(&why));
+  EXPECT_NE(why.find("min_features"), std::string::npos) << why;
+  TrackerOptions flat;
+  flat.pyramid_levels = 0;
+  EXPECT_FALSE(flat.IsValid(&why));
+  TrackerOptions loose;
+  loose.max_residue_rms = 0;
+  EXPECT_FALSE(loose.IsValid(&why));
+}
+
 TEST(FeatureDetector, ASmallImageSpacesItsFeaturesInProportionAndHoldsMoreOfThem) {
   // 320 px wide is half the full width: 10 px apart becomes 5.
   const cv::Mat texture = Texture(320, 240, 3);

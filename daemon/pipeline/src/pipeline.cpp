@@ -222,6 +222,8 @@ Status Pipeline::Start() {
   // A bad setting is refused here, before any thread runs.
   std::string why;
   if (!options_.keyframes.IsValid(&why)) return InvalidArgument(why);
+  if (!options_.tracker.IsValid(&why)) return InvalidArgument(why);
+  if (options_.lockstep_lag_keyframes < 0) return InvalidArgument("lockstep_lag_keyframes must be >= 0");
   if (options_.keyframe_interval < 0) return InvalidArgument("keyframe_interval must be >= 0 (0: by image motion)");
   if (const std::optional<Intrinsics>& k = options_.intrinsics;
       k && k->width > 0 && k->height > 0 && info_.width > 0 && info_.height > 0 && (k->width != info_.width || k->height != info_.height)) {

@@ -50,10 +50,33 @@ const char* LossReasonName(LossReason reason) {
   return "unknown";
 }
 
+bool TrackerOptions::IsValid(std::string* error) const {
+  auto fail = [&](const std::string& why) {
+    if (error) *error = "tracker: " + why;
+    return false;
+  };
+  if (window % 2 == 0 || window < 5 || window > 31) return fail("window must be odd, 5-31 pixels, not " + std::to_string(window));
+  if (pyramid_levels < 1 || pyramid_levels > 8) return fail("pyramid levels must be 1-8, not " + std::to_string(pyramid_levels));
+  if (min_features < 1 || min_features > max_features) {
+    return fail("min_features must be between 1 and max_features (" + std::to_string(min_features) + " and " +
+                std::to_string(max_features) + ")");
+  }
+  if (!(max_residue_rms > 0) || !(refind_max_residue_rms > 0) || !(max_reference_residue_rms > 0)) {
+    return fail("residue limits must be positive");
+  }
+  if (!(min_eigenvalue_per_pixel >= 0)) return fail("min_eigenvalue_per_pixel must be >= 0");
+  if (!(max_forward_backward_error > 0) || !(merge_distance >= 0)) return fail("forward-backward error must be positive, merge distance >= 0");
+  if (refind_search_radius < 0 || !(refind_max_offset > 0) || refind_memory_frames < 0) {
+    return fail("re-finding: search radius and memory must be >= 0, the offset positive");
+  }
+  if (!(detector.min_distance > 0) || detector.grid < 0) return fail("detector: min_distance must be positive, grid >= 0");
+  return true;
+}
+
 Tracker::Tracker(const TrackerOptions& options) : options_(options) {
-  CV_Assert(options.window % 2 == 1 && options.window >= 5);
-  CV_Assert(options.pyramid_levels >= 1);
-  CV_Assert(options.min_features <= options.max_features);
+  // A precondition (TrackerOptions::IsValid); parasightd, the pipeline and the commands check it
+  // where the settings come in, with the reason, before a tracker exists.
+  CV_Assert(options.IsValid());
   options_.detector.window = options.window;
 }
 

@@ -93,6 +93,11 @@ struct TrackerOptions {
   // prediction: the pose that predicted it is good to a pixel or two.
   double refind_max_residue_rms = 12.0;  // grey levels, after gain and bias (tracking allows 40)
   double refind_max_offset = 3.0;        // pixels from the predicted position
+
+  // False, with the reason in *error, for settings the tracker cannot run with (an even or tiny
+  // window, no pyramid, fewer features wanted than kept, non-positive thresholds). The Tracker
+  // requires valid options; callers taking settings from users check here first.
+  bool IsValid(std::string* error = nullptr) const;
 };
 
 struct Observation {
