@@ -29,7 +29,8 @@ SECTIONS = [
               "the share of features kept per frame, against the peer with 3 and 5 pyramid levels."),
     ("hotel", "The hotel's 51 frames: features alive per frame."),
     ("dinosaur", "The dinosaur's 36 frames: mean track length and the Sampson distance of the tracks to the "
-                 "published cameras (the published tracks' own figures for reference)."),
+                 "published cameras (the published tracks' own figures for reference); then the same at half size "
+                 "(2x2 area average, the cameras scaled to match)."),
     ("speed", "640x480, 300 features: milliseconds per frame, median of alternated rounds, with OpenCV's default "
               "threads and on one thread; the ratio to the peer is what to compare (timings on a shared machine "
               "move by a third between runs)."),
