@@ -263,8 +263,7 @@ Status SessionSettings(const Config& config, daemon::SessionsOptions* out) {
   pipeline::PipelineOptions& p = out->pipeline;
   p = pipeline::PipelineOptions();
   if (!config.calibration.empty()) {
-    Expected<std::string> yaml = io::ReadWholeFile(config.calibration);
-    Expected<Intrinsics> parsed = yaml.ok() ? io::ParseOpenCvCalibration(*yaml) : Expected<Intrinsics>(yaml.status());
+    Expected<Intrinsics> parsed = io::ReadOpenCvCalibration(config.calibration);
     if (!parsed.ok()) return InvalidArgument(config.calibration + ": " + parsed.status().message());
     p.intrinsics = *parsed;
   }

@@ -20,6 +20,7 @@
 #include "parasight/reconstruction/low_rank.h"
 #include "parasight/reconstruction/measurement_block.h"
 #include "parasight/reconstruction/projective.h"
+#include "parasight/reconstruction/windowed.h"
 #include "progress.h"
 
 namespace parasight::cli {
@@ -63,9 +64,10 @@ double PixelRms(const reconstruction::EuclideanReconstruction& recon, const reco
     for (int p = 0; p < pixels.points(); ++p) {
       if (!(pixels.confidence(f, p) > 0) || !recon.points.col(p).allFinite()) continue;
       const Eigen::Vector3d x = pose * Eigen::Vector3d(recon.points.col(p));
-      const double du = x.z() > 0 ? k.fx * x.x() / x.z() + k.cx - pixels.u(f, p) : 1e6;
-      const double dv = x.z() > 0 ? k.fy * x.y() / x.z() + k.cy - pixels.v(f, p) : 1e6;
-      sum += du * du + dv * dv;
+      // Through the camera's lens (a --calib may have one); a point behind the camera counts as 1e6 px.
+      const Eigen::Vector2d d = x.z() > 0 ? Eigen::Vector2d(k.Project(x) - Eigen::Vector2d(pixels.u(f, p), pixels.v(f, p)))
+                                          : Eigen::Vector2d(1e6, 1e6);
+      sum += d.squaredNorm();
       count += 2;
     }
   }
@@ -137,8 +139,7 @@ int RunFactorizeModel(const FactorizeArgs& args, const io::MeasurementMatrix& ma
   Intrinsics k;
   std::string focal_choice;
   if (!args.calib.empty()) {
-    Expected<std::string> yaml = io::ReadWholeFile(args.calib);
-    Expected<Intrinsics> parsed = yaml.ok() ? io::ParseOpenCvCalibration(*yaml) : Expected<Intrinsics>(yaml.status());
+    Expected<Intrinsics> parsed = io::ReadOpenCvCalibration(args.calib);
     if (!parsed.ok()) {
       std::fprintf(stderr, "parasight factorize: %s: %s\n", args.calib.c_str(), parsed.status().message().c_str());
       return kExitUsage;
@@ -170,7 +171,7 @@ int RunFactorizeModel(const FactorizeArgs& args, const io::MeasurementMatrix& ma
       candidate.fx = candidate.fy = focal;
       return SolveModel(args.model, pixels, candidate);
     };
-    const std::vector<double> factors = {0.5, 0.71, 1.0, 1.41, 2.0, 2.83, 4.0, 5.66, 8.0};
+    const std::vector<double> factors = reconstruction::WindowedOptions().focal_search_factors;  // the mapper's
     std::vector<double> scores;
     for (double factor : factors) scores.push_back(at(guess.fx * factor).score_px);
     const auto best_index = static_cast<std::size_t>(std::min_element(scores.begin(), scores.end()) - scores.begin());

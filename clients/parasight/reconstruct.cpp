@@ -205,8 +205,7 @@ int ReconstructSource(const SourceArgs& args) {
   LiveRunOptions options;
   options.label = "reconstruct";
   if (!args.calib.empty()) {
-    Expected<std::string> yaml = io::ReadWholeFile(args.calib);
-    Expected<Intrinsics> parsed = yaml.ok() ? io::ParseOpenCvCalibration(*yaml) : Expected<Intrinsics>(yaml.status());
+    Expected<Intrinsics> parsed = io::ReadOpenCvCalibration(args.calib);
     if (!parsed.ok()) {
       std::fprintf(stderr, "parasight reconstruct: %s: %s\n", args.calib.c_str(), parsed.status().message().c_str());
       return kExitUsage;
@@ -537,8 +536,7 @@ Runner RegisterReconstruct(CLI::App& app) {
     }
     Intrinsics intrinsics;
     if (!args->calib.empty()) {
-      Expected<std::string> yaml = io::ReadWholeFile(args->calib);
-      Expected<Intrinsics> parsed = yaml.ok() ? io::ParseOpenCvCalibration(*yaml) : Expected<Intrinsics>(yaml.status());
+      Expected<Intrinsics> parsed = io::ReadOpenCvCalibration(args->calib);
       if (!parsed.ok()) {
         std::fprintf(stderr, "parasight reconstruct: %s: %s\n", args->calib.c_str(), parsed.status().message().c_str());
         return kExitUsage;

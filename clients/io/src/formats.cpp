@@ -1,5 +1,7 @@
 #include "parasight/io/formats.h"
 
+#include "parasight/io/atomic_file.h"
+
 #include <algorithm>
 #include <cmath>
 #include <map>
@@ -95,6 +97,12 @@ std::string FormatOpenCvCalibration(const Intrinsics& k) {
       break;
   }
   return fs.releaseAndGetString();
+}
+
+Expected<Intrinsics> ReadOpenCvCalibration(const std::string& path) {
+  Expected<std::string> yaml = ReadWholeFile(path);
+  if (!yaml.ok()) return yaml.status();
+  return ParseOpenCvCalibration(*yaml);
 }
 
 Expected<Intrinsics> ParseOpenCvCalibration(const std::string& text) {

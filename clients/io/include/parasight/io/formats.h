@@ -41,6 +41,8 @@ std::string FormatPly(const std::vector<ColouredPoint>& points);
 // calibrateCamera output) as Brown with 4, 5, 8 (or 12/14 with zero thin-prism terms) coefficients.
 std::string FormatOpenCvCalibration(const Intrinsics& intrinsics);
 Expected<Intrinsics> ParseOpenCvCalibration(const std::string& text);
+// The same, read from the file at `path` (ReadWholeFile's status when it cannot be read).
+Expected<Intrinsics> ReadOpenCvCalibration(const std::string& path);
 
 // Measurement matrices in the format of the low-rank factorization literature (../shared/data/lrmf):
 // first line `rows cols`, then one line of `cols` numbers per row, `nan` where missing.
