@@ -97,21 +97,21 @@ TEST(ViewControl, ThreeDraggedPointsReachTheirGoalsWithinHalfAPixelInTenIteratio
   const DragResult r = Drags(false, 200);
   std::printf("one of three points dragged up to 60 px in 10 events, 200 drags: worst error %.4f px, worst iterations %d, "
               "%.2f %% of solves within 0.5 px\n", r.worst_error, r.worst_iterations, 100 * r.reached_share);
-  // A few solves (8 of 2000 here) ask for a change the three points hardly constrain and end a
-  // pixel or two short after ten steps; the next mouse event starts from there and catches up.
-  EXPECT_GE(r.reached_share, 0.99);
-  EXPECT_LE(r.worst_error, 2.0);
+  // Some drags ask for a change the three points hardly constrain (a dolly with a zoom); the
+  // second-order correction of each step follows that curved valley, so every solve reaches.
+  EXPECT_EQ(r.reached_share, 1.0);
+  EXPECT_LE(r.worst_error, 0.5);
   EXPECT_LE(r.worst_iterations, 10);
 }
 
 // Moving all three independently can ask for a change of perspective the points hardly constrain
 // (three points at similar depths: the smallest singular value of D_r J D_c is about 1 % of the
-// largest), which takes more than ten Newton steps; most solves still reach.
-TEST(ViewControl, ThreePointsDraggedApartAtOnceMostlyReachTheirGoals) {
+// largest).
+TEST(ViewControl, ThreePointsDraggedApartAtOnceReachTheirGoals) {
   const DragResult r = Drags(true, 100);
   std::printf("three points dragged their own ways up to 60 px in 10 events, 100 drags: %.1f %% of solves within 0.5 px\n",
               100 * r.reached_share);
-  EXPECT_GE(r.reached_share, 0.95);
+  EXPECT_GE(r.reached_share, 0.99);
 }
 
 TEST(ViewControl, OneDraggedPointMovesTheCameraNoMoreThanTurningItWould) {

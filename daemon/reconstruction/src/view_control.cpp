@@ -94,20 +94,39 @@ Expected<ViewControlSummary> SolveView(const Intrinsics& camera, const Pose& sta
     const double scale_of_diagonal = std::max(JtJ.diagonal().mean(), 1e-300);
     // (J^T J + lambda I)^-1 J^T tends to the pseudo-inverse as lambda -> 0: the least-squares step
     // of least weighted size, the minimum-change camera when the goals leave freedom. A step that
-    // increases the error is tried again with more damping (Levenberg-Marquardt), which shortens it
-    // along the goals' weakly constrained directions first, where the linearization fails first.
+    // increases the error even with its second-order correction is tried again with more damping
+    // (Levenberg-Marquardt), which shortens it along the weakly constrained directions first.
     Camera next = x;
     double next_cost = cost, next_worst = worst;
     bool accepted = false;
+    auto apply = [&](const Eigen::VectorXd& dx) {
+      Camera c = x;
+      int k = 0;
+      if (summary.focal_released) c.f = x.f + dx(k++);
+      c.u = x.u + dx.segment<3>(k);
+      c.q = (ExpHalf(dx.segment<3>(k + 3)) * x.q).normalized();
+      return c;
+    };
     for (int retry = 0; retry <= options.max_halvings && !accepted; ++retry) {
       Eigen::MatrixXd normal = JtJ;
       normal.diagonal().array() += lambda * scale_of_diagonal;
-      const Eigen::VectorXd dx = column_weight.asDiagonal() * Eigen::VectorXd(-normal.ldlt().solve(Jtr));
-      next = x;
-      int k = 0;
-      if (summary.focal_released) next.f = x.f + dx(k++);
-      next.u = x.u + dx.segment<3>(k);
-      next.q = (ExpHalf(dx.segment<3>(k + 3)) * x.q).normalized();
+      const auto solver = normal.ldlt();
+      const Eigen::VectorXd dy = -solver.solve(Jtr);
+      Eigen::VectorXd dx = column_weight.asDiagonal() * dy;
+      // The goals' weakly constrained direction is a curved valley (a dolly and a zoom that keep
+      // the points nearly where they are): the straight Gauss-Newton step overshoots it and, damped,
+      // crawls along it. A second-order correction along the step (geodesic acceleration,
+      // Transtrum & Sethna 2012) follows the curve: a = -J^+ r''(v), from one more evaluation
+      // of the residuals a short way along v, taken while it stays under 3/4 of the step.
+      {
+        const double h = 0.1;  // along the step, for the finite difference
+        Eigen::VectorXd rh(r.size());
+        evaluate(apply(h * dx), &rh, nullptr);
+        const Eigen::VectorXd second = (2.0 / h) * ((rh - r) / h - Jw * dy);
+        const Eigen::VectorXd da = -solver.solve(Jw.transpose() * second);  // in D_c's units, as dy
+        if (da.norm() < options.max_acceleration_ratio * dy.norm()) dx += 0.5 * (column_weight.asDiagonal() * da);
+      }
+      next = apply(dx);
       accepted = next.f > 0 && (next_cost = evaluate(next, nullptr, &next_worst)) < cost;
       lambda = accepted ? std::max(options.damping, lambda * 0.1) : lambda * 10;
     }

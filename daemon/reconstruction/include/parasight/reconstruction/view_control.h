@@ -10,8 +10,10 @@
 //     least-squares sense.
 // Column weights D_c (eq. 31) put the parameters in comparable units: radians of rotation, the
 // goals' median depth for translation, the focal length itself for focal changes; row weights D_r
-// are the goals' own weights. A tiny Tikhonov damping keeps a near-singular step finite; a step that
-// increases the error is retried with ten times the damping (Levenberg-Marquardt).
+// are the goals' own weights. A tiny Tikhonov damping keeps a near-singular step finite; each step
+// carries a second-order (geodesic acceleration) correction so that it follows the curved valley of
+// poses that nearly meet the goals; a step that increases the error is retried with ten times the
+// damping (Levenberg-Marquardt).
 //
 // Pixels are those of an ideal pinhole camera (the virtual camera has no lens distortion).
 
@@ -37,6 +39,9 @@ struct ViewControlOptions {
   bool release_focal = true;    // the focal length may change when there are fewer than 4 goals
   double damping = 1e-9;        // Tikhonov lambda, relative to the mean diagonal of J^T J
   int max_halvings = 8;         // retries with 10x the damping when a step increases the weighted error
+  // The second-order correction is used while its size stays below this share of the step's
+  // (the usual bound: a larger one means the quadratic model is not to be trusted either).
+  double max_acceleration_ratio = 0.75;
 };
 
 struct ViewControlSummary {
