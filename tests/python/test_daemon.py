@@ -267,3 +267,58 @@ def test_solve_view_moves_a_virtual_camera_through_the_lens(parasightd, tmp_path
     finally:
         daemon.send_signal(signal.SIGTERM)
         daemon.wait(timeout=60)
+
+
+def test_socket_activation_serves_the_protocol_and_the_viewer_on_the_sockets_systemd_passes(parasightd, parasight, tmp_path):
+    """What systemd does for parasightd@.socket with a second ListenStream named `http`
+    (FileDescriptorName=http): the listening sockets arrive as fds 3 and 4 with LISTEN_FDS,
+    LISTEN_PID and LISTEN_FDNAMES, and no --listen is given. The unix socket speaks the protocol,
+    the one named http serves the viewer's page and its WebSocket."""
+    control = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    control.bind(str(tmp_path / "activated.sock"))
+    control.listen(8)
+    http = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    http.bind(("127.0.0.1", 0))
+    http.listen(8)
+    port = http.getsockname()[1]
+
+    def as_systemd_passes_them():
+        os.dup2(control.fileno(), 3)
+        os.dup2(http.fileno(), 4)
+
+    env = dict(os.environ, LISTEN_FDS="2", LISTEN_FDNAMES="control:http")
+    # LISTEN_PID must be the daemon's own pid: the shell sets it to its own and then becomes the daemon.
+    daemon = subprocess.Popen(["/bin/sh", "-c", 'LISTEN_PID=$$ exec "$0" "$@"', str(parasightd),
+                               "--source", "synthetic:object?frames=0&rate=realtime&width=160&height=120", "--no-map"],
+                              env=env, preexec_fn=as_systemd_passes_them, close_fds=False,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    control.close()
+    http.close()
+    try:
+        sub = subprocess.run([str(parasight), "subscribe", "--socket", str(tmp_path / "activated.sock"), "--streams", "poses",
+                              "--count", "2"], capture_output=True, text=True, timeout=60)
+        assert sub.returncode == 0, sub.stderr
+        assert len([line for line in sub.stdout.splitlines() if "frame_pose" in line]) == 2, sub.stdout
+
+        def exchange(request):
+            with socket.create_connection(("127.0.0.1", port), timeout=10) as s:
+                s.sendall(request.encode())
+                reply = b""
+                while b"\r\n\r\n" not in reply:
+                    chunk = s.recv(65536)
+                    if not chunk:
+                        break
+                    reply += chunk
+                return reply.decode("latin-1")
+
+        page = exchange("GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n")
+        assert page.startswith("HTTP/1.1 200"), page[:200]
+        upgrade = exchange("GET /ws HTTP/1.1\r\nHost: 127.0.0.1\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+                           "Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n"
+                           "Sec-WebSocket-Protocol: parasight.v1\r\n\r\n")
+        assert upgrade.startswith("HTTP/1.1 101"), upgrade[:200]
+    finally:
+        daemon.send_signal(signal.SIGTERM)
+        _, stderr = daemon.communicate(timeout=30)
+    assert daemon.returncode == 0, stderr
+    assert "systemd fd 3" in stderr and "systemd fd 4" in stderr, stderr

@@ -18,9 +18,11 @@ def test_units_verify_cleanly(build_dir, tmp_path):
     installed = start.split("=", 1)[1].split()[0]
     (tmp_path / "parasightd@.service").write_text(service.replace(installed, str(build_dir / "daemon" / "parasightd")))
     (tmp_path / "parasightd@.socket").write_text(socket)
-    result = subprocess.run(["systemd-analyze", "verify", "parasightd@ci.service", "parasightd@ci.socket"],
+    (tmp_path / "parasightd-viewer@.socket").write_text((build_dir / "systemd" / "parasightd-viewer@.socket").read_text())
+    result = subprocess.run(["systemd-analyze", "verify", "parasightd@ci.service", "parasightd@ci.socket",
+                             "parasightd-viewer@ci.socket"],
                             cwd=tmp_path, capture_output=True, text=True, timeout=60)
-    complaints = [line for line in (result.stdout + result.stderr).splitlines() if "parasightd@" in line]
+    complaints = [line for line in (result.stdout + result.stderr).splitlines() if "parasightd" in line]
     assert result.returncode == 0 and not complaints, result.stdout + result.stderr
 
 
@@ -53,3 +55,6 @@ def test_the_service_is_hardened_and_socket_activated(build_dir):
         assert setting in service, setting
     socket = (build_dir / "systemd" / "parasightd@.socket").read_text()
     assert "ListenStream=/run/parasight/%i.sock" in socket and "SocketMode=0660" in socket
+    viewer = (build_dir / "systemd" / "parasightd-viewer@.socket").read_text()
+    # The daemon knows the viewer's socket by this name (test_daemon.py activates one).
+    assert "FileDescriptorName=http" in viewer and "Service=parasightd@%i.service" in viewer
