@@ -1,15 +1,17 @@
-// What a connected browser viewer costs parasightd: the same synthetic run (frames as fast as they
-// are tracked, --exit-when-done) timed with no viewer and with one headless chromium viewer
-// connected from the start, alternating, in one process. Reports the daemon's frames per second in
-// each and their ratio (the viewer's WebSocket, the preview JPEGs, the protocol serialization; the
-// browser itself runs on the same two cores here, so this is an upper bound on the cost), and with
-// a WebSocket client that subscribes to every stream the viewer does but renders nothing (Node's
-// WebSocket): the daemon's own share of the cost.
+// What a connected browser viewer costs parasightd: the same synthetic session (frames as fast as
+// they are tracked, --exit-when-done) timed with no viewer and with one headless chromium viewer
+// that was open and connected before the session started, alternating, in one process. Reports the
+// daemon's frames per second in each and their ratio (the viewer's WebSocket, the preview JPEGs,
+// the protocol serialization; the browser itself runs on the same two cores here, with software
+// GL, so this is an upper bound on the cost), and with a WebSocket client that subscribes to every
+// stream the viewer does but renders nothing (Node's WebSocket): the daemon's own share of the cost.
 //
-//   node bench/viewer_cost.mjs [--daemon build/daemon/parasightd] [--web-root build/clients/web/dist]
-//        [--runs 3] [--frames 300] [--chromium /usr/bin/chromium]
+//   node bench/viewer_cost.mjs [--daemon build/daemon/parasightd] [--parasight build/clients/parasight/parasight]
+//        [--web-root build/clients/web/dist] [--runs 3] [--frames 300] [--settle 3] [--chromium /usr/bin/chromium]
+//        [--gpu-compositing]
 import { spawn } from "node:child_process";
 import { existsSync } from "node:fs";
+import { tmpdir } from "node:os";
 import { dirname, join, resolve } from "node:path";
 import { fileURLToPath } from "node:url";
 
@@ -19,6 +21,8 @@ function arg(name, fallback) {
   return i > 0 ? process.argv[i + 1] : fallback;
 }
 const daemon = arg("--daemon", join(root, "build", "daemon", "parasightd"));
+const parasight = arg("--parasight", join(root, "build", "clients", "parasight", "parasight"));
+const settle = Number(arg("--settle", "3"));
 const webRoot = arg("--web-root", join(root, "build", "clients", "web", "dist"));
 const runs = Number(arg("--runs", "3"));
 const frames = Number(arg("--frames", "300"));
@@ -42,7 +46,7 @@ function socketViewer(port) {
   ws.onopen = () => {
     ws.send(Envelope.encode(Envelope.create({ hello: { version: { major: 1, minor: 2 }, clientName: "viewer_cost" } })).finish());
     ws.send(Envelope.encode(Envelope.create({ subscribe: { streams: [Stream.STREAM_POSES, Stream.STREAM_TRACKS, Stream.STREAM_MAP,
-      Stream.STREAM_STATS, Stream.STREAM_EVENTS, Stream.STREAM_PREVIEW] } })).finish());
+      Stream.STREAM_STATS, Stream.STREAM_EVENTS, Stream.STREAM_PREVIEW], decimation: 2 } })).finish());
   };
   ws.onmessage = (e) => {
     stats.messages++;
@@ -53,26 +57,36 @@ function socketViewer(port) {
   return stats;
 }
 
-// One daemon run; with `browser`, a page is opened on its viewer as soon as it listens (with
-// "socket", a socketViewer instead).
-// Resolves with the seconds from start to exit and the frames it reported.
+// One daemon run. It starts without a session; with `browser`, a page is opened on its viewer and
+// given `settle` seconds to load (its WebGL context, shaders and first snapshot) and connect (with
+// "socket", a socketViewer instead); then the session is started (`parasight session start`), so
+// what is timed is the daemon with a viewer already watching, as a user has it.
+// Resolves with the seconds from the session's start to the daemon's exit and the frames it reported.
 function run(browser) {
   return new Promise((done, fail) => {
-    const started = Date.now();
-    const child = spawn(daemon, ["--listen", "http:127.0.0.1:0", "--web-root", webRoot, "--exit-when-done",
-      "--source", `synthetic:object?frames=${frames}`], { stdio: ["ignore", "ignore", "pipe"] });
+    let started = Date.now();
+    const control = join(tmpdir(), `viewer_cost_${process.pid}.sock`);
+    const child = spawn(daemon, ["--listen", "http:127.0.0.1:0", "--listen", `unix:${control}`, "--web-root", webRoot,
+      "--exit-when-done", "--no-start", "--source", `synthetic:object?frames=${frames}`], { stdio: ["ignore", "ignore", "pipe"] });
     let log = "", page = null, opened = false;
+    const start = () => {
+      started = Date.now();
+      const session = spawn(parasight, ["session", "start", "--socket", control], { stdio: "ignore" });
+      session.on("exit", (code) => { if (code !== 0) fail(new Error(`parasight session start exited ${code}`)); });
+    };
     child.stderr.on("data", async (chunk) => {
       log += chunk;
       const m = /listening on http:\S+:(\d+)/.exec(log);
-      if (m && browser === "socket" && !opened) {
-        opened = true;
+      if (!m || opened || !log.includes(`unix:${control}`)) return;
+      opened = true;
+      if (browser === "socket") {
         page = socketViewer(Number(m[1]));
-      } else if (m && browser && !opened) {
-        opened = true;
+      } else if (browser) {
         page = await browser.newPage({ viewport: { width: 1400, height: 800 } });
         await page.goto(`http://127.0.0.1:${m[1]}/`).catch(() => {});
+        await page.waitForFunction(() => window.parasight?.connected, null, { timeout: 30000 }).catch(() => {});
       }
+      setTimeout(start, browser ? settle * 1000 : 0);
     });
     child.on("exit", async (code) => {
       const seconds = (Date.now() - started) / 1000;
@@ -91,9 +105,13 @@ function run(browser) {
   });
 }
 
+// WebGL through SwiftShader (no GPU here) and the page composited in software, as Chrome does on
+// a machine whose GPU it cannot use; compositing through SwiftShader as well (--gpu-compositing)
+// redraws the whole page in software GL on every change and costs several times more.
 const browser = await chromium.launch({
   executablePath: chromiumPath,
-  args: ["--no-sandbox", "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"],
+  args: ["--no-sandbox", "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+    ...(process.argv.includes("--gpu-compositing") ? [] : ["--disable-gpu-compositing"])],
 });
 const without = [], withPage = [], withSocket = [];
 for (let i = 0; i < runs; i++) {

@@ -3,6 +3,7 @@
 
 #include <algorithm>
 #include <mutex>
+#include <gmock/gmock.h>
 #include <gtest/gtest.h>
 #include <netdb.h>
 #include <sys/socket.h>
@@ -123,6 +124,43 @@ TEST(Server, GreetsAClientAndStreamsWhatItSubscribedTo) {
   (*server)->PublishTracks(v1::TrackBatch());
   v1::Envelope e;
   EXPECT_EQ(peer.Receive(&e, 200).code(), StatusCode::kTimeout);
+}
+
+TEST(Server, ADecimatingSubscriberGetsEveryNthTrackBatchWithTheEventsOfTheSkippedOnes) {
+  Expected<std::unique_ptr<Server>> server = Server::Start(Quiet());
+  ASSERT_TRUE(server.ok()) << server.status().ToString();
+  Peer peer(**server);
+  ASSERT_TRUE(peer.Hello().has_welcome());
+  v1::Envelope subscribe;
+  subscribe.mutable_subscribe()->add_streams(v1::STREAM_TRACKS);
+  subscribe.mutable_subscribe()->set_decimation(3);
+  peer.Send(subscribe);
+  ASSERT_TRUE(Eventually([&] { return (*server)->Stats().clients == 1; }));
+  std::this_thread::sleep_for(50ms);  // the subscription is processed
+  // Batch f: feature 100 + f born, feature f lost, feature 50 + f resumed.
+  for (std::uint64_t f = 0; f < 6; ++f) {
+    v1::TrackBatch batch;
+    batch.set_frame_id(f);
+    batch.add_born(100 + f);
+    batch.add_lost(f);
+    batch.add_resumed(50 + f);
+    (*server)->PublishTracks(batch);
+    std::this_thread::sleep_for(20ms);  // one batch per pass of the loop, as frames come
+  }
+  std::vector<v1::TrackBatch> received;
+  v1::Envelope e;
+  while (received.size() < 2 && peer.Receive(&e, 1000).ok()) {
+    if (e.has_track_batch()) received.push_back(e.track_batch());
+  }
+  ASSERT_EQ(received.size(), 2u);
+  EXPECT_EQ(received[0].frame_id(), 0u);
+  EXPECT_EQ(received[1].frame_id(), 3u);
+  // Frames 1 and 2 were skipped: their events come with frame 3, oldest first.
+  EXPECT_THAT(received[0].lost(), ::testing::ElementsAre(0u));
+  EXPECT_THAT(received[1].lost(), ::testing::ElementsAre(1u, 2u, 3u));
+  EXPECT_THAT(received[1].born(), ::testing::ElementsAre(101u, 102u, 103u));
+  EXPECT_THAT(received[1].resumed(), ::testing::ElementsAre(51u, 52u, 53u));
+  EXPECT_EQ(peer.Receive(&e, 200).code(), StatusCode::kTimeout);  // frames 4 and 5 are skipped
 }
 
 TEST(Server, AServerWithoutItsOwnThreadAnswersOnlyWhenTheCallerTurnsItsLoop) {

@@ -17,11 +17,11 @@ const state = {
   sessionId: "",
   snapshots: 0,          // whole maps received (on subscribing, after a reset, after falling behind)
   lastSnapshotPoints: 0,
-  frames: 0,
+  frames: 0,             // track batches received (every other frame: the subscription decimates)
   previews: 0,           // camera images received
   features: 0,
   poseStatus: "",
-  poses: 0,
+  poses: 0,              // poses received (every other frame)
   points: 0,
   cameras: 0,
   mapVersion: 0,
@@ -51,7 +51,14 @@ const lostMarks: { x: number; y: number; frame: number }[] = [];
 let imageSize = { width: 640, height: 480 };
 let mapDirty = false;
 let latestPose: any = null;
-let tracksQueued = false;
+let tracksChanged = false;
+// The page's frame clock: what the daemon sends (tracks at the camera's rate, the map, the live
+// camera, the status) is drawn this many times a second, all in one task so that the browser
+// composites the page once per tick. Without a GPU every composite goes through software GL, and
+// a viewer on the daemon's own machine would take the CPU the tracker needs.
+const viewerFps = 5;  // the preview stream's rate: the image under the features changes no faster
+const statusFps = 1;
+let ticks = 0;
 let previewImage: ImageBitmap | null = null;
 const lensRequests = new Map<number, number>();  // solve_view request id -> when it was sent  // drawn at the refresh rate, not per frame
 let protocol: Protocol;
@@ -112,7 +119,9 @@ function receive(m: Envelope) {
     state.welcome = { serverName: m.welcome.serverName ?? "", sessionId: m.welcome.sessionId ?? "", sourceUri: m.welcome.sourceUri ?? "" };
     state.sessionId = state.welcome.sessionId;
     const streams = ["STREAM_POSES", "STREAM_TRACKS", "STREAM_MAP", "STREAM_STATS", "STREAM_EVENTS", "STREAM_PREVIEW"].map((s) => protocol.enumValue("Stream", s));
-    send({ subscribe: { streams } } as Envelope);
+    // Every other pose and track batch (15 a second from a 30 fps camera, twice what the page
+    // draws); the daemon adds the skipped batches' lost and re-found features to the next one.
+    send({ subscribe: { streams, decimation: 2 } } as Envelope);
     setStatus(`connected to ${state.welcome.serverName}`);
   } else if (m.trackBatch) {
     onTracks(m.trackBatch);
@@ -188,10 +197,7 @@ function onTracks(batch: any) {
   tracks = next;
   state.features = next.size;
   history.features.push(next.size);
-  if (!tracksQueued) {
-    tracksQueued = true;
-    requestAnimationFrame(() => { tracksQueued = false; drawTracks(); });
-  }
+  tracksChanged = true;
 }
 
 function onPreview(p: any) {
@@ -324,7 +330,8 @@ function drawTracks() {
     canvas.width = imageSize.width;
     canvas.height = imageSize.height;
   }
-  const g = canvas.getContext("2d")!;
+  // A CPU canvas: without a GPU, Chrome's accelerated canvas runs every stroke through software GL.
+  const g = canvas.getContext("2d", { willReadFrequently: true })!;
   g.fillStyle = "#101418";
   g.fillRect(0, 0, canvas.width, canvas.height);
   if (previewImage) {
@@ -333,33 +340,44 @@ function drawTracks() {
     g.drawImage(previewImage, 0, 0, canvas.width, canvas.height);
     g.globalAlpha = 1;
   }
+  // Features coloured by confidence from red (low) to green (the frame's best), in ten shades, one
+  // path per shade; circles for tracked features, squares for those found again.
+  const shades = 10;
   let best = 1e-9;
   for (const p of tracks.values()) best = Math.max(best, p.confidence);
+  const paths = Array.from({ length: shades }, () => new Path2D());
   for (const p of tracks.values()) {
     const c = Math.min(1, Math.max(0, p.confidence / best));
-    g.strokeStyle = `hsl(${Math.round(120 * c)}, 90%, 55%)`;
-    g.lineWidth = 1.5;
+    const path = paths[Math.min(shades - 1, Math.floor(c * shades))];
     if (p.resumed) {
-      g.strokeRect(p.x - 3, p.y - 3, 6, 6);
+      path.rect(p.x - 3, p.y - 3, 6, 6);
     } else {
-      g.beginPath();
-      g.arc(p.x, p.y, 3, 0, 2 * Math.PI);
-      g.stroke();
+      path.moveTo(p.x + 3, p.y);
+      path.arc(p.x, p.y, 3, 0, 2 * Math.PI);
     }
   }
+  g.lineWidth = 1.5;
+  paths.forEach((path, i) => {
+    g.strokeStyle = `hsl(${Math.round((120 * (i + 0.5)) / shades)}, 90%, 55%)`;
+    g.stroke(path);
+  });
   g.strokeStyle = "#e53935";
+  g.beginPath();
   for (const l of lostMarks) {
-    g.beginPath();
     g.moveTo(l.x - 3, l.y - 3); g.lineTo(l.x + 3, l.y + 3);
     g.moveTo(l.x + 3, l.y - 3); g.lineTo(l.x - 3, l.y + 3);
-    g.stroke();
   }
+  g.stroke();
 }
 
+const drawnPlots = new Map<string, string>();  // what each plot shows now: it is redrawn only when that changes
 function sparkline(id: string, values: number[], label: string, unit: string) {
   const canvas = $(id) as HTMLCanvasElement;
-  const g = canvas.getContext("2d")!;
   const v = values.slice(-120);
+  const signature = `${values.length} ${v.length ? v[v.length - 1] : ""}`;
+  if (drawnPlots.get(id) === signature) return;
+  drawnPlots.set(id, signature);
+  const g = canvas.getContext("2d", { willReadFrequently: true })!;
   g.clearRect(0, 0, canvas.width, canvas.height);
   g.fillStyle = "#9aa5b1";
   g.font = "11px sans-serif";
@@ -452,6 +470,11 @@ function exportPath() {
 
 function setStatus(text: string) { $("status").textContent = text; }
 
+function setText(id: string, text: string) {
+  const element = $(id);
+  if (element.textContent !== text) element.textContent = text;
+}
+
 function refresh() {
   if (latestPose) {
     const tracking = state.poseStatus === "POSE_TRACKING";
@@ -467,18 +490,27 @@ function refresh() {
   state.points = mapPoints.size;
   state.cameras = mapCameras.size;
   for (const h of Object.values(history)) if (h.length > 600) h.splice(0, h.length - 600);
-  $("stat-session").textContent = state.welcome ? `${state.sessionId} · ${state.welcome.sourceUri}` : "—";
-  $("stat-fps").textContent = state.fps.toFixed(1);
-  $("stat-features").textContent = String(state.features);
-  $("stat-pose").textContent = state.poseStatus.replace("POSE_", "").toLowerCase() || "—";
-  $("stat-latency").textContent = state.latencyP99.toFixed(1);
-  $("stat-blocks").textContent = `${state.blocksAccepted} / ${state.blocksRefused}`;
-  $("stat-points").textContent = String(state.points);
-  $("stat-cameras").textContent = String(state.cameras);
-  $("stat-event").textContent = state.lastEvent;
-  sparkline("plot-fps", history.fps, "fps", "");
-  sparkline("plot-features", history.features, "features", "");
-  sparkline("plot-latency", history.latency, "latency", "ms");
+  // The status bar and the plots change a few times a second at most; without a GPU each change
+  // of the page costs a software re-raster and composite, so unchanged text is not written again.
+  if (++ticks % Math.round(viewerFps / statusFps) === 0) {
+    setText("stat-session", state.welcome ? `${state.sessionId} · ${state.welcome.sourceUri}` : "—");
+    setText("stat-fps", state.fps.toFixed(1));
+    setText("stat-features", String(state.features));
+    setText("stat-pose", state.poseStatus.replace("POSE_", "").toLowerCase() || "—");
+    setText("stat-latency", state.latencyP99.toFixed(1));
+    setText("stat-blocks", `${state.blocksAccepted} / ${state.blocksRefused}`);
+    setText("stat-points", String(state.points));
+    setText("stat-cameras", String(state.cameras));
+    setText("stat-event", state.lastEvent);
+    sparkline("plot-fps", history.fps, "fps", "");
+    sparkline("plot-features", history.features, "features", "");
+    sparkline("plot-latency", history.latency, "latency", "ms");
+  }
+  if (tracksChanged) {
+    tracksChanged = false;
+    drawTracks();
+  }
+  view.flush();
 }
 
 async function main() {
@@ -523,7 +555,7 @@ async function main() {
   $("play-path").onclick = playPath;
   $("export-path").onclick = exportPath;
   ($("follow") as HTMLInputElement).onchange = (e) => { view.follow = (e.target as HTMLInputElement).checked; };
-  setInterval(refresh, 250);
+  setInterval(refresh, 1000 / viewerFps);
   connect();
 }
 

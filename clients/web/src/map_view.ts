@@ -58,7 +58,12 @@ export class MapView {
   private live: THREE.LineSegments;
   private frustumSize = 0.05;
   private framed = false;
-  private dirty = true;  // render on demand: software GL (no GPU) must not redraw 60 times a second
+  // Render on demand: software GL (no GPU) must not redraw 60 times a second. What the user does
+  // (orbiting, dragging through the lens, resizing) is drawn at the display's rate; what the daemon
+  // sends (map, keyframes, the live camera) only when the page's frame clock calls flush(), in the
+  // same task as the image view and the status bar, so that the browser composites once per tick.
+  private dirty = true;
+  private frameRequested = false;
   follow = false;
   // Through-the-lens mode: picked map points (CV world coordinates) and the one being dragged.
   private lens = false;
@@ -102,18 +107,26 @@ export class MapView {
     this.scene.add(new THREE.AxesHelper(0.1));
     new ResizeObserver(() => this.resize()).observe(container);
     this.resize();
-    this.controls.addEventListener("change", () => { this.dirty = true; });
-    const loop = () => {
-      // (OrbitControls.update re-aims the camera at its target with its up vector: not while the
-      // camera is being moved through the lens, which may also roll it.)
-      if (!this.lens) this.controls.update();
-      if (this.dirty) {
-        this.dirty = false;
-        this.renderer.render(this.scene, this.camera);
-      }
-      requestAnimationFrame(loop);
-    };
-    requestAnimationFrame(loop);
+    this.controls.addEventListener("change", () => { this.invalidate(true); });
+  }
+
+  // Draws the scene if anything changed since it was last drawn.
+  flush() {
+    // (OrbitControls.update re-aims the camera at its target with its up vector: not while the
+    // camera is being moved through the lens, which may also roll it.)
+    if (!this.lens) this.controls.update();
+    if (!this.dirty) return;
+    this.dirty = false;
+    this.renderer.render(this.scene, this.camera);
+  }
+
+  // No animation loop runs while nothing changes: an idle page costs the machine nothing.
+  private invalidate(urgent: boolean) {
+    this.dirty = true;
+    if (urgent && !this.frameRequested) {
+      this.frameRequested = true;
+      requestAnimationFrame(() => { this.frameRequested = false; this.flush(); });
+    }
   }
 
   private resize() {
@@ -121,7 +134,7 @@ export class MapView {
     this.renderer.setSize(w, h);
     this.camera.aspect = w / h;
     this.camera.updateProjectionMatrix();
-    this.dirty = true;
+    this.invalidate(true);
   }
 
   setPoints(points: Iterable<{ x: number; y: number; z: number; colour: number }>) {
@@ -149,7 +162,7 @@ export class MapView {
       this.camera.position.copy(centre.clone().add(new THREE.Vector3(0, size * 0.4, size * 1.2)));
       this.framed = true;
     }
-    this.dirty = true;
+    this.invalidate(false);
   }
 
   setCameras(cameras: PoseLike[], aspect: number) {
@@ -173,12 +186,12 @@ export class MapView {
     g.setAttribute("position", new THREE.Float32BufferAttribute(centres, 3));
     this.trajectory.geometry.dispose();
     this.trajectory.geometry = g;
-    this.dirty = true;
+    this.invalidate(false);
   }
 
   setLiveCamera(pose: PoseLike | null, tracking: boolean) {
     if (!pose) {
-      if (this.live.visible) this.dirty = true;
+      if (this.live.visible) this.invalidate(false);
       this.live.visible = false;
       return;
     }
@@ -188,7 +201,7 @@ export class MapView {
     this.live.scale.setScalar(this.frustumSize * 1.5);
     (this.live.material as THREE.LineBasicMaterial).color.set(tracking ? 0xffb300 : 0xe53935);
     this.live.visible = true;
-    this.dirty = true;
+    this.invalidate(false);
     if (this.follow) {
       const world = centre.clone().applyEuler(this.root.rotation);
       const offset = this.camera.position.clone().sub(this.controls.target);
@@ -262,7 +275,7 @@ export class MapView {
     // The orbit target stays in front of the camera at the distance it had.
     const forward = new THREE.Vector3(0, 0, -1).applyQuaternion(this.camera.quaternion);
     this.controls.target.copy(this.camera.position.clone().add(forward.multiplyScalar(distance)));
-    this.dirty = true;
+    this.invalidate(true);
   }
 
   // Called when the daemon answered the last solve_view: the next one may go.
@@ -278,7 +291,7 @@ export class MapView {
     g.setAttribute("position", new THREE.Float32BufferAttribute(p, 3));
     this.pickedMarks.geometry.dispose();
     this.pickedMarks.geometry = g;
-    this.dirty = true;
+    this.invalidate(true);
   }
 
   private localMouse(e: PointerEvent) {

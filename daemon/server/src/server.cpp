@@ -70,6 +70,9 @@ struct Client {
   std::set<int> streams;
   std::uint32_t decimation = 1;
   std::uint64_t pose_count = 0, track_count = 0;
+  // The born, lost and resumed ids of the track batches decimation skipped since the last one
+  // delivered: they go out with the next one, so a decimating client still sees every event.
+  v1::TrackBatch skipped_events;
   std::string out;
   std::size_t out_offset = 0;
   bool want_write = false;
@@ -640,6 +643,33 @@ struct Server::Impl {
   // A client whose backlog of poses and track batches is short gets every one in order; one that has
   // fallen behind (or whose whole buffer is full) holds only the newest (latest-wins), sent once its
   // buffer drains. Returns whether an older held message was replaced.
+  static void KeepEvents(const v1::TrackBatch& batch, v1::TrackBatch* kept) {
+    // Bounded: a client asking for every 10000th batch gets the newest events, not a growing list.
+    constexpr int kMaxKept = 4096;
+    if (kept->born_size() + batch.born_size() <= kMaxKept) kept->mutable_born()->Add(batch.born().begin(), batch.born().end());
+    if (kept->lost_size() + batch.lost_size() <= kMaxKept) kept->mutable_lost()->Add(batch.lost().begin(), batch.lost().end());
+    if (kept->resumed_size() + batch.resumed_size() <= kMaxKept) {
+      kept->mutable_resumed()->Add(batch.resumed().begin(), batch.resumed().end());
+    }
+  }
+
+  // The batch as this client gets it: with the events of the batches skipped before it, first.
+  static std::string WithSkippedEvents(Client& client, const v1::Envelope& frame, const std::string& bytes) {
+    v1::TrackBatch& kept = client.skipped_events;
+    if (kept.born_size() == 0 && kept.lost_size() == 0 && kept.resumed_size() == 0) return bytes;
+    v1::Envelope merged = frame;
+    v1::TrackBatch* batch = merged.mutable_track_batch();
+    const auto after_kept = [](google::protobuf::RepeatedField<std::uint64_t>* own, google::protobuf::RepeatedField<std::uint64_t>* earlier) {
+      earlier->Add(own->begin(), own->end());
+      own->Swap(earlier);
+    };
+    after_kept(batch->mutable_born(), kept.mutable_born());
+    after_kept(batch->mutable_lost(), kept.mutable_lost());
+    after_kept(batch->mutable_resumed(), kept.mutable_resumed());
+    kept.Clear();
+    return Serialize(merged);
+  }
+
   bool Offer(Client& client, std::optional<std::string>& pending, const std::string& bytes) const {
     if (!pending && client.frame_bytes_unsent <= options.lossless_buffer_bytes &&
         client.buffered() <= options.max_buffered_bytes_per_client) {
@@ -743,8 +773,12 @@ struct Server::Impl {
           if (client.Subscribed(v1::STREAM_POSES) && client.pose_count++ % client.decimation == 0) {
             superseded += Offer(client, client.pending_pose, frame_bytes[i]);
           }
-        } else if (client.Subscribed(v1::STREAM_TRACKS) && client.track_count++ % client.decimation == 0) {
-          superseded += Offer(client, client.pending_tracks, frame_bytes[i]);
+        } else if (client.Subscribed(v1::STREAM_TRACKS)) {
+          if (client.track_count++ % client.decimation == 0) {
+            superseded += Offer(client, client.pending_tracks, WithSkippedEvents(client, frames[i], frame_bytes[i]));
+          } else {
+            KeepEvents(frames[i].track_batch(), &client.skipped_events);
+          }
         }
       }
       if (client.Subscribed(v1::STREAM_MAP)) {
