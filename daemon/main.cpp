@@ -281,7 +281,9 @@ Status SessionSettings(const Config& config, daemon::SessionsOptions* out) {
   if (config.local_iterations != 0) p.mapper.local_iterations = config.local_iterations;
   if (config.final_iterations != 0) p.mapper.final_iterations = config.final_iterations;
   if (config.release_focal_after_blocks >= 0) p.mapper.release_focal_after_blocks = config.release_focal_after_blocks;
-  if (p.mapper.windows.overlap >= p.mapper.windows.window) return InvalidArgument("map.overlap must be smaller than map.window");
+  // Every setting at once, with the reason, before a session is started (the pipeline checks
+  // them again when it starts, for its other callers).
+  if (std::string why; !p.IsValid(&why)) return InvalidArgument(why);
   return Status::Ok();
 }
 

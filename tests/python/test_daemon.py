@@ -80,6 +80,8 @@ def test_configuration_is_validated_and_sets_the_socket_mode(parasightd, parasig
     for body, named in [("refinement: {final_iterations: 0}\n", "refinement.final_iterations must be 1-1000"),
                         ("refinement: {local_block: 2}\n", "unknown refinement key 'local_block'"),
                         ("map: {min_track_survival: 1.5}\n", "map.min_track_survival"),
+                        # in range for the key, but not a first block the mapper can factorize
+                        ("map: {bootstrap_window: 2}\n", "bootstrap_window must be 0 (a full window) or at least 4 frames"),
                         ("tracker: 5\n", "tracker must be a mapping"),
                         # a wrong type names its key, what it wants and where (not "bad conversion")
                         ("tracker:\n  window: abc\n", "tracker.window must be an integer, not 'abc' (line 2"),

@@ -56,6 +56,31 @@ double CentreRmsOverRadius(const MapSnapshot& map, const std::vector<Pose>& trut
   return std::sqrt(sum / static_cast<double>(ours.size())) / 8.0;
 }
 
+// Each Options struct of the map says why a setting it cannot work with is wrong: the mapper's,
+// the windows' (and so the factorizer's and the refiner's), the resection's.
+TEST(Mapper, TheDefaultsAreValidAndSettingsTheMapperCannotWorkWithAreRefusedWithTheReason) {
+  std::string why;
+  EXPECT_TRUE(MapperOptions().IsValid(&why)) << why;
+  EXPECT_TRUE(WindowedOptions().IsValid(&why)) << why;
+  EXPECT_TRUE(RefinerOptions().IsValid(&why)) << why;
+  EXPECT_TRUE(ResectionOptions().IsValid(&why)) << why;
+  auto refused = [](auto options, auto change, const std::string& named) {
+    change(options);
+    std::string reason;
+    EXPECT_FALSE(options.IsValid(&reason)) << named;
+    EXPECT_NE(reason.find(named), std::string::npos) << reason;
+  };
+  refused(MapperOptions(), [](MapperOptions& o) { o.windows.overlap = o.windows.window; }, "overlap between 1 and window - 1");
+  refused(MapperOptions(), [](MapperOptions& o) { o.bootstrap_window = 2; }, "bootstrap_window");
+  refused(MapperOptions(), [](MapperOptions& o) { o.min_track_survival = 1.5; }, "min_track_survival");
+  refused(MapperOptions(), [](MapperOptions& o) { o.windows.refiner.threads = 0; }, "refiner: threads");
+  refused(MapperOptions(), [](MapperOptions& o) { o.resection.min_points = 2; }, "resection: min_points");
+  refused(MapperOptions(), [](MapperOptions& o) { o.relink_min_links = 1; }, "relink_min_links");
+  refused(WindowedOptions(), [](WindowedOptions& o) { o.focal_search_factors = {1.0, -2.0}; }, "focal_search_factors");
+  refused(RefinerOptions(), [](RefinerOptions& o) { o.pre_release_function_tolerance = 2; }, "pre_release_function_tolerance");
+  refused(ResectionOptions(), [](ResectionOptions& o) { o.inlier_px = 0; }, "inlier_px");
+}
+
 TEST(Mapper, BuildsTheMapBlockByBlockAsFramesArriveAndMatchesTheTruth) {
   const Sequence s = MakeSequence(40, 2000, 0.3, 3);
   Mapper mapper(s.intrinsics, {});

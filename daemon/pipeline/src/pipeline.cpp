@@ -218,13 +218,34 @@ Pipeline::Pipeline(std::unique_ptr<capture::FrameSource> source, PipelineOptions
 
 Pipeline::~Pipeline() { Stop(); }
 
+bool PipelineOptions::IsValid(std::string* error) const {
+  auto fail = [&](const std::string& why) {
+    if (error) *error = why;
+    return false;
+  };
+  std::string why;
+  if (!keyframes.IsValid(&why) || !tracker.IsValid(&why) || (reconstruct && !mapper.IsValid(&why)) || !resection.IsValid(&why)) {
+    return fail(why);
+  }
+  if (frame_queue < 1) return fail("frame_queue must be at least 1");
+  if (keyframe_interval < 0) return fail("keyframe_interval must be >= 0 (0: by image motion)");
+  if (max_pending_windows < 1) return fail("max_pending_windows must be at least 1");
+  if (live_points_below < 0 || lockstep_lag_keyframes < 0) return fail("live_points_below and lockstep_lag_keyframes must be >= 0");
+  if (live_points.history_frames < 2 || live_points.min_views < 2 || live_points.max_points == 0) {
+    return fail("live_points: history_frames and min_views at least 2, max_points at least 1");
+  }
+  if (reobserve_rounds < 0 || reobserve_min_gap_keyframes < 0 || reobserve_iterations < 0 || !(reobserve_max_angle_deg > 0)) {
+    return fail("reobserve: rounds, gap and iterations >= 0, max angle positive");
+  }
+  if (!(preview_fps > 0) || preview.max_width < 16 || preview.quality < 1 || preview.quality > 100) {
+    return fail("preview: fps positive, max_width at least 16, quality 1-100");
+  }
+  return true;
+}
+
 Status Pipeline::Start() {
   // A bad setting is refused here, before any thread runs.
-  std::string why;
-  if (!options_.keyframes.IsValid(&why)) return InvalidArgument(why);
-  if (!options_.tracker.IsValid(&why)) return InvalidArgument(why);
-  if (options_.lockstep_lag_keyframes < 0) return InvalidArgument("lockstep_lag_keyframes must be >= 0");
-  if (options_.keyframe_interval < 0) return InvalidArgument("keyframe_interval must be >= 0 (0: by image motion)");
+  if (std::string why; !options_.IsValid(&why)) return InvalidArgument(why);
   if (const std::optional<Intrinsics>& k = options_.intrinsics;
       k && k->width > 0 && k->height > 0 && info_.width > 0 && info_.height > 0 && (k->width != info_.width || k->height != info_.height)) {
     // Focal length and principal point are in the calibration's pixels: another size would be

@@ -53,6 +53,38 @@ void RenameTracks(std::vector<TrackObservation>* observations, const std::unorde
 
 }  // namespace
 
+bool MapperOptions::IsValid(std::string* error) const {
+  auto fail = [&](const std::string& why) {
+    if (error) *error = "mapper: " + why;
+    return false;
+  };
+  if (std::string why; !windows.IsValid(&why)) return fail(why);
+  if (min_window < 4) return fail("min_window must be at least 4 frames");
+  if (!(min_track_survival >= 0 && min_track_survival <= 1)) return fail("min_track_survival must be in [0, 1]");
+  if (bootstrap_window != 0 && bootstrap_window < 4) return fail("bootstrap_window must be 0 (a full window) or at least 4 frames");
+  if (bootstrap_step < 1) return fail("bootstrap_step must be at least 1");
+  if (!(bootstrap_min_rotation_deg >= 0)) return fail("bootstrap_min_rotation_deg must be >= 0");
+  if (local_blocks < 0 || local_iterations < 0 || anchor_frames < 0 || old_views_per_free_point < 0) {
+    return fail("local_blocks, local_iterations, anchor_frames and old_views_per_free_point must be >= 0");
+  }
+  if (!(old_view_max_px > 0)) return fail("old_view_max_px must be positive");
+  if (!rotation_only.IsValid()) return fail("rotation_only: min_inliers >= 2, inlier_px > 0, min_inlier_share in [0, 1], rounds >= 1");
+  if (release_focal_after_blocks < 0 || final_iterations < 0 || final_threads < 0) {
+    return fail("release_focal_after_blocks, final_iterations and final_threads must be >= 0");
+  }
+  if (min_views_to_triangulate < 2) return fail("min_views_to_triangulate must be at least 2");
+  if (!(triangulation_max_px > 0) || !(low_parallax_max_spread_px > 0)) {
+    return fail("triangulation_max_px and low_parallax_max_spread_px must be positive");
+  }
+  if (!(max_paste_residual > 0)) return fail("max_paste_residual must be positive");
+  if (std::string why; !resection.IsValid(&why)) return fail(why);
+  if (!(loops.max_correction_deg > 0)) return fail("loops.max_correction_deg must be positive");
+  if (relink_below < 0 || relink_keyframes < 1 || relink_new_keyframes < 1 || relink_min_links < 3) {
+    return fail("relink_below >= 0 (0: off), relink_keyframes and relink_new_keyframes >= 1, relink_min_links >= 3");
+  }
+  return true;
+}
+
 Mapper::Mapper(const Intrinsics& initial, MapperOptions options)
     : intrinsics_(initial), options_(std::move(options)) {
   auto empty = std::make_shared<MapSnapshot>();

@@ -140,10 +140,27 @@ double ReprojectionError(const BundleProblem& problem, const BundleObservation& 
   return (problem.intrinsics[static_cast<std::size_t>(camera.intrinsics)].Project(c) - o.pixel).norm();
 }
 
-Expected<RefinerSummary> Refine(BundleProblem* problem, const RefinerOptions& options) {
-  if (!(options.pre_release_function_tolerance > 0 && options.pre_release_function_tolerance < 1)) {
-    return InvalidArgument("refiner: pre_release_function_tolerance must be in (0, 1)");
+bool RefinerOptions::IsValid(std::string* error) const {
+  auto fail = [&](const std::string& why) {
+    if (error) *error = "refiner: " + why;
+    return false;
+  };
+  if (!(huber_px >= 0)) return fail("huber_px must be >= 0 (0: plain least squares)");
+  if (max_iterations < 0) return fail("max_iterations must be >= 0");
+  if (!(pre_release_function_tolerance > 0 && pre_release_function_tolerance < 1)) {
+    return fail("pre_release_function_tolerance must be in (0, 1)");
   }
+  if (!(outlier_factor >= 0) || !(outlier_px >= 0)) return fail("outlier_factor and outlier_px must be >= 0 (0: no rejection)");
+  if (threads < 1) return fail("threads must be at least 1");
+  if (dense_schur_max_cameras < 0 || iterative_schur_min_cameras < 0 || iterative_schur_always_min_cameras < 0 ||
+      !(iterative_schur_min_observations_per_point >= 0)) {
+    return fail("the linear solver thresholds must be >= 0");
+  }
+  return true;
+}
+
+Expected<RefinerSummary> Refine(BundleProblem* problem, const RefinerOptions& options) {
+  if (std::string why; !options.IsValid(&why)) return InvalidArgument(why);
   for (const BundleCamera& c : problem->cameras) {
     if (c.intrinsics < 0 || c.intrinsics >= static_cast<int>(problem->intrinsics.size())) {
       return InvalidArgument("refiner: camera intrinsics index out of range");

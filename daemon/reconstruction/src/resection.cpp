@@ -24,6 +24,21 @@ Eigen::Quaterniond ExpHalf(const Eigen::Vector3d& omega) {
   return Eigen::Quaterniond(std::cos(0.5 * angle), s * omega.x(), s * omega.y(), s * omega.z());
 }
 
+bool ResectionOptions::IsValid(std::string* error) const {
+  auto fail = [&](const std::string& why) {
+    if (error) *error = "resection: " + why;
+    return false;
+  };
+  if (max_iterations < 1) return fail("max_iterations must be at least 1");
+  if (!(step_tolerance > 0)) return fail("step_tolerance must be positive");
+  if (fix_focal_from_points < 0) return fail("fix_focal_from_points must be >= 0");
+  if (!(huber_px >= 0)) return fail("huber_px must be >= 0 (0: no robust reweighting)");
+  if (min_points < 3) return fail("min_points must be at least 3 (a pose has six unknowns)");
+  if (!(inlier_px > 0) || !(max_rms_px > 0)) return fail("inlier_px and max_rms_px must be positive");
+  if (max_halvings < 0) return fail("max_halvings must be >= 0");
+  return true;
+}
+
 Eigen::Matrix<double, 2, 7> ThroughTheLensJacobian(double f, double aspect, const Eigen::Matrix3d& rotation,
                                                    const Eigen::Vector3d& u, const Eigen::Vector3d& point) {
   const Eigen::Vector3d p = rotation * (point + u);  // p^
@@ -55,6 +70,7 @@ Expected<ResectionSummary> Resect(const ResectionProblem& problem, const Intrins
   }
   std::string why;
   if (!intrinsics.IsValid(&why)) return InvalidArgument("resection: " + why);
+  if (!options.IsValid(&why)) return InvalidArgument(why);
   const double aspect = intrinsics.fy / intrinsics.fx;
   State state{intrinsics.fx, initial.rotation().conjugate() * initial.translation(), initial.rotation()};
 

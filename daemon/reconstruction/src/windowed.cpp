@@ -62,13 +62,41 @@ WindowBlock CutWindow(const MeasurementBlock& pixels, const MeasurementBlock& no
 
 }  // namespace
 
+bool WindowedOptions::IsValid(std::string* error) const {
+  auto fail = [&](const std::string& why) {
+    if (error) *error = why;
+    return false;
+  };
+  if (window < 4 || overlap < 1 || overlap >= window) {
+    return fail("windows need at least 4 frames and an overlap between 1 and window - 1 (window " + std::to_string(window) +
+                ", overlap " + std::to_string(overlap) + ")");
+  }
+  if (min_views_in_window < 2) return fail("min_views_in_window must be at least 2");
+  if (min_points_in_window < 4) return fail("min_points_in_window must be at least 4");
+  if (block_refinement_iterations < 0 || merge_rounds < 0 || merge_refinement_iterations < 0) {
+    return fail("iteration and round counts must be >= 0");
+  }
+  if (!(mirror_ambiguity_ratio >= 0)) return fail("mirror_ambiguity_ratio must be >= 0 (0: off)");
+  if (!(max_block_rms_px > 0)) return fail("max_block_rms_px must be positive");
+  if (!(projective_foreshortening >= 0)) return fail("projective_foreshortening must be >= 0");
+  if (min_views_to_triangulate < 2) return fail("min_views_to_triangulate must be at least 2");
+  if (focal_search_factors.empty()) return fail("focal_search_factors must not be empty");
+  for (double f : focal_search_factors) {
+    if (!(f > 0)) return fail("focal_search_factors must be positive");
+  }
+  if (!(rotation_focal.min_factor > 0 && rotation_focal.min_factor < rotation_focal.max_factor) || rotation_focal.candidates < 2) {
+    return fail("rotation_focal: the range must be 0 < min_factor < max_factor with at least 2 candidates");
+  }
+  if (std::string why; !factorizer.IsValid(&why)) return fail(why);
+  if (std::string why; !projective.IsValid(&why)) return fail(why);
+  return refiner.IsValid(error);
+}
+
 Expected<Reconstruction> ReconstructWindows(const MeasurementBlock& pixels, const Intrinsics& initial,
                                             const WindowedOptions& options, WindowedSummary* summary) {
   const auto start_time = Clock::now();
   if (Status s = pixels.Validate(); !s.ok()) return s;
-  if (options.window < 4 || options.overlap < 1 || options.overlap >= options.window) {
-    return InvalidArgument("windows need at least 4 frames and an overlap between 1 and window - 1");
-  }
+  if (std::string why; !options.IsValid(&why)) return InvalidArgument(why);
   const int frames = pixels.frames();
   const int tracks = pixels.points();
   WindowedSummary local;

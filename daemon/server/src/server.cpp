@@ -900,13 +900,22 @@ Server::~Server() {
   if (impl_->thread.joinable()) impl_->thread.join();
 }
 
+bool ServerOptions::IsValid(std::string* error) const {
+  auto fail = [&](const std::string& why) {
+    if (error) *error = "server: " + why;
+    return false;
+  };
+  if (max_clients == 0) return fail("max_clients must be at least 1");
+  if (!(handshake_timeout_s > 0)) return fail("handshake_timeout_s must be positive");
+  if (max_hello_bytes < 256 || max_hello_bytes > max_message_bytes) return fail("max_hello_bytes must be between 256 and max_message_bytes");
+  if (max_buffered_bytes_per_client == 0) return fail("max_buffered_bytes_per_client must be positive");
+  if ((unix_mode & ~static_cast<mode_t>(0777)) != 0) return fail("unix_mode must be a permission mode (0000-0777)");
+  return true;
+}
+
 Expected<std::unique_ptr<Server>> Server::Start(ServerOptions options, ControlHandler control,
                                                 SnapshotProvider snapshot) {
-  if (options.max_clients == 0) return InvalidArgument("server: max_clients must be at least 1");
-  if (!(options.handshake_timeout_s > 0)) return InvalidArgument("server: handshake_timeout_s must be positive");
-  if (options.max_hello_bytes < 256 || options.max_hello_bytes > options.max_message_bytes) {
-    return InvalidArgument("server: max_hello_bytes must be between 256 and max_message_bytes");
-  }
+  if (std::string why; !options.IsValid(&why)) return InvalidArgument(why);
   auto impl = std::make_unique<Impl>();
   impl->options = std::move(options);
   impl->control = std::move(control);

@@ -125,6 +125,11 @@ struct PipelineOptions {
   capture::PreviewOptions preview;
 
   static reconstruction::MapperOptions DefaultMapperOptions();
+
+  // False (and `error` says which, when given) for settings a pipeline cannot run with: the
+  // tracker's, the keyframe selector's, the mapper's (when it reconstructs) and its own. Start()
+  // refuses them with the reason, before any thread runs.
+  bool IsValid(std::string* error = nullptr) const;
 };
 
 struct PipelineStats {

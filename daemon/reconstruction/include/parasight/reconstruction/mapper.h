@@ -150,6 +150,11 @@ struct MapperOptions {
   int relink_keyframes = 8;
   int relink_new_keyframes = 3;
   int relink_min_links = 12;
+
+  // False (and `error` says which, when given) for settings a Mapper cannot work with; a Mapper
+  // must be given valid ones (parasightd, the pipeline and the commands check them where the
+  // settings come in, with the reason).
+  bool IsValid(std::string* error = nullptr) const;
 };
 
 // Links by appearance (loop_closure.h's TrackLink) between the tracks of keyframe `new_frame_id` and

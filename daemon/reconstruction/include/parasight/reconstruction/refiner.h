@@ -78,6 +78,9 @@ struct RefinerOptions {
   // nearly dense (1740 unknowns for 290 keyframes of TUM fr1_rpy) and its sparse Cholesky took
   // 14.4 s of the final refinement against 5.7 s.
   int iterative_schur_always_min_cameras = 150;
+
+  // False (and `error` says which, when given) for settings Refine() cannot run with.
+  bool IsValid(std::string* error = nullptr) const;
 };
 
 struct RefinerSummary {

@@ -13,6 +13,7 @@
 // Departures: a Huber reweighting of the rows (tracked features can be matched to the wrong map
 // point) and a step-halving line search when a Newton step increases the weighted cost.
 
+#include <string>
 #include <vector>
 
 #include <Eigen/Core>
@@ -33,6 +34,8 @@ struct ResectionOptions {
   double inlier_px = 3.0;          // a point within this reprojection error is an inlier
   double max_rms_px = 4.0;         // an inlier RMS above this: status lost
   int max_halvings = 6;
+
+  bool IsValid(std::string* error = nullptr) const;
 };
 
 enum class ResectionStatus { kTracking, kLost };

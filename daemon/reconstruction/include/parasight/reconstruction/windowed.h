@@ -79,6 +79,9 @@ struct WindowedOptions {
   bool search_focal = false;
   std::vector<double> focal_search_factors = {0.5, 0.71, 1.0, 1.41, 2.0, 2.83, 4.0, 5.66, 8.0};
   RotationFocalOptions rotation_focal;
+
+  // False (and `error` says which, when given) for settings the windows cannot be solved with.
+  bool IsValid(std::string* error = nullptr) const;
 };
 
 struct BlockReport {

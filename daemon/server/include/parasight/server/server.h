@@ -64,6 +64,10 @@ struct ServerOptions {
   bool own_thread = true;
   // Log lines (connections, refusals); default: stderr.
   std::function<void(const std::string&)> log;
+
+  // False (and `error` says which, when given) for limits a server cannot keep; Start() refuses
+  // them. The listen addresses are checked by Start() itself, which must resolve and bind them.
+  bool IsValid(std::string* error = nullptr) const;
 };
 
 struct ServerStats {
