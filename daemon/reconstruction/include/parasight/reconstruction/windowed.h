@@ -24,14 +24,14 @@ const char* BlockModelName(BlockModel model);
 
 struct WindowedOptions {
   // After the refinement over everything: rounds of joining the tracks of one point across a loop
-  // (track_merging.h), each followed by the refinement again; 0 = none. On the dinosaur's
-  // published tracks: 0.706 % of the radius with none, 0.468 % after one round, 0.332 % after two
-  // (0.1-0.2 s each), 0.33-0.37 % with more.
+  // (track_merging.h), each followed by the refinement again; 0 = none. Read by
+  // ReconstructWindows (a whole track matrix, `parasight reconstruct --tracks`); the streaming
+  // Mapper joins revisits by loop closure and re-observation instead (mapper.h, the pipeline).
   int merge_rounds = 2;
   int merge_refinement_iterations = 10;  // per solve of the refinement after a round (it starts converged)
-  // Whether the refinements after the rounds release the intrinsics again. They were released in the
-  // refinement before; releasing them again walks the dinosaur's flat focal-depth valley (0.356 %
-  // and 2.1 s against 0.332 % and 1.8 s held).
+  // Whether the refinements after the rounds release the intrinsics again. They were released in
+  // the refinement before; releasing them again lets the focal length and the depth trade along
+  // their shallow valley on a long lens, which costs accuracy and time.
   bool merge_refines_intrinsics = false;
   TrackMergingOptions merging;
   int window = 8;               // frames per block
