@@ -176,6 +176,26 @@ TEST(AffineAlignment, RecoversAKnownStretchShearAndShiftOfATexturedWindow) {
   EXPECT_GT(translation.residue, 4 * r.residue);
 }
 
+// A window whose last row lies a hair above the image's last row: its samples are stepped in float,
+// and rounding puts that row on the image's last row, whose bilinear neighbour is past the image.
+// The image here is the top of a larger one whose next row is NaN, so a read past it shows.
+TEST(AffineAlignment, AWindowAtTheBottomEdgeNeverSamplesPastTheImage) {
+  const cv::Mat texture = AsFloat(Texture(64, 48, 5));
+  cv::Mat parent(49, 64, CV_32F, cv::Scalar(std::numeric_limits<float>::quiet_NaN()));
+  texture.copyTo(parent.rowRange(0, 48));
+  const cv::Mat image = parent.rowRange(0, 48);  // rows 0-47; row 48 of the parent is NaN
+  const int window = 15, half = window / 2;
+  const double cy = 47.0 - half - 1e-7;  // the window's last row at 46.9999999, 47.0 as a float
+  ReferenceWindow reference;
+  ASSERT_TRUE(reference.Extract(texture, 30, cy, window));
+  AffineWarp start;
+  start.centre = Eigen::Vector2d(30, cy);
+  const AffineAlignmentResult r = reference.Align(image, start, {});
+  ASSERT_TRUE(r.ok) << "a sample read past the image";
+  EXPECT_TRUE(std::isfinite(r.residue));
+  EXPECT_LT((r.warp.centre - start.centre).norm(), 0.01);
+}
+
 TEST(AffineAlignment, AFlatWindowCannotBeAReference) {
   const cv::Mat flat(100, 100, CV_32F, cv::Scalar(90));
   ReferenceWindow reference;

@@ -11,18 +11,20 @@ namespace parasight::tracking {
 namespace {
 
 // Bilinear samples of `image` at centre + a * u over the window grid, the border replicated; false
-// when the centre is outside the image.
+// when the centre is outside the image or the warp is not finite.
 bool SampleWarped(const cv::Mat& image, const AffineWarp& warp, int window, float* out) {
   const double cx = warp.centre.x();
   const double cy = warp.centre.y();
-  if (!(cx >= 0 && cy >= 0 && cx <= image.cols - 1 && cy <= image.rows - 1)) return false;
+  if (!(cx >= 0 && cy >= 0 && cx <= image.cols - 1 && cy <= image.rows - 1) || !warp.a.allFinite()) return false;
   const int half = window / 2;
   const double a11 = warp.a(0, 0), a12 = warp.a(0, 1), a21 = warp.a(1, 0), a22 = warp.a(1, 1);
   // The window's extent in the image: every sample inside [0, cols - 2] x [0, rows - 2] needs no
-  // clamping (the common case, and the one worth making fast).
+  // clamping (the common case, and the one worth making fast). The samples are stepped in float,
+  // whose rounding can carry one that the double bound puts just inside onto the last row or column
+  // (and its bilinear neighbour past the end of the image): the far bound keeps a pixel's margin.
   const double reach_x = half * (std::abs(a11) + std::abs(a12));
   const double reach_y = half * (std::abs(a21) + std::abs(a22));
-  const bool inside = cx - reach_x >= 0 && cy - reach_y >= 0 && cx + reach_x < image.cols - 1 && cy + reach_y < image.rows - 1;
+  const bool inside = cx - reach_x >= 0 && cy - reach_y >= 0 && cx + reach_x <= image.cols - 2 && cy + reach_y <= image.rows - 2;
   const std::size_t stride = image.step1();
   const float* base = image.ptr<float>(0);
   const int max_x = image.cols - 1;
