@@ -60,7 +60,7 @@ const viewerFps = 5;  // the preview stream's rate: the image under the features
 const statusFps = 1;
 let ticks = 0;
 let previewImage: ImageBitmap | null = null;
-const lensRequests = new Map<number, number>();  // solve_view request id -> when it was sent  // drawn at the refresh rate, not per frame
+const lensRequests = new Map<number, number>();  // solve_view request id -> when it was sent
 let protocol: Protocol;
 let socket: WebSocket | null = null;
 let requestId = 1;

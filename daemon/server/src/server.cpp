@@ -640,11 +640,9 @@ struct Server::Impl {
     return true;
   }
 
-  // A client whose backlog of poses and track batches is short gets every one in order; one that has
-  // fallen behind (or whose whole buffer is full) holds only the newest (latest-wins), sent once its
-  // buffer drains. Returns whether an older held message was replaced.
   static void KeepEvents(const v1::TrackBatch& batch, v1::TrackBatch* kept) {
-    // Bounded: a client asking for every 10000th batch gets the newest events, not a growing list.
+    // Bounded: a list that would pass 4096 ids stops growing (the later batches' ids of that kind
+    // are not kept), so a client asking for every 10000th batch holds no growing list.
     constexpr int kMaxKept = 4096;
     if (kept->born_size() + batch.born_size() <= kMaxKept) kept->mutable_born()->Add(batch.born().begin(), batch.born().end());
     if (kept->lost_size() + batch.lost_size() <= kMaxKept) kept->mutable_lost()->Add(batch.lost().begin(), batch.lost().end());
@@ -670,6 +668,9 @@ struct Server::Impl {
     return Serialize(merged);
   }
 
+  // A client whose backlog of poses and track batches is short gets every one in order; one that has
+  // fallen behind (or whose whole buffer is full) holds only the newest (latest-wins), sent once its
+  // buffer drains. Returns whether an older held message was replaced.
   bool Offer(Client& client, std::optional<std::string>& pending, const std::string& bytes) const {
     if (!pending && client.frame_bytes_unsent <= options.lossless_buffer_bytes &&
         client.buffered() <= options.max_buffered_bytes_per_client) {
