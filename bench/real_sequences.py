@@ -320,7 +320,10 @@ def main():
             print(f"real_sequences: {name}: parasight failed ({result.returncode}): {result.stderr.strip()[-400:]}",
                   file=sys.stderr)
         s = score(poses, truth)
-        row = format_row(name, "parasight", len(poses), total, s, seconds, seq["fps"], seq["unit"])
+        # Segments that never joined are in worlds of their own: the largest is in colmap/ and scored.
+        segments = report.get("segments", {}).get("count", 1)
+        method = "parasight" if segments <= 1 else f"parasight ({segments} segments, the largest scored)"
+        row = format_row(name, method, len(poses), total, s, seconds, seq["fps"], seq["unit"])
         print(row, flush=True)
         table.append(row)
         if colmap and name != "tum-nocalib":  # COLMAP estimates its own intrinsics either way

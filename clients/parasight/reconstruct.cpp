@@ -46,6 +46,36 @@ std::string UndecodableJson(const std::vector<capture::SkippedFrame>& skipped) {
 }
 
 // close_loops: what the appearance search found and what closing the loops did.
+// The map's segments (FramePose.segment): each with its frames and points, and where each block
+// that started or joined one says so.
+std::string SegmentsJson(const v1::MapSnapshot& map, const std::vector<v1::BlockSummary>& blocks) {
+  std::ostringstream json;
+  json << "{\"count\": ";
+  const std::map<std::uint32_t, v1::MapSnapshot> segments = io::SplitBySegment(map);
+  json << segments.size() << ", \"segments\": [";
+  bool first = true;
+  for (const auto& [segment, part] : segments) {
+    json << (first ? "" : ", ") << "{\"id\": " << segment << ", \"frames_posed\": " << part.cameras_size()
+         << ", \"points\": " << part.points_size() << ", \"first_frame\": " << part.cameras(0).frame_id()
+         << ", \"last_frame\": " << part.cameras(part.cameras_size() - 1).frame_id() << "}";
+    first = false;
+  }
+  json << "], \"events\": [";
+  first = true;
+  for (const v1::BlockSummary& b : blocks) {
+    for (const char* what : {"started map segment", "joined map segment"}) {
+      const std::size_t at = b.message().find(what);
+      if (at == std::string::npos) continue;
+      const std::size_t end = b.message().find(';', at);
+      json << (first ? "" : ", ") << "{\"block_last_frame\": " << b.last_frame_id() << ", \"event\": "
+           << io::JsonString(b.message().substr(at, end == std::string::npos ? std::string::npos : end - at)) << "}";
+      first = false;
+    }
+  }
+  json << "]}";
+  return json.str();
+}
+
 std::string LoopsJson(const pipeline::PipelineStats& stats) {
   const tracking::LoopFinderSummary& f = stats.loop_search;
   const reconstruction::LoopClosureSummary& c = stats.loop_closure;
@@ -255,9 +285,16 @@ int ReconstructSource(const SourceArgs& args) {
   v1::MapSnapshot map = *run->map;
   {
     std::map<std::uint64_t, Pose> keyframe_pose;
-    for (const v1::MapCamera& c : run->map->cameras()) keyframe_pose[c.frame_id()] = io::FromMessage(c.cam_from_world());
-    std::unordered_map<std::uint64_t, Eigen::Vector3d> points;
-    for (const v1::MapPoint& p : run->map->points()) points[p.point_id()] = {p.position().x(), p.position().y(), p.position().z()};
+    std::map<std::uint64_t, std::uint32_t> keyframe_segment;
+    for (const v1::MapCamera& c : run->map->cameras()) {
+      keyframe_pose[c.frame_id()] = io::FromMessage(c.cam_from_world());
+      keyframe_segment[c.frame_id()] = c.segment();
+    }
+    // (A segment's frames are resected against its own points only: the others are in other worlds.)
+    std::unordered_map<std::uint64_t, std::pair<Eigen::Vector3d, std::uint32_t>> points;
+    for (const v1::MapPoint& p : run->map->points()) {
+      points[p.point_id()] = {Eigen::Vector3d(p.position().x(), p.position().y(), p.position().z()), p.segment()};
+    }
     const v1::Intrinsics intrinsics_message = run->map->cameras(keyframes - 1).intrinsics();
     const Intrinsics intrinsics = io::FromMessage(intrinsics_message);
     std::vector<v1::MapCamera> all(run->map->cameras().begin(), run->map->cameras().end());
@@ -268,11 +305,12 @@ int ReconstructSource(const SourceArgs& args) {
                                              batch.frame_id() - std::prev(nearest)->first < nearest->first - batch.frame_id())) {
         nearest = std::prev(nearest);
       }
+      const std::uint32_t segment = keyframe_segment.at(nearest->first);
       reconstruction::ResectionProblem problem;
       for (const v1::TrackedPoint& t : batch.points()) {
         auto it = points.find(t.feature_id());
-        if (it == points.end()) continue;
-        problem.points.push_back(it->second);
+        if (it == points.end() || it->second.second != segment) continue;
+        problem.points.push_back(it->second.first);
         problem.pixels.emplace_back(t.x(), t.y());
         problem.confidences.push_back(t.confidence());
       }
@@ -283,6 +321,7 @@ int ReconstructSource(const SourceArgs& args) {
       c.set_device_time_ns(batch.device_time_ns());
       *c.mutable_cam_from_world() = pipeline::ToMessage(posed->cam_from_world);
       *c.mutable_intrinsics() = intrinsics_message;
+      c.set_segment(segment);
       all.push_back(c);
     }
     std::sort(all.begin(), all.end(), [](const v1::MapCamera& a, const v1::MapCamera& b) { return a.frame_id() < b.frame_id(); });
@@ -335,7 +374,7 @@ int ReconstructSource(const SourceArgs& args) {
          << ", \"fy\": " << Json(k.fy()) << ", \"cx\": " << Json(k.cx()) << ", \"cy\": " << Json(k.cy())
          << ", \"calibrated\": " << (args.calib.empty() ? "false" : "true") << "},\n  \"blocks\": " << run->blocks.size()
          << ",\n  \"blocks_pasted\": " << pasted << ",\n  \"reobservations\": " << run->stats.reobservations
-         << ",\n  \"loops\": " << LoopsJson(run->stats)
+         << ",\n  \"loops\": " << LoopsJson(run->stats) << ",\n  \"segments\": " << SegmentsJson(map, run->blocks)
          << ",\n  \"live_pose\": {\"tracking\": " << tracking << ", \"rotation_only\": " << rotation_only << ", \"lost\": " << lost
          << ", \"initialising\": " << initialising << ", \"latency_p50_ms\": " << Json(PercentileOf(latency, 0.5))
          << ", \"latency_p99_ms\": " << Json(PercentileOf(latency, 0.99)) << "},\n  \"frames_per_second\": "

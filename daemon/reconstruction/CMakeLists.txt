@@ -16,6 +16,7 @@ parasight_add_layer_library(reconstruction parasight_reconstruction
     src/windowed.cpp
     src/mapper.cpp
     src/loop_closure.cpp
+    src/segments.cpp
     src/live_points.cpp
     src/keyframes.cpp
     src/rotation_focal.cpp

@@ -423,6 +423,146 @@ TEST(Mapper, FramesTheMapCannotResectArePosedByTheTurnTheirTracksShowFromTheFram
   EXPECT_LT(MapTurnInPlace(t, options).first, 60u);
 }
 
+// A camera circling an object (4.5 deg a frame, every point in view tracked) whose lens is covered
+// for frames [kDark, kDark + 4): the tracker starts over after it, under new track ids.
+struct CoveredOrbit {
+  static constexpr int kFrames = 90, kDark = 30;
+  static constexpr std::uint64_t kRenamed = 1'000'000;
+  std::vector<MapperFrame> frames;
+  std::vector<Pose> truth;
+  Intrinsics intrinsics = Intrinsics::FromFieldOfView(640, 480, 50);
+};
+
+CoveredOrbit MakeCoveredOrbit() {
+  CoveredOrbit o;
+  std::mt19937 random(5);
+  std::uniform_real_distribution<double> unit(-1, 1);
+  std::normal_distribution<double> noise(0, 0.3);
+  std::vector<Eigen::Vector3d> points;
+  for (int p = 0; p < 400; ++p) points.emplace_back(unit(random), unit(random), unit(random));
+  for (int f = 0; f < CoveredOrbit::kFrames; ++f) {
+    const double angle = 4.5 * 3.14159265358979 / 180 * f;
+    o.truth.push_back(Pose::CamFromWorldLookAt({6 * std::cos(angle), 6 * std::sin(angle), 1.5}, {0, 0, 0}, {0, 0, 1}));
+    MapperFrame frame;
+    frame.frame_id = static_cast<std::uint64_t>(f);
+    frame.time_ns = static_cast<std::int64_t>(f) * 33'000'000;
+    if (f < CoveredOrbit::kDark || f >= CoveredOrbit::kDark + 4) {
+      for (std::size_t p = 0; p < points.size(); ++p) {
+        const Eigen::Vector2d pixel = o.intrinsics.Project(o.truth.back() * points[p]) + Eigen::Vector2d(noise(random), noise(random));
+        const std::uint64_t track = p + (f >= CoveredOrbit::kDark ? CoveredOrbit::kRenamed : 0);
+        frame.observations.push_back({track, pixel, 1.0});
+      }
+    }
+    o.frames.push_back(std::move(frame));
+  }
+  return o;
+}
+
+// Appearance links as the loop finder gives them (every point both keyframes see), from keyframe
+// `from_frame` on; none before (the appearance search failed there), and one wrong link in five.
+RelinkSource TrueLinksFrom(std::uint64_t from_frame, int* calls) {
+  return [from_frame, calls](std::uint64_t new_frame, const std::vector<std::uint64_t>& old_frames) {
+    ++*calls;
+    std::vector<TrackLink> links;
+    if (new_frame < from_frame) return links;
+    for (std::uint64_t old_frame : old_frames) {
+      if (old_frame >= CoveredOrbit::kDark) continue;  // the same ids: the tracker connects those
+      for (std::uint64_t p = 0; p < 400; ++p) {
+        const std::uint64_t old_track = p % 5 == 4 ? (p * 7 + 3) % 400 : p;
+        links.push_back({old_frame, new_frame, old_track, p + CoveredOrbit::kRenamed});
+      }
+    }
+    return links;
+  };
+}
+
+std::shared_ptr<const MapSnapshot> MapCoveredOrbit(const CoveredOrbit& o, MapperOptions options, const RelinkSource& relink,
+                                                   std::vector<MapUpdate>* updates) {
+  Mapper mapper(o.intrinsics, options);
+  if (relink) mapper.SetRelinkSource(relink);
+  for (const MapperFrame& frame : o.frames) {
+    EXPECT_TRUE(mapper.AddFrame(frame).ok());
+    while (mapper.HasBlockReady()) {
+      Expected<MapUpdate> update = mapper.SolveNextBlock();
+      EXPECT_TRUE(update.ok()) << update.status().ToString();
+      if (update.ok()) updates->push_back(*update);
+    }
+  }
+  Expected<MapUpdate> last = mapper.Finish();
+  EXPECT_TRUE(last.ok()) << last.status().ToString();
+  if (last.ok()) updates->push_back(*last);
+  return mapper.snapshot();
+}
+
+// Camera-centre RMS over the orbit's radius after one similarity onto the truth, over the cameras of
+// `segment` (-1: all).
+double OrbitCentreError(const MapSnapshot& map, const std::vector<Pose>& truth, int segment) {
+  std::vector<Eigen::Vector3d> ours, theirs;
+  for (const auto& [id, camera] : map.cameras) {
+    if (segment >= 0 && camera.segment != segment) continue;
+    ours.push_back(camera.cam_from_world.Center());
+    theirs.push_back(truth[id].Center());
+  }
+  Expected<Similarity> s = AlignSimilarity(ours, theirs);
+  if (!s.ok()) return 1e9;
+  double sum = 0;
+  for (std::size_t i = 0; i < ours.size(); ++i) sum += ((*s)(ours[i]) - theirs[i]).squaredNorm();
+  return std::sqrt(sum / static_cast<double>(ours.size())) / 6.0;
+}
+
+TEST(Mapper, AfterEveryTrackIsLostANewSegmentCarriesOnAndTheMapWithoutSegmentsStops) {
+  const CoveredOrbit o = MakeCoveredOrbit();
+  MapperOptions options;
+  options.relink_below = 0;  // no appearance links at all: the segments never join
+  std::vector<MapUpdate> updates;
+  const auto map = MapCoveredOrbit(o, options, {}, &updates);
+  // Every frame but the four dark ones is posed, in two segments, each right in its own world.
+  EXPECT_EQ(map->cameras.size(), static_cast<std::size_t>(CoveredOrbit::kFrames - 4));
+  EXPECT_EQ(map->segments, 2);
+  EXPECT_EQ(map->segment, 1);
+  const bool started = std::any_of(updates.begin(), updates.end(), [](const MapUpdate& u) { return u.segment_started == 1; });
+  EXPECT_TRUE(started);
+  for (const auto& [id, camera] : map->cameras) EXPECT_EQ(camera.segment, id < CoveredOrbit::kDark ? 0 : 1) << "frame " << id;
+  for (const auto& [track, point] : map->points) EXPECT_EQ(point.segment, track >= CoveredOrbit::kRenamed ? 1 : 0);
+  EXPECT_LT(OrbitCentreError(*map, o.truth, 0), 0.005);
+  EXPECT_LT(OrbitCentreError(*map, o.truth, 1), 0.005);
+  // The live pose is in the newest segment: a frame after the gap is resected against its points.
+  Expected<ResectionSummary> live = LocalizeFrame(*map, o.frames.back().observations, map->cameras.rbegin()->second.cam_from_world);
+  ASSERT_TRUE(live.ok());
+  EXPECT_EQ(live->status, ResectionStatus::kTracking);
+
+  options.new_segments = false;
+  updates.clear();
+  const auto stopped = MapCoveredOrbit(o, options, {}, &updates);
+  EXPECT_LE(stopped->cameras.size(), static_cast<std::size_t>(CoveredOrbit::kDark + 2));
+}
+
+TEST(Mapper, ASegmentJoinsTheOlderOneOnceAppearanceLinksPoseItsKeyframesThereAndTheJoinedMapMatchesTheTruth) {
+  const CoveredOrbit o = MakeCoveredOrbit();
+  int calls = 0;
+  std::vector<MapUpdate> updates;
+  // Appearance fails until frame 60: the relink at the gap finds nothing, a segment starts, and
+  // its later blocks find the links.
+  const auto map = MapCoveredOrbit(o, {}, TrueLinksFrom(60, &calls), &updates);
+  EXPECT_GT(calls, 0);
+  EXPECT_EQ(map->segments, 1);
+  EXPECT_EQ(map->segment, 0);
+  const auto join = std::find_if(updates.begin(), updates.end(), [](const MapUpdate& u) { return !u.segments_joined.empty(); });
+  ASSERT_NE(join, updates.end());
+  EXPECT_EQ(join->segments_joined.front(), std::make_pair(1, 0));
+  EXPECT_NE(join->block.message.find("joined map segment 1 to segment 0"), std::string::npos) << join->block.message;
+  EXPECT_EQ(map->cameras.size(), static_cast<std::size_t>(CoveredOrbit::kFrames - 4));
+  for (const auto& [id, camera] : map->cameras) EXPECT_EQ(camera.segment, 0);
+  // One similarity takes every camera, both sides of the gap, onto the truth.
+  EXPECT_LT(OrbitCentreError(*map, o.truth, -1), 0.005);
+  // The rightly linked tracks are one point each, under the older id; the wrongly linked ones (one
+  // in five) are left apart.
+  int renamed_left = 0;
+  for (const auto& [track, point] : map->points) renamed_left += track >= CoveredOrbit::kRenamed;
+  EXPECT_LE(renamed_left, 400 / 5 + 10);
+  EXPECT_LT(map->rms_px, 0.6);
+}
+
 TEST(Mapper, AnEmptyMapCannotLocalizeAndOutOfOrderFramesAreRefused) {
   const Sequence s = MakeSequence(10, 500, 0.3, 5);
   Mapper mapper(s.intrinsics, {});

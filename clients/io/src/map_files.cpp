@@ -1,7 +1,9 @@
 #include "parasight/io/map_files.h"
 
+#include <algorithm>
 #include <cstdio>
 #include <cstdlib>
+#include <map>
 
 #include "parasight/io/atomic_file.h"
 #include "parasight/io/formats.h"
@@ -45,8 +47,9 @@ Intrinsics FromMessage(const v1::Intrinsics& m) {
   return k;
 }
 
-Expected<std::vector<NamedFile>> MapFiles(const v1::MapSnapshot& map, v1::ExportFormat format) {
-  if (map.cameras_size() == 0) return Status(StatusCode::kUnavailable, "the map is empty: no block has been solved yet");
+namespace {
+
+Expected<std::vector<NamedFile>> OneWorldFiles(const v1::MapSnapshot& map, v1::ExportFormat format) {
   std::vector<NamedFile> files;
   switch (format) {
     case v1::EXPORT_PLY: {
@@ -94,6 +97,37 @@ Expected<std::vector<NamedFile>> MapFiles(const v1::MapSnapshot& map, v1::Export
     }
     default:
       return InvalidArgument("unknown export format " + std::to_string(static_cast<int>(format)));
+  }
+  return files;
+}
+
+}  // namespace
+
+std::map<std::uint32_t, v1::MapSnapshot> SplitBySegment(const v1::MapSnapshot& map) {
+  std::map<std::uint32_t, v1::MapSnapshot> segments;
+  for (const v1::MapCamera& c : map.cameras()) *segments[c.segment()].add_cameras() = c;
+  for (const v1::MapPoint& p : map.points()) {
+    if (auto it = segments.find(p.segment()); it != segments.end()) *it->second.add_points() = p;
+  }
+  for (auto& [segment, part] : segments) part.set_version(map.version());
+  return segments;
+}
+
+Expected<std::vector<NamedFile>> MapFiles(const v1::MapSnapshot& map, v1::ExportFormat format) {
+  if (map.cameras_size() == 0) return Status(StatusCode::kUnavailable, "the map is empty: no block has been solved yet");
+  const std::map<std::uint32_t, v1::MapSnapshot> segments = SplitBySegment(map);
+  if (segments.size() == 1) return OneWorldFiles(map, format);
+  // Segments that never joined are in worlds of their own: one set of files each, and the largest
+  // also at the top.
+  const auto largest = std::max_element(segments.begin(), segments.end(), [](const auto& a, const auto& b) {
+    return a.second.cameras_size() < b.second.cameras_size();
+  });
+  Expected<std::vector<NamedFile>> files = OneWorldFiles(largest->second, format);
+  if (!files.ok()) return files.status();
+  for (const auto& [segment, part] : segments) {
+    Expected<std::vector<NamedFile>> own = OneWorldFiles(part, format);
+    if (!own.ok()) return own.status();
+    for (NamedFile& f : *own) files->push_back({"segment-" + std::to_string(segment) + "/" + f.name, std::move(f.content)});
   }
   return files;
 }

@@ -31,6 +31,7 @@ v1::MapPoint PointMessage(std::uint64_t id, const reconstruction::MapPointEstima
   m.set_observations(static_cast<std::uint32_t>(p.observations));
   m.set_rms_error_px(static_cast<float>(p.rms_px));
   m.set_colour_rgb(p.colour_rgb);
+  m.set_segment(static_cast<std::uint32_t>(p.segment));
   return m;
 }
 
@@ -40,7 +41,16 @@ v1::MapCamera CameraMessage(std::uint64_t frame, const reconstruction::MapCamera
   m.set_device_time_ns(c.time_ns);
   *m.mutable_cam_from_world() = ToMessage(c.cam_from_world);
   *m.mutable_intrinsics() = ToMessage(k);
+  m.set_segment(static_cast<std::uint32_t>(c.segment));
   return m;
+}
+
+// The newest camera of the map's current segment (the live pose's start when it has none of its own).
+Pose NewestCameraOf(const MapSnapshot& map) {
+  for (auto it = map.cameras.rbegin(); it != map.cameras.rend(); ++it) {
+    if (it->second.segment == map.segment) return it->second.cam_from_world;
+  }
+  return map.cameras.rbegin()->second.cam_from_world;
 }
 
 // The image's colour at a tracked pixel (the grey level on all three channels for a grey camera),
@@ -391,10 +401,11 @@ void Pipeline::TrackingLoop() {
   // next frame is predicted to move as much again (re-finding searches only a few pixels).
   std::optional<Pose> last_motion;
   std::uint64_t last_good_frame = 0;
-  std::vector<reconstruction::TrackObservation> previous_observations;  // the previous frame's tracks
-  bool previous_frame_posed = false;                                    // ... and whether last_good is its pose
+  // The tracks of the frame last_good is the pose of (empty: none since the map's world changed).
+  std::vector<reconstruction::TrackObservation> posed_observations;
   reconstruction::LivePoints live_points(options_.live_points);
   std::shared_ptr<const MapSnapshot> live_points_map;  // the snapshot live_points was last reconciled with
+  std::pair<int, int> live_world{0, 1};                 // (segment, segments) of the map last posed in
   const bool lockstep = options_.lockstep_replay && !info_.live;
   // Only when the tracker runs ahead of the mapper (a live source, a replay not in lockstep or
   // with a lag).
@@ -461,11 +472,20 @@ void Pipeline::TrackingLoop() {
     std::uint64_t refinds = 0;
     if (map && !map->empty()) {
       intrinsics = map->intrinsics;
-      const Pose start = last_good ? *last_good : map->cameras.rbegin()->second.cam_from_world;
+      if (std::make_pair(map->segment, map->segments) != live_world) {
+        // The map's world changed (a new segment, or a join moved this one): poses and live points
+        // from before are in another world.
+        live_world = {map->segment, map->segments};
+        live_points.Clear();
+        last_good.reset();
+        last_motion.reset();
+        posed_observations.clear();
+      }
       if (map != live_points_map) {  // a new map: its points replace ours
         live_points.ForgetMapped(*map);
         live_points_map = map;
       }
+      const Pose start = last_good ? *last_good : NewestCameraOf(*map);
       Expected<reconstruction::ResectionSummary> live = reconstruction::LocalizeFrame(
           *map, mapped.observations, start, options_.resection, live_triangulation ? &live_points.points() : nullptr,
           options_.live_points_below);
@@ -480,11 +500,13 @@ void Pipeline::TrackingLoop() {
       } else {
         status = v1::POSE_LOST;
         if (live.ok()) pose.set_inliers(static_cast<std::uint32_t>(live->inliers));
-        // The turn since the previous frame keeps the pose (and the next resection's start) with
-        // the camera through a stretch the map does not cover, such as a fast whip.
-        if (options_.live_rotation_only && last_good && previous_frame_posed) {
+        // The turn since the last posed frame keeps the pose (and the next resection's start) with
+        // the camera through a stretch the map does not cover: a fast whip, or a map that lags the
+        // camera by a second on a shared CPU. From the last posed frame, not just the previous one,
+        // so that a frame or two that could not be turned does not end it while their tracks live.
+        if (options_.live_rotation_only && last_good && !posed_observations.empty()) {
           if (std::optional<Pose> turned =
-                  reconstruction::PoseByTurn(*last_good, previous_observations, mapped.observations, intrinsics, options_.mapper.rotation_only)) {
+                  reconstruction::PoseByTurn(*last_good, posed_observations, mapped.observations, intrinsics, options_.mapper.rotation_only)) {
             status = v1::POSE_ROTATION_ONLY;
             last_motion.reset();
             last_good = *turned;
@@ -493,6 +515,7 @@ void Pipeline::TrackingLoop() {
         }
       }
       if (last_good) *pose.mutable_cam_from_world() = ToMessage(*last_good);
+      pose.set_segment(static_cast<std::uint32_t>(map->segment));
       *pose.mutable_intrinsics() = ToMessage(intrinsics);
       // Re-finding (5.1.1): lost features with map points, predicted where the current pose
       // projects them; the tracker searches there in the next frame.
@@ -500,7 +523,7 @@ void Pipeline::TrackingLoop() {
         const Pose next = last_motion ? *last_motion * *last_good : *last_good;
         for (FeatureId id : tracker.RefindableIds()) {
           auto it = map->points.find(map->MapTrack(id.value()));
-          if (it == map->points.end()) continue;
+          if (it == map->points.end() || it->second.segment != map->segment) continue;
           const Eigen::Vector3d in_camera = next * it->second.position;
           if (in_camera.z() <= 0) continue;
           const Eigen::Vector2d predicted = intrinsics.Project(in_camera);
@@ -514,9 +537,8 @@ void Pipeline::TrackingLoop() {
         std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - frame->received).count();
     pose.set_latency_ms(latency_ms);
     // The tracker follows its tracks from the previous frame it was given, whatever frames a live
-    // source dropped in between: that frame's tracks and pose are where the next turn starts.
-    previous_observations = mapped.observations;
-    previous_frame_posed = status == v1::POSE_TRACKING || status == v1::POSE_ROTATION_ONLY;
+    // source dropped in between: the newest posed frame's tracks and pose are where the next turn starts.
+    if (status == v1::POSE_TRACKING || status == v1::POSE_ROTATION_ONLY) posed_observations = mapped.observations;
     publisher_->Tracks(std::move(batch));
     publisher_->Pose(std::move(pose));
     const bool keyframe = options_.reconstruct && keyframes.Consider(mapped.observations).keyframe;
@@ -646,6 +668,12 @@ void Pipeline::ReconstructionLoop() {
         const std::size_t skipped = mapper.SkipToNewest();
         std::lock_guard lock(stats_mutex_);
         stats_.frames_skipped_by_mapper += skipped;
+      }
+      const std::size_t shortest = static_cast<std::size_t>(mapper_options.min_window);
+      if (info_.live && options_.thin_pending_keyframes && mapper.pending_frames() > 2 * shortest) {
+        const std::size_t thinned = mapper.ThinPending(shortest);
+        std::lock_guard lock(stats_mutex_);
+        stats_.frames_skipped_by_mapper += thinned;
       }
       auto done_with_frame = [&] {
         std::lock_guard lock(lockstep_mutex_);
@@ -869,6 +897,15 @@ void Pipeline::PublishUpdate(const reconstruction::MapUpdate& update, bool final
     if (auto it = map->points.find(id); it != map->points.end()) *delta.add_points_updated() = PointMessage(id, it->second);
   }
   for (std::uint64_t id : update.points_removed) delta.add_points_removed(id);
+  if (update.segment_started >= 0) {
+    delta.set_segment_started(true);
+    delta.set_started_segment(static_cast<std::uint32_t>(update.segment_started));
+  }
+  for (const auto& [segment, into] : update.segments_joined) {
+    v1::SegmentJoin* join = delta.add_segments_joined();
+    join->set_segment(static_cast<std::uint32_t>(segment));
+    join->set_into(static_cast<std::uint32_t>(into));
+  }
   const std::set<std::uint64_t> added(update.cameras_added.begin(), update.cameras_added.end());
   for (std::uint64_t id : update.cameras_added) {
     if (auto it = map->cameras.find(id); it != map->cameras.end()) *delta.add_cameras_added() = CameraMessage(id, it->second, map->intrinsics);

@@ -81,4 +81,10 @@ void LivePoints::AddPosedFrame(const Pose& cam_from_world, const std::vector<Tra
   while (order_.size() > 2 * options_.max_points) order_.pop_front();
 }
 
+void LivePoints::Clear() {
+  history_.clear();
+  points_.clear();
+  order_.clear();
+}
+
 }  // namespace parasight::reconstruction

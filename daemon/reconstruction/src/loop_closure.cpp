@@ -135,7 +135,8 @@ void Mapper::CloseLoops(const std::vector<TrackLink>& links, MapUpdate* update) 
   for (const TrackLink& l : links) {
     const std::optional<std::size_t> older = FrameIndex(l.old_frame_id), newer = FrameIndex(l.new_frame_id);
     if (!older || !newer || *older >= *newer || cameras_.count(*older) == 0 || cameras_.count(*newer) == 0) continue;
-    if (points_.count(l.old_track) == 0) continue;
+    // (Segments that never joined are in worlds of their own: no loop between them.)
+    if (CameraSegment(*older) != CameraSegment(*newer) || PointIn(l.old_track, CameraSegment(*newer)) == nullptr) continue;
     const auto& seen = frames_[*newer].observations;
     auto o = std::find_if(seen.begin(), seen.end(), [&](const TrackObservation& t) { return t.track == l.new_track; });
     if (o == seen.end() || !(o->confidence > 0)) continue;
@@ -179,15 +180,16 @@ void Mapper::CloseLoops(const std::vector<TrackLink>& links, MapUpdate* update) 
     if (angle_deg > options.max_correction_deg) continue;
     std::size_t older = newer;
     for (std::size_t k : inliers) older = std::min(older, group[k].older);
+    const int segment = CameraSegment(newer);
     for (auto& [index, pose] : cameras_) {
       const double share = Share(index, older, newer);
-      if (share == 0.0) continue;
+      if (share == 0.0 || CameraSegment(index) != segment) continue;
       pose = pose * Fraction(correction, drifted.Center(), share).Inverse();
       update->cameras_updated.push_back(frames_[index].frame_id);
     }
     for (auto& [track, point] : points_) {
       const std::optional<std::size_t> median = median_frame(track);
-      if (!median) continue;
+      if (!median || point.segment != segment) continue;
       const double share = Share(*median, older, newer);
       if (share == 0.0) continue;
       point.position = Fraction(correction, drifted.Center(), share) * point.position;
@@ -198,6 +200,17 @@ void Mapper::CloseLoops(const std::vector<TrackLink>& links, MapUpdate* update) 
     for (std::size_t k : inliers) joins.emplace_back(group[k].old_track, group[k].new_track);
   }
 
+  JoinTracks(joins, update, &summary.tracks_joined);
+}
+
+void Mapper::JoinTracks(const std::vector<std::pair<std::uint64_t, std::uint64_t>>& joins, MapUpdate* update, int* joined) {
+  // The posed frames observing each track, for which of a joined pair is older.
+  std::unordered_map<std::uint64_t, std::vector<std::size_t>> seen_in;
+  for (const auto& [index, pose] : cameras_) {
+    for (const TrackObservation& o : frames_[index].observations) {
+      if (points_.count(o.track) != 0) seen_in[o.track].push_back(index);
+    }
+  }
   // Join the linked tracks: each group of linked tracks becomes its earliest-seen track. `parent`
   // holds the absorbed tracks only; a track not in it is kept.
   std::unordered_map<std::uint64_t, std::uint64_t> parent;
@@ -238,7 +251,7 @@ void Mapper::CloseLoops(const std::vector<TrackLink>& links, MapUpdate* update) 
   }
   for (const auto& [track, unused] : parent) {
     const std::uint64_t root = find(track);
-    ++summary.tracks_joined;
+    ++*joined;
     if (auto p = points_.find(track); p != points_.end()) {
       points_.try_emplace(root, p->second);
       points_.erase(p);
@@ -247,6 +260,9 @@ void Mapper::CloseLoops(const std::vector<TrackLink>& links, MapUpdate* update) 
     if (auto c = colours_.find(track); c != colours_.end()) colours_.try_emplace(root, c->second);
     update->points_updated.push_back(root);
   }
+  // The tracker's later observations of an absorbed track go on under the kept one.
+  for (auto& [tracker_id, map_track] : aliases_) map_track = find(map_track);
+  for (const auto& [track, unused] : parent) aliases_[track] = find(track);
 }
 
 }  // namespace parasight::reconstruction

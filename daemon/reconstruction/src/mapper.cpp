@@ -82,6 +82,7 @@ bool MapperOptions::IsValid(std::string* error) const {
   if (relink_below < 0 || relink_keyframes < 1 || relink_new_keyframes < 1 || relink_min_links < 3) {
     return fail("relink_below >= 0 (0: off), relink_keyframes and relink_new_keyframes >= 1, relink_min_links >= 3");
   }
+  if (join_keyframes < 1 || join_min_links < 3) return fail("join_keyframes must be >= 1 and join_min_links >= 3");
   return true;
 }
 
@@ -103,7 +104,16 @@ Status Mapper::AddFrame(MapperFrame frame) {
     if (o.colour_rgb != 0) colours_.try_emplace(o.track, o.colour_rgb);
   }
   frames_.push_back(std::move(frame));
+  SkipDarkFrames();
   return Status::Ok();
+}
+
+void Mapper::SkipDarkFrames() {
+  // Frames with nothing tracked (a covered lens) cannot be posed, and a window starting with them
+  // cannot be factorized: the next window starts after them.
+  while (next_first_ + 1 < frames_.size() && frames_[next_first_].observations.empty() && cameras_.count(next_first_) == 0) {
+    ++next_first_;
+  }
 }
 
 int Mapper::Relink(std::size_t first, std::size_t last) {
@@ -117,7 +127,7 @@ int Mapper::Relink(std::size_t first, std::size_t last) {
   if (new_frames.empty()) return 0;
   std::vector<std::uint64_t> old_ids;
   for (auto it = cameras_.rbegin(); it != cameras_.rend() && static_cast<int>(old_ids.size()) < options_.relink_keyframes; ++it) {
-    if (it->first < new_frames.front()) old_ids.push_back(frames_[it->first].frame_id);
+    if (it->first < new_frames.front() && CameraSegment(it->first) == segment_) old_ids.push_back(frames_[it->first].frame_id);
   }
   if (old_ids.empty()) return 0;
   // Votes: new track -> map track -> links naming that pair.
@@ -125,7 +135,7 @@ int Mapper::Relink(std::size_t first, std::size_t last) {
   for (std::size_t f : new_frames) {
     for (const TrackLink& link : relink_(frames_[f].frame_id, old_ids)) {
       const std::uint64_t old_track = MapTrack(link.old_track);
-      if (points_.count(old_track) == 0 || points_.count(link.new_track) != 0 || aliases_.count(link.new_track) != 0) continue;
+      if (PointIn(old_track, segment_) == nullptr || points_.count(link.new_track) != 0 || aliases_.count(link.new_track) != 0) continue;
       ++votes[link.new_track][old_track];
     }
   }
@@ -155,7 +165,23 @@ int Mapper::Relink(std::size_t first, std::size_t last) {
 
 int Mapper::MapPointsSeenIn(std::size_t f) const {
   return static_cast<int>(std::count_if(frames_[f].observations.begin(), frames_[f].observations.end(),
-                                        [&](const TrackObservation& o) { return points_.count(o.track) != 0; }));
+                                        [&](const TrackObservation& o) { return PointIn(o.track, segment_) != nullptr; }));
+}
+
+int Mapper::CameraSegment(std::size_t index) const {
+  auto it = camera_segments_.find(index);
+  return it == camera_segments_.end() ? segment_ : it->second;
+}
+
+void Mapper::AddCamera(std::size_t index, const Pose& pose, MapUpdate* update) {
+  cameras_[index] = pose;
+  camera_segments_[index] = segment_;
+  update->cameras_added.push_back(frames_[index].frame_id);
+}
+
+const Mapper::PointState* Mapper::PointIn(std::uint64_t track, int segment) const {
+  auto it = points_.find(track);
+  return it == points_.end() || it->second.segment != segment ? nullptr : &it->second;
 }
 
 void Mapper::UndoRelink() {
@@ -197,6 +223,20 @@ std::size_t Mapper::SkipToNewest() {
   return skipped;
 }
 
+std::size_t Mapper::ThinPending(std::size_t keep) {
+  keep = std::max<std::size_t>(keep, 2);
+  if (cameras_.empty()) return 0;
+  const std::size_t from = std::max(solved_until_, next_first_);  // no camera at or after it
+  if (frames_.size() <= from + keep) return 0;
+  const std::size_t waiting = frames_.size() - from;
+  std::vector<MapperFrame> kept;
+  kept.reserve(keep);
+  for (std::size_t k = 0; k < keep; ++k) kept.push_back(std::move(frames_[from + k * (waiting - 1) / (keep - 1)]));
+  frames_.resize(from);
+  for (MapperFrame& f : kept) frames_.push_back(std::move(f));
+  return waiting - keep;
+}
+
 Expected<MapUpdate> Mapper::SolveNextBlock() {
   const std::size_t length = ReadyWindowLength();
   if (length == 0) return FailedPrecondition("no window of frames is ready");
@@ -217,6 +257,7 @@ Expected<MapUpdate> Mapper::SolveNextBlock() {
     if (update.ok()) update->intrinsics_changed = false;
   } else {
     next_first_ = first + length - std::min(overlap, length - 1);
+    SkipDarkFrames();
   }
   return update;
 }
@@ -265,6 +306,7 @@ Expected<MapUpdate> Mapper::Finish(const LoopSource& find_loops, const LateObser
     return Status(StatusCode::kNumerical, "no block of the sequence could be factorized and checked" +
                                               (update.block.message.empty() ? std::string() : " (last: " + update.block.message + ")"));
   }
+  if (Expected<bool> joined = TryJoinSegments(true, &update); !joined.ok()) return joined.status();
   if (find_loops && options_.loops.enabled) {
     std::map<std::uint64_t, Pose> poses;
     for (const auto& [index, pose] : cameras_) poses[frames_[index].frame_id] = pose;
@@ -324,7 +366,7 @@ int Mapper::AddObservations(const LateObservations& late) {
   for (auto [frame_id, observation] : late) {
     observation.track = MapTrack(observation.track);
     const std::optional<std::size_t> index = FrameIndex(frame_id);
-    if (!index || cameras_.count(*index) == 0 || points_.count(observation.track) == 0) continue;
+    if (!index || cameras_.count(*index) == 0 || PointIn(observation.track, CameraSegment(*index)) == nullptr) continue;
     std::vector<TrackObservation>& observations = frames_[*index].observations;
     const bool seen = std::any_of(observations.begin(), observations.end(),
                                   [&](const TrackObservation& o) { return o.track == observation.track; });
@@ -453,18 +495,39 @@ Expected<MapUpdate> Mapper::SolveWindow(std::size_t first, std::size_t last, boo
       update.seconds = SecondsSince(start);
       return update;
     }
+    // A block that factorized could still start a segment of its own when the map cannot pose it:
+    // what a failed extension added is then taken back.
+    const bool may_start_segment = options_.new_segments && solved.usable && !bootstrap;
+    std::set<std::size_t> cameras_before;
+    std::unordered_set<std::uint64_t> points_before;
+    if (may_start_segment) {
+      for (const auto& [index, pose] : cameras_) cameras_before.insert(index);
+      for (const auto& [track, point] : points_) points_before.insert(track);
+    }
     const int posed = ExtendFromMap(first, last, &update);
-    if (posed * 2 < n) {
+    if (posed * 2 < n && may_start_segment) {
+      std::erase_if(cameras_, [&](const auto& c) { return cameras_before.count(c.first) == 0; });
+      std::erase_if(camera_segments_, [&](const auto& c) { return cameras_before.count(c.first) == 0; });
+      std::erase_if(points_, [&](const auto& p) { return points_before.count(p.first) == 0; });
+      update.cameras_added.clear();
+      update.points_added.clear();
+      StartSegment(first, last, tracks, solved.points, solved.cam_from_world, &update);
+      report.accepted = true;
+      report.message = why + "; only " + std::to_string(posed) + " frames could be posed from the map: started map segment " +
+                       std::to_string(segment_);
+    } else if (posed * 2 < n) {
       report.message = why + "; and only " + std::to_string(posed) + " frames could be posed from the map";
       update.seconds = SecondsSince(start);
       return update;
+    } else {
+      report.accepted = true;
+      report.extended_from_map = true;
+      report.message = why;
     }
-    report.accepted = true;
-    report.extended_from_map = true;
-    report.message = why;
     accepted_firsts_.push_back(first);
     TriangulateNewPoints(first, last, &update);
     if (Status s = RefineRange(first, false, options_.local_iterations, &update); !s.ok()) return s;
+    if (Status s = JoinAfterBlock(&update); !s.ok()) return s;
     update.seconds = SecondsSince(start);
     return update;
   };
@@ -488,14 +551,14 @@ Expected<MapUpdate> Mapper::SolveWindow(std::size_t first, std::size_t last, boo
   if (!cameras_.empty()) {
     std::vector<Eigen::Vector3d> block_points, map_points, block_centres, map_centres;
     for (std::size_t c = 0; c < tracks.size(); ++c) {
-      auto it = points_.find(tracks[c]);
-      if (it == points_.end() || !solved.points.col(static_cast<Eigen::Index>(c)).allFinite()) continue;
+      const PointState* point = PointIn(tracks[c], segment_);
+      if (point == nullptr || !solved.points.col(static_cast<Eigen::Index>(c)).allFinite()) continue;
       block_points.push_back(solved.points.col(static_cast<Eigen::Index>(c)));
-      map_points.push_back(it->second.position);
+      map_points.push_back(point->position);
     }
     for (int f = 0; f < n; ++f) {
       auto it = cameras_.find(first + static_cast<std::size_t>(f));
-      if (it == cameras_.end()) continue;
+      if (it == cameras_.end() || CameraSegment(it->first) != segment_) continue;
       block_centres.push_back(solved.cam_from_world[static_cast<std::size_t>(f)].Center());
       map_centres.push_back(it->second.Center());
     }
@@ -526,12 +589,13 @@ Expected<MapUpdate> Mapper::SolveWindow(std::size_t first, std::size_t last, boo
   for (int f = 0; f < n; ++f) {
     const std::size_t index = first + static_cast<std::size_t>(f);
     if (cameras_.count(index) != 0) continue;  // the map's pose wins where it already has one
-    cameras_[index] = detail::MovePose(solved.cam_from_world[static_cast<std::size_t>(f)], to_map);
-    update.cameras_added.push_back(frames_[index].frame_id);
+    AddCamera(index, detail::MovePose(solved.cam_from_world[static_cast<std::size_t>(f)], to_map), &update);
   }
   for (std::size_t c = 0; c < tracks.size(); ++c) {
     if (points_.count(tracks[c]) != 0 || !solved.points.col(static_cast<Eigen::Index>(c)).allFinite()) continue;
-    points_[tracks[c]].position = to_map(solved.points.col(static_cast<Eigen::Index>(c)));
+    PointState& point = points_[tracks[c]];
+    point.position = to_map(solved.points.col(static_cast<Eigen::Index>(c)));
+    point.segment = segment_;
     update.points_added.push_back(tracks[c]);
   }
   report.accepted = true;
@@ -550,6 +614,7 @@ Expected<MapUpdate> Mapper::SolveWindow(std::size_t first, std::size_t last, boo
     focal_released_ = true;
     update.intrinsics_changed = update.intrinsics_changed || before != intrinsics_.fx;
   }
+  if (Status s = JoinAfterBlock(&update); !s.ok()) return s;
   // Added ones are reported once, as added.
   const std::set<std::uint64_t> added_points(update.points_added.begin(), update.points_added.end());
   const std::set<std::uint64_t> added_cameras(update.cameras_added.begin(), update.cameras_added.end());
@@ -587,9 +652,9 @@ int Mapper::ExtendFromMap(std::size_t first, std::size_t last, MapUpdate* update
     if (!previous) continue;
     ResectionProblem problem;
     for (const TrackObservation& o : frames_[f].observations) {
-      auto it = points_.find(o.track);
-      if (it == points_.end()) continue;
-      problem.points.push_back(it->second.position);
+      const PointState* point = PointIn(o.track, segment_);
+      if (point == nullptr) continue;
+      problem.points.push_back(point->position);
       problem.pixels.push_back(o.pixel);
       problem.confidences.push_back(o.confidence);
     }
@@ -601,10 +666,9 @@ int Mapper::ExtendFromMap(std::size_t first, std::size_t last, MapUpdate* update
       pose = TurnFrom(previous_index, *previous, f);
     }
     if (!pose) continue;
-    cameras_[f] = *pose;
+    AddCamera(f, *pose, update);
     previous = *pose;
     previous_index = f;
-    update->cameras_added.push_back(frames_[f].frame_id);
     ++posed;
     // Points seen from here and from earlier cameras can join before the next frame is resected.
     if ((f - first) % 4 == 3) TriangulateNewPoints(first, f + 1, update);
@@ -622,10 +686,11 @@ double Mapper::MedianDepthSeenFrom(std::size_t last) const {
   if (camera == cameras_.begin()) return 0;
   --camera;
   std::vector<double> depths;
+  const int segment = CameraSegment(camera->first);
   for (const TrackObservation& o : frames_[camera->first].observations) {
-    auto it = points_.find(o.track);
-    if (it == points_.end()) continue;
-    const double z = (camera->second * it->second.position).z();
+    const PointState* point = PointIn(o.track, segment);
+    if (point == nullptr) continue;
+    const double z = (camera->second * point->position).z();
     if (z > 0) depths.push_back(z);
   }
   if (depths.size() < 5) return 0;
@@ -647,7 +712,7 @@ void Mapper::TriangulateNewPoints(std::size_t first, std::size_t last, MapUpdate
   if (wanted.empty()) return;
   for (std::size_t f = scan_first; f < last; ++f) {
     auto camera = cameras_.find(f);
-    if (camera == cameras_.end()) continue;
+    if (camera == cameras_.end() || CameraSegment(f) != segment_) continue;
     for (const TrackObservation& o : frames_[f].observations) {
       if (wanted.count(o.track) == 0 || !(o.confidence > 0)) continue;
       const std::optional<Eigen::Vector3d> ray = intrinsics_.Unproject(o.pixel);
@@ -681,7 +746,7 @@ void Mapper::TriangulateNewPoints(std::size_t first, std::size_t last, MapUpdate
       bool agree = true;
       for (const Eigen::Vector3d& r : world_rays) agree = agree && r.dot(mean) > std::cos(spread);
       if (!agree) continue;
-      points_[track].position = views.first.back().Center() + *scene_depth * mean;
+      points_[track] = {views.first.back().Center() + *scene_depth * mean, 0, 0.0, segment_};
       update->points_added.push_back(track);
       continue;
     }
@@ -694,7 +759,7 @@ void Mapper::TriangulateNewPoints(std::size_t first, std::size_t last, MapUpdate
       consistent = c.z() > 0 && (c.head<2>() / c.z() - views.second[v]).norm() <= max_normalized;
     }
     if (!consistent) continue;
-    points_[track].position = *x;
+    points_[track] = {*x, 0, 0.0, segment_};
     update->points_added.push_back(track);
   }
 }
@@ -711,33 +776,41 @@ Status Mapper::RefineRange(std::size_t free_first, bool whole, int iterations, M
   BundleProblem problem;
   problem.intrinsics = {intrinsics_};
   std::vector<std::size_t> frame_of_camera;
-  bool any_fixed = false;
+  std::map<int, bool> segment_fixed;  // the segments in the problem: whether one of its cameras is held
   for (auto it = cameras_.lower_bound(anchor_first); it != cameras_.end(); ++it) {
     const bool fixed = !whole && it->first < free_first;
-    any_fixed = any_fixed || fixed;
+    segment_fixed[CameraSegment(it->first)] |= fixed;
     problem.cameras.push_back({it->second, 0, fixed});
     frame_of_camera.push_back(it->first);
   }
   if (problem.cameras.empty()) return Status::Ok();
-  if (!any_fixed) problem.cameras.front().fixed = true;  // the gauge
-  // Points seen by a free camera.
+  // The gauge: a segment with no camera held has its first one held (segments share no
+  // observation, so each needs its own).
+  for (std::size_t c = 0; c < problem.cameras.size(); ++c) {
+    bool& fixed = segment_fixed[CameraSegment(frame_of_camera[c])];
+    if (!fixed) problem.cameras[c].fixed = fixed = true;
+  }
+  // Points seen by a free camera (in its segment: another segment's point of the same track is in
+  // another world).
   std::unordered_map<std::uint64_t, int> point_index;
   std::vector<std::uint64_t> track_of_point;
   for (std::size_t c = 0; c < problem.cameras.size(); ++c) {
     if (problem.cameras[c].fixed && !whole) continue;
+    const int segment = CameraSegment(frame_of_camera[c]);
     for (const TrackObservation& o : frames_[frame_of_camera[c]].observations) {
-      auto it = points_.find(o.track);
-      if (it == points_.end() || point_index.count(o.track) != 0) continue;
+      const PointState* point = PointIn(o.track, segment);
+      if (point == nullptr || point_index.count(o.track) != 0) continue;
       point_index[o.track] = static_cast<int>(problem.points.size());
-      problem.points.push_back({it->second.position, false});
+      problem.points.push_back({point->position, false});
       track_of_point.push_back(o.track);
     }
   }
   const std::size_t window_cameras = problem.cameras.size();
   for (std::size_t c = 0; c < window_cameras; ++c) {
+    const int segment = CameraSegment(frame_of_camera[c]);
     for (const TrackObservation& o : frames_[frame_of_camera[c]].observations) {
       auto it = point_index.find(o.track);
-      if (it == point_index.end() || !(o.confidence > 0)) continue;
+      if (it == point_index.end() || !(o.confidence > 0) || points_.at(o.track).segment != segment) continue;
       problem.observations.push_back({static_cast<int>(c), it->second, o.pixel, o.confidence, false});
     }
   }
@@ -754,9 +827,10 @@ Status Mapper::RefineRange(std::size_t free_first, bool whole, int iterations, M
     };
     std::vector<std::vector<OldView>> old_views(problem.points.size());
     for (auto it = cameras_.begin(); it != cameras_.end() && it->first < anchor_first; ++it) {
+      const int segment = CameraSegment(it->first);
       for (const TrackObservation& o : frames_[it->first].observations) {
         auto p = point_index.find(o.track);
-        if (p == point_index.end() || !(o.confidence > 0)) continue;
+        if (p == point_index.end() || !(o.confidence > 0) || points_.at(o.track).segment != segment) continue;
         // A view that already disagrees with the point (drift since, or a slipped track) would
         // fight the window's views instead of holding the point: left out.
         const Eigen::Vector3d in_camera = it->second * problem.points[static_cast<std::size_t>(p->second)].position;
@@ -832,11 +906,13 @@ void Mapper::Publish(double rms_px) {
   next->blocks_accepted = static_cast<int>(accepted_firsts_.size());
   next->rms_px = rms_px;
   next->track_aliases = aliases_;
-  for (const auto& [index, pose] : cameras_) next->cameras[frames_[index].frame_id] = {frames_[index].time_ns, pose};
+  next->segment = segment_;
+  next->segments = static_cast<int>(live_segments_.size());
+  for (const auto& [index, pose] : cameras_) next->cameras[frames_[index].frame_id] = {frames_[index].time_ns, pose, CameraSegment(index)};
   next->points.reserve(points_.size());
   for (const auto& [track, state] : points_) {
     const auto colour = colours_.find(track);
-    next->points[track] = {state.position, state.observations, state.rms_px, colour == colours_.end() ? 0u : colour->second};
+    next->points[track] = {state.position, state.segment, state.observations, state.rms_px, colour == colours_.end() ? 0u : colour->second};
   }
   snapshot_ = std::move(next);
 }
@@ -896,8 +972,9 @@ Expected<ResectionSummary> LocalizeFrame(const MapSnapshot& map, const std::vect
                                          const std::unordered_map<std::uint64_t, Eigen::Vector3d>* extra, int extra_below) {
   if (map.empty()) return FailedPrecondition("the map is empty");
   ResectionProblem problem;
+  // The newest segment's points (another segment's are in another world).
   for (const TrackObservation& o : observations) {
-    if (auto it = map.points.find(map.MapTrack(o.track)); it != map.points.end()) {
+    if (auto it = map.points.find(map.MapTrack(o.track)); it != map.points.end() && it->second.segment == map.segment) {
       problem.points.push_back(it->second.position);
       problem.pixels.push_back(o.pixel);
       problem.confidences.push_back(o.confidence);

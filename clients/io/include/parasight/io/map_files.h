@@ -5,6 +5,8 @@
 // snapshot carries positions, not observations). Used by parasightd's session directory and export
 // request, and by `parasight export`.
 
+#include <cstdint>
+#include <map>
 #include <string>
 #include <utility>
 #include <vector>
@@ -25,8 +27,13 @@ struct NamedFile {
 // contains ".." is refused: names may come from a daemon. `permissions` as WriteFileAtomically's.
 Status WriteNamedFiles(const std::string& dir, const std::vector<NamedFile>& files, unsigned permissions = 0666);
 
-// kUnavailable for an empty map; kInvalidArgument for EXPORT_UNSPECIFIED.
+// kUnavailable for an empty map; kInvalidArgument for EXPORT_UNSPECIFIED. A map whose segments
+// never joined (FramePose.segment) is in several worlds: the largest segment's files come at the
+// top, and every segment's under segment-N/.
 Expected<std::vector<NamedFile>> MapFiles(const v1::MapSnapshot& map, v1::ExportFormat format);
+
+// The map's cameras and points by segment.
+std::map<std::uint32_t, v1::MapSnapshot> SplitBySegment(const v1::MapSnapshot& map);
 
 // Every format, plus map.pb (the snapshot itself) and session.json (counts and intrinsics): what
 // a session directory holds. Files under `dir`, each written atomically and 0640 (less the umask):

@@ -76,6 +76,10 @@ struct PipelineOptions {
   int keyframe_interval = 0;
   // A live source whose unsolved keyframes exceed this many windows skips to the newest window.
   int max_pending_windows = 3;
+  // ... and before that, once more than twice the shortest window (MapperOptions::min_window) of
+  // keyframes wait for a window, they are thinned to one shortest window (Mapper::ThinPending), so
+  // the map keeps up with the camera on a shared CPU. false: never thinned.
+  bool thin_pending_keyframes = true;
   bool refind_map_points = true;  // predict lost map points into the next frame (thesis 5.1.1)
   // When the tracker runs ahead of the mapper (live sources, replays without lockstep): the live
   // pose triangulates tracks from its own recent poses and resects against them too until the map
@@ -149,7 +153,7 @@ struct PipelineStats {
   tracking::LoopFinderSummary loop_search;
   reconstruction::LoopClosureSummary loop_closure;
   std::uint64_t blocks_solved = 0, blocks_accepted = 0;
-  std::uint64_t frames_skipped_by_mapper = 0;
+  std::uint64_t frames_skipped_by_mapper = 0;  // keyframes skipped or thinned away (live sources)
   // Frames the source could not decode (each also an Event warning), by frame id and why.
   std::vector<capture::SkippedFrame> frames_undecodable;
   // How the keyframes were chosen so far, and with which settings:

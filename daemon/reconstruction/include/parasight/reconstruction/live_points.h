@@ -41,6 +41,9 @@ class LivePoints {
   void AddPosedFrame(const Pose& cam_from_world, const std::vector<TrackObservation>& observations, const MapSnapshot& map);
   // A new map: its points replace ours for the same tracks (they are refined, ours are not).
   void ForgetMapped(const MapSnapshot& map);
+  // The map's world changed (a new segment, or a join moved it): every point and remembered pose
+  // is forgotten (the summary is kept).
+  void Clear();
 
   const std::unordered_map<std::uint64_t, Eigen::Vector3d>& points() const { return points_; }
   const LivePointsSummary& summary() const { return summary_; }

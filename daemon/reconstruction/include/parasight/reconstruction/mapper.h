@@ -9,13 +9,25 @@
 // released (4.4.1.6).
 //
 // Ids: cameras by the frame id given to AddFrame, points by track (feature) id, both stable.
+//
+// Segments: when a block can be neither pasted onto the map nor posed from it (the camera came
+// back from a stretch the map does not cover, or a live mapper fell behind and skipped frames), it
+// starts a new map segment in a world of its own, so the session goes on. Later blocks extend the
+// newest segment. Each block of a segment also asks the relink source for links by appearance
+// between its newest keyframes and the keyframes of every older segment; a keyframe that the
+// links pose in an older segment (robust resection) gives the similarity between the two, and the
+// newer segment joins the older one: moved by it, the linked tracks made one point, and refined
+// against it. Cameras and points carry the id of the segment they are in; the live pose uses the
+// newest segment.
 
 #include <cstdint>
 #include <map>
 #include <memory>
 #include <optional>
+#include <set>
 #include <string>
 #include <unordered_map>
+#include <utility>
 #include <vector>
 
 #include <Eigen/Core>
@@ -51,6 +63,7 @@ struct MapperFrame {
 
 struct MapPointEstimate {
   Eigen::Vector3d position = Eigen::Vector3d::Zero();
+  int segment = 0;       // the map segment whose world `position` is in
   int observations = 0;  // in the frames the map holds
   double rms_px = 0;     // reprojection RMS over them at the last refinement that moved it
   std::uint32_t colour_rgb = 0;  // the image's colour where its track was first seen (0: unknown)
@@ -59,6 +72,7 @@ struct MapPointEstimate {
 struct MapCameraEstimate {
   std::int64_t time_ns = 0;
   Pose cam_from_world;
+  int segment = 0;  // the map segment whose world `cam_from_world` is in
 };
 
 // `track` under the name `aliases` gives it (itself when it has none).
@@ -76,6 +90,10 @@ struct MapSnapshot {
   double rms_px = 0;  // over the observations of the last refinement
   // Tracks the map knows under another id (MapperOptions::relink_below): tracker id -> map track.
   std::unordered_map<std::uint64_t, std::uint64_t> track_aliases;
+  // The segment new cameras join (the live pose's), and how many segments are apart now (1: one
+  // map; each join makes one fewer).
+  int segment = 0;
+  int segments = 1;
   bool empty() const { return cameras.empty(); }
   // The map's id for a tracker's track id.
   std::uint64_t MapTrack(std::uint64_t track) const { return AliasedTrack(track_aliases, track); }
@@ -150,6 +168,16 @@ struct MapperOptions {
   int relink_keyframes = 8;
   int relink_new_keyframes = 3;
   int relink_min_links = 12;
+  // A block that can be neither pasted nor posed from the map, but factorizes and passes its own
+  // checks, starts a new segment (see the top of this file) instead of being refused; false: it is
+  // refused and the map stops there, as a map without segments does.
+  bool new_segments = true;
+  // Joining a segment to an older one: links asked between the segment's newest
+  // `relink_new_keyframes` keyframes and up to `join_keyframes` of the older segment's (spread
+  // over it); a keyframe resected in the older segment from at least `join_min_links` of them
+  // (loops.resection's robust resection) joins the two.
+  int join_keyframes = 12;
+  int join_min_links = 20;
 
   // False (and `error` says which, when given) for settings a Mapper cannot work with; a Mapper
   // must be given valid ones (parasightd, the pipeline and the commands check them where the
@@ -180,6 +208,10 @@ struct MapUpdate {
   double window_seconds = 0;
   double refine_seconds = 0;  // of which the local (and any whole-map) refinement
   LoopClosureSummary loops;   // Finish() with a LoopSource
+  // Segments (see the top of this file): the one this update started (-1: none), and the joins it
+  // made as (segment that joined, segment it joined).
+  int segment_started = -1;
+  std::vector<std::pair<int, int>> segments_joined;
   int late_observations = 0;  // Finish() with a LateObservationSource: how many it added
 };
 
@@ -218,6 +250,13 @@ class Mapper {
   // not yet solved and make the next one the newest `window` frames (their poses stay live-only).
   // Returns the number of frames skipped.
   std::size_t SkipToNewest();
+  // A live source whose keyframes arrive faster than blocks are solved (a shared CPU): the frames
+  // not yet in any window are thinned to `keep` spread evenly from the oldest to the newest, so the
+  // next windows span the same time with fewer frames and the map catches up with the camera while
+  // staying connected (skipping ahead instead leaves a gap no block bridges). Nothing happens before
+  // the first block (it needs its frames) or when `keep` or fewer are waiting. Returns the number
+  // of frames dropped (their poses stay live-only).
+  std::size_t ThinPending(std::size_t keep);
 
   std::shared_ptr<const MapSnapshot> snapshot() const { return snapshot_; }
   std::size_t frames() const { return frames_.size(); }
@@ -228,9 +267,11 @@ class Mapper {
     Eigen::Vector3d position;
     int observations = 0;
     double rms_px = 0;
+    int segment = 0;
   };
   // `bootstrap`: a try of the first block shorter than a window (MapperOptions::bootstrap_window).
   Expected<MapUpdate> SolveWindow(std::size_t first, std::size_t last, bool bootstrap = false);
+  void SkipDarkFrames();  // next_first_ past frames with no observations and no camera
   // The length of the window starting at next_first_ when it is ready, else 0.
   std::size_t ReadyWindowLength() const;
   // When a window's factorization fails its check but the map reaches into the window: pose its
@@ -257,13 +298,36 @@ class Mapper {
   int Relink(std::size_t first, std::size_t last);
   void UndoRelink();
   std::uint64_t MapTrack(std::uint64_t track) const { return AliasedTrack(aliases_, track); }
-  // How many of frame `f`'s observations are of tracks the map has a point for.
+  // How many of frame `f`'s observations are of tracks the current segment has a point for.
   int MapPointsSeenIn(std::size_t f) const;
+  // Segments (see the top of this file).
+  int CameraSegment(std::size_t index) const;
+  void AddCamera(std::size_t index, const Pose& pose, MapUpdate* update);
+  // The point of `track` in segment `segment`, or null.
+  const PointState* PointIn(std::uint64_t track, int segment) const;
+  // A new segment from a block that factorized but could be pasted nowhere: placed where the
+  // camera was last (the map's pose of the block's newest frame it has, or its newest camera before
+  // the block), at the map's scale there, so that a segment that never joins still continues the
+  // path; its frames without cameras and its tracks without points join it.
+  void StartSegment(std::size_t first, std::size_t last, const std::vector<std::uint64_t>& tracks, const Eigen::MatrixXd& points,
+                    const std::vector<Pose>& cam_from_block, MapUpdate* update);
+  // Tries to join the current segment (or, with `all`, every segment) to an older one; true when one joined.
+  Expected<bool> TryJoinSegments(bool all, MapUpdate* update);
+  // After an accepted block: TryJoinSegments for the current segment, the joins named in the block's message.
+  Status JoinAfterBlock(MapUpdate* update);
+  Expected<bool> JoinSegment(int newer, int older, MapUpdate* update);
+  // Linked tracks made one point each (the earliest seen's id kept): observations renamed in every
+  // frame, the absorbed points removed. Shared by loop closure and segment joins.
+  void JoinTracks(const std::vector<std::pair<std::uint64_t, std::uint64_t>>& joins, MapUpdate* update, int* joined);
 
   Intrinsics intrinsics_;
   MapperOptions options_;
   std::vector<MapperFrame> frames_;
   std::map<std::size_t, Pose> cameras_;  // by frame index
+  std::map<std::size_t, int> camera_segments_;  // by frame index: the segment of each of cameras_
+  int segment_ = 0;                             // the segment new cameras and points join
+  int next_segment_ = 1;
+  std::set<int> live_segments_ = {0};           // not (yet) joined to another
   std::unordered_map<std::uint64_t, PointState> points_;
   std::unordered_map<std::uint64_t, std::uint32_t> colours_;  // by track: where it was first seen
   std::size_t next_first_ = 0;      // first frame index of the next window
