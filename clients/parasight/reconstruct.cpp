@@ -193,16 +193,36 @@ std::string EvaluateSynthetic(const std::string& uri, const v1::MapSnapshot& map
                   Mean(l->rotation_errors));
     live_json = lb;
   }
+  // Segments that never joined are in worlds of their own: each is also scored on its own (rotations
+  // relative to its first camera).
+  std::string segments_json = "null";
+  if (const auto segments = io::SplitBySegment(map); segments.size() > 1) {
+    segments_json = "[";
+    for (const auto& [segment, part] : segments) {
+      std::vector<Pose> ours, truth;
+      for (const v1::MapCamera& c : part.cameras()) {
+        ours.push_back(io::FromMessage(c.cam_from_world()));
+        truth.push_back(camera.CamFromWorld(static_cast<std::int64_t>(c.frame_id())));
+      }
+      const std::optional<TrajectoryScore> own = ScoreTrajectory(ours, truth);
+      char sb[256];
+      std::snprintf(sb, sizeof sb, "%s{\"id\": %u, \"cameras\": %zu, \"trajectory_rms_percent\": %.4f, \"rotation_mean_deg\": %.4f}",
+                    segments_json.size() > 1 ? ", " : "", segment, ours.size(), own ? 100 * Rms(own->centre_errors) / size : -1.0,
+                    own ? Mean(own->rotation_errors) : -1.0);
+      segments_json += sb;
+    }
+    segments_json += "]";
+  }
   char b[1024];
   std::snprintf(b, sizeof b,
                 "{\"scene_size\": %.6g, \"cameras\": %zu, \"trajectory_rms\": %.6g, \"trajectory_rms_percent\": %.4f, "
                 "\"trajectory_max_percent\": %.4f, \"rotation_mean_deg\": %.4f, \"rotation_max_deg\": %.4f, "
                 "\"points_scored\": %zu, \"point_median_percent\": %.4f, \"point_p90_percent\": %.4f, \"focal_truth\": %.6g, "
-                "\"live_pose\": %s}",
+                "\"live_pose\": %s, \"segments\": %s}",
                 size, cameras->centre_errors.size(), Rms(cameras->centre_errors), 100 * Rms(cameras->centre_errors) / size,
                 100 * PercentileOf(cameras->centre_errors, 1.0) / size, Mean(cameras->rotation_errors),
                 PercentileOf(cameras->rotation_errors, 1.0), point_errors.size(), 100 * PercentileOf(point_errors, 0.5) / size,
-                100 * PercentileOf(point_errors, 0.9) / size, camera.intrinsics().fx, live_json.c_str());
+                100 * PercentileOf(point_errors, 0.9) / size, camera.intrinsics().fx, live_json.c_str(), segments_json.c_str());
   return b;
 }
 

@@ -295,6 +295,31 @@ def test_what_breaks_real_footage_leaves_the_rest_of_the_sequence_posed_in_one_m
         assert max(times) == pytest.approx(199 / 30, abs=1e-3), "the frames after the gap are posed"
 
 
+def test_a_blackout_no_appearance_link_bridges_leaves_two_segments_each_right_and_every_other_frame_posed(parasight, tmp_path):
+    """Three seconds of covered lens in the room: the camera has turned on by then and the first
+    keyframes after it match none of the map's newest by appearance, so no relink bridges the gap. The
+    session goes on in a second map segment; both are right in their own worlds, and the files say so."""
+    out = tmp_path / "segments"
+    result = run(parasight, "reconstruct", "synthetic:room?frames=300&noise=0.5&blackout=100:90", "--out", out, timeout=600)
+    assert result.returncode == 0, result.stderr
+    assert "started map segment 1" in result.stderr
+    report = json.loads((out / "report.json").read_text())
+    assert report["frames_posed"] == 210, report["frames_posed"]  # every frame but the 90 black ones
+    segments = report["segments"]
+    assert segments["count"] == 2, segments
+    assert [s["frames_posed"] for s in segments["segments"]] == [100, 110]
+    assert segments["events"] and segments["events"][0]["event"] == "started map segment 1"
+    for scored in report["ground_truth"]["segments"]:
+        assert scored["trajectory_rms_percent"] < 0.05, scored
+        assert scored["rotation_mean_deg"] < 0.2, scored
+    # The largest segment at the top, each in its own folder.
+    lines = lambda path: [line for line in path.read_text().splitlines() if line and line[0] != "#"]
+    assert len(lines(out / "poses.tum")) == 110
+    assert len(lines(out / "segment-0" / "poses.tum")) == 100
+    assert len(lines(out / "segment-1" / "poses.tum")) == 110
+    assert (out / "segment-1" / "colmap" / "images.txt").exists()
+
+
 def test_a_calibration_for_another_image_size_is_refused_naming_both(parasight, tmp_path):
     """A 1280x720 calibration on a 640x480 camera would be another camera's focal length and
     principal point: refused (exit 2) before any frame is read, both sizes in the message."""

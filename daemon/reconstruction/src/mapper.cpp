@@ -83,6 +83,8 @@ bool MapperOptions::IsValid(std::string* error) const {
     return fail("relink_below >= 0 (0: off), relink_keyframes and relink_new_keyframes >= 1, relink_min_links >= 3");
   }
   if (join_keyframes < 1 || join_min_links < 3) return fail("join_keyframes must be >= 1 and join_min_links >= 3");
+  if (!(segment_start_max_rms_px > 0)) return fail("segment_start_max_rms_px must be positive");
+  if (min_tracks_between_keyframes < 0) return fail("min_tracks_between_keyframes must be >= 0");
   return true;
 }
 
@@ -237,26 +239,57 @@ std::size_t Mapper::ThinPending(std::size_t keep) {
   return waiting - keep;
 }
 
+std::size_t Mapper::FirstBreak(std::size_t first, std::size_t last) const {
+  for (std::size_t f = first + 1; f < last; ++f) {
+    std::unordered_set<std::uint64_t> before;
+    for (const TrackObservation& o : frames_[f - 1].observations) before.insert(o.track);
+    const auto shared = std::count_if(frames_[f].observations.begin(), frames_[f].observations.end(),
+                                      [&](const TrackObservation& o) { return before.count(o.track) != 0; });
+    // (A sparse sequence, whose frames see few tracks each, still shares most of them.)
+    const auto fewest = std::min(frames_[f].observations.size(), frames_[f - 1].observations.size());
+    if (shared < options_.min_tracks_between_keyframes && 2 * static_cast<std::size_t>(shared) < fewest) return f;
+  }
+  return last;
+}
+
 Expected<MapUpdate> Mapper::SolveNextBlock() {
-  const std::size_t length = ReadyWindowLength();
+  std::size_t length = ReadyWindowLength();
   if (length == 0) return FailedPrecondition("no window of frames is ready");
+  // A window ends where its keyframes stop sharing tracks (every track lost in a blackout or a
+  // whip): the two sides would factorize as two unrelated blocks that fit perfectly and say nothing
+  // about each other. A side too short for a block of its own is left out.
+  if (const std::size_t cut = FirstBreak(next_first_, next_first_ + length); cut < next_first_ + length) {
+    constexpr std::size_t kShortest = 4;
+    if (cut - next_first_ < kShortest) {
+      MapUpdate skipped;
+      skipped.block.message = "frames " + std::to_string(frames_[next_first_].frame_id) + "-" + std::to_string(frames_[cut - 1].frame_id) +
+                              " share no tracks with the frames after them: the next window starts after them";
+      next_first_ = cut;
+      bootstrap_tried_ = 0;
+      return skipped;
+    }
+    length = cut - next_first_;
+  }
   const std::size_t first = next_first_;
   const std::size_t last = first + length;
   // The overlap in proportion to the window's length (at least 2 frames shared).
   const std::size_t overlap = std::max<std::size_t>(
       2, length * static_cast<std::size_t>(options_.windows.overlap) / static_cast<std::size_t>(options_.windows.window));
-  const bool bootstrap =
-      options_.bootstrap_window > 0 && cameras_.empty() && length < static_cast<std::size_t>(options_.windows.window);
+  const bool starting_map = cameras_.empty();
+  const bool bootstrap = options_.bootstrap_window > 0 && starting_map && length < static_cast<std::size_t>(options_.windows.window);
   const Intrinsics before = intrinsics_;
   Expected<MapUpdate> update = SolveWindow(first, last, bootstrap);
-  if (bootstrap && cameras_.empty()) {
+  if (bootstrap && update.ok() && !update->block.accepted) {
     // Keep the frames (the next, longer, window starts here again) and the focal guess (the
     // search starts from it again).
     bootstrap_tried_ = length;
-    intrinsics_ = before;
-    if (update.ok()) update->intrinsics_changed = false;
+    if (starting_map) {
+      intrinsics_ = before;
+      update->intrinsics_changed = false;
+    }
   } else {
     next_first_ = first + length - std::min(overlap, length - 1);
+    bootstrap_tried_ = 0;
     SkipDarkFrames();
   }
   return update;
@@ -497,7 +530,9 @@ Expected<MapUpdate> Mapper::SolveWindow(std::size_t first, std::size_t last, boo
     }
     // A block that factorized could still start a segment of its own when the map cannot pose it:
     // what a failed extension added is then taken back.
-    const bool may_start_segment = options_.new_segments && solved.usable && !bootstrap;
+    // (Not on a relinked try: its renamed tracks would be the old segment's; the try is undone and
+    // the window solved again as it came.)
+    const bool may_start_segment = options_.new_segments && solved.usable && !relinking_;
     std::set<std::size_t> cameras_before;
     std::unordered_set<std::uint64_t> points_before;
     if (may_start_segment) {
@@ -505,18 +540,34 @@ Expected<MapUpdate> Mapper::SolveWindow(std::size_t first, std::size_t last, boo
       for (const auto& [track, point] : points_) points_before.insert(track);
     }
     const int posed = ExtendFromMap(first, last, &update);
+    // A segment's first block is checked by nothing later, as the map's first is not: solved as a
+    // first block (both mirror solutions refined when they are close) and held to a tighter RMS.
+    std::optional<detail::SolvedBlock> starts;
+    std::string refused;
     if (posed * 2 < n && may_start_segment) {
+      starts = detail::SolveBlock(window, intrinsics_, options_.windows, true);
+      if (!starts->usable) {
+        refused = "; as a segment of its own: " + starts->message;
+        starts.reset();
+      } else if (!(starts->rms_px <= options_.segment_start_max_rms_px)) {
+        char rough[96];
+        std::snprintf(rough, sizeof rough, "; too rough for a segment of its own (%.2f px)", starts->rms_px);
+        refused = rough;
+        starts.reset();
+      }
+    }
+    if (starts) {
       std::erase_if(cameras_, [&](const auto& c) { return cameras_before.count(c.first) == 0; });
       std::erase_if(camera_segments_, [&](const auto& c) { return cameras_before.count(c.first) == 0; });
       std::erase_if(points_, [&](const auto& p) { return points_before.count(p.first) == 0; });
       update.cameras_added.clear();
       update.points_added.clear();
-      StartSegment(first, last, tracks, solved.points, solved.cam_from_world, &update);
+      StartSegment(first, last, tracks, starts->points, starts->cam_from_world, &update);
       report.accepted = true;
       report.message = why + "; only " + std::to_string(posed) + " frames could be posed from the map: started map segment " +
                        std::to_string(segment_);
     } else if (posed * 2 < n) {
-      report.message = why + "; and only " + std::to_string(posed) + " frames could be posed from the map";
+      report.message = why + "; and only " + std::to_string(posed) + " frames could be posed from the map" + refused;
       update.seconds = SecondsSince(start);
       return update;
     } else {

@@ -107,6 +107,10 @@ struct MapperOptions {
   // The overlap then shrinks in proportion.
   int min_window = 12;
   double min_track_survival = 0.5;
+  // A window also ends before a keyframe that shares fewer than this many tracks (and fewer than
+  // half of what the sparser of the two sees) with the one before it (a blackout or a whip lost them
+  // all): both sides in one factorization would be two unrelated blocks. 0: never.
+  int min_tracks_between_keyframes = 10;
   // Until the first block is accepted there is no live pose. So that it comes sooner than a full
   // window, the first block is tried with `bootstrap_window` frames and, while it fails its check,
   // again every `bootstrap_step` frames more (the frames are kept), up to the full window.
@@ -172,6 +176,9 @@ struct MapperOptions {
   // checks, starts a new segment (see the top of this file) instead of being refused; false: it is
   // refused and the map stops there, as a map without segments does.
   bool new_segments = true;
+  // ... when its refined block reprojects within this (nothing later checks a segment's first block,
+  // and the 6 px every block may have lets in distorted ones) after the first block's mirror test.
+  double segment_start_max_rms_px = 3.0;
   // Joining a segment to an older one: links asked between the segment's newest
   // `relink_new_keyframes` keyframes and up to `join_keyframes` of the older segment's (spread
   // over it); a keyframe resected in the older segment from at least `join_min_links` of them
@@ -272,6 +279,9 @@ class Mapper {
   // `bootstrap`: a try of the first block shorter than a window (MapperOptions::bootstrap_window).
   Expected<MapUpdate> SolveWindow(std::size_t first, std::size_t last, bool bootstrap = false);
   void SkipDarkFrames();  // next_first_ past frames with no observations and no camera
+  // The first frame in (first, last) sharing fewer than min_tracks_between_keyframes tracks with
+  // the frame before it; `last` when none.
+  std::size_t FirstBreak(std::size_t first, std::size_t last) const;
   // The length of the window starting at next_first_ when it is ready, else 0.
   std::size_t ReadyWindowLength() const;
   // When a window's factorization fails its check but the map reaches into the window: pose its
