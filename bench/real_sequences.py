@@ -202,6 +202,8 @@ def run_live(parasight, folder, calib, out, busy):
         command = [str(parasight), "reconstruct", "replay:" + str(folder) + "?rate=realtime", "--free-running",
                    "--out", str(out), "--calib", str(calib)]
         result = subprocess.run(command, capture_output=True, text=True)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "stderr.log").write_text(result.stderr)  # kept with --keep, for a look at a bad run
     finally:
         if spinner:
             spinner.kill()

@@ -563,6 +563,44 @@ TEST(Mapper, ASegmentJoinsTheOlderOneOnceAppearanceLinksPoseItsKeyframesThereAnd
   EXPECT_LT(map->rms_px, 0.6);
 }
 
+TEST(Mapper, AChainOfTurnsCarriesAPoseAcrossFramesAndEndsAfterTooManyMisses) {
+  const TurnInPlace t = MakeTurnInPlace();
+  std::vector<const std::vector<TrackObservation>*> frames;
+  for (int f = 40; f <= 70; ++f) frames.push_back(&t.frames[static_cast<std::size_t>(f)].observations);
+  const std::vector<TrackObservation> nothing;
+  frames[10] = &nothing;  // a frame whose turn cannot be found is passed over
+  const std::optional<Pose> carried = PoseByTurns(t.truth[40], frames, t.intrinsics);
+  ASSERT_TRUE(carried.has_value());
+  // 45 degrees of turning in place, carried to within a fraction of a degree.
+  EXPECT_LT(carried->rotation().angularDistance(t.truth[70].rotation()) * 180 / M_PI, 0.3);
+  EXPECT_LT((carried->Center() - t.truth[70].Center()).norm(), 0.05);
+  for (int k = 10; k < 14; ++k) frames[static_cast<std::size_t>(k)] = &nothing;  // four misses in a row
+  EXPECT_FALSE(PoseByTurns(t.truth[40], frames, t.intrinsics).has_value());
+}
+
+TEST(Mapper, ThinnedWaitingFramesKeepTheOldestAndNewestAndTheMapStaysOneAndRight) {
+  const CoveredOrbit o = MakeCoveredOrbit();
+  Mapper mapper(o.intrinsics, {});
+  EXPECT_EQ(mapper.ThinPending(4), 0u);  // nothing before the first block
+  // A mapper that falls behind after its first blocks: the frames after them wait, then are thinned.
+  for (int f = 0; f < CoveredOrbit::kDark; ++f) {
+    ASSERT_TRUE(mapper.AddFrame(o.frames[static_cast<std::size_t>(f)]).ok());
+    while (f < 12 && mapper.HasBlockReady()) ASSERT_TRUE(mapper.SolveNextBlock().ok());
+  }
+  const std::size_t waiting = mapper.pending_frames();
+  ASSERT_GT(waiting, 12u);
+  const std::size_t dropped = mapper.ThinPending(waiting / 2);
+  EXPECT_GE(dropped, waiting / 2 - 4);  // (the frames shared with the last window are not dropped)
+  EXPECT_EQ(mapper.ThinPending(waiting), 0u);  // no more than that many waiting now
+  while (mapper.HasBlockReady()) ASSERT_TRUE(mapper.SolveNextBlock().ok());
+  ASSERT_TRUE(mapper.Finish().ok());
+  const auto map = mapper.snapshot();
+  EXPECT_EQ(map->segments, 1);
+  EXPECT_EQ(map->cameras.size(), static_cast<std::size_t>(CoveredOrbit::kDark) - dropped);
+  EXPECT_EQ(map->cameras.rbegin()->first, static_cast<std::uint64_t>(CoveredOrbit::kDark - 1));  // the newest is kept
+  EXPECT_LT(OrbitCentreError(*map, o.truth, -1), 0.005);
+}
+
 TEST(Mapper, AnEmptyMapCannotLocalizeAndOutOfOrderFramesAreRefused) {
   const Sequence s = MakeSequence(10, 500, 0.3, 5);
   Mapper mapper(s.intrinsics, {});

@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <deque>
 #include <set>
 #include <unordered_map>
 
@@ -51,6 +52,27 @@ Pose NewestCameraOf(const MapSnapshot& map) {
     if (it->second.segment == map.segment) return it->second.cam_from_world;
   }
   return map.cameras.rbegin()->second.cam_from_world;
+}
+
+// Frames of tracks kept for CarryFromNewestCamera: 5 s at 30 fps.
+constexpr std::size_t kRecentTrackFrames = 150;
+
+// A lost live pose carried from the newest camera of the map's current segment to the frame now
+// (`now`) through the turns of the recent frames after it (reconstruction::PoseByTurns); nullopt when
+// that camera's frame is no longer among them or the chain breaks.
+std::optional<Pose> CarryFromNewestCamera(const MapSnapshot& map,
+                                          const std::deque<std::pair<std::uint64_t, std::vector<reconstruction::TrackObservation>>>& recent,
+                                          const std::vector<reconstruction::TrackObservation>& now, const Intrinsics& intrinsics,
+                                          const reconstruction::RotationOnlyOptions& options) {
+  auto newest = map.cameras.rbegin();
+  while (newest != map.cameras.rend() && newest->second.segment != map.segment) ++newest;
+  if (newest == map.cameras.rend()) return std::nullopt;
+  auto from = std::find_if(recent.begin(), recent.end(), [&](const auto& f) { return f.first == newest->first; });
+  if (from == recent.end()) return std::nullopt;
+  std::vector<const std::vector<reconstruction::TrackObservation>*> frames;
+  for (auto it = from; it != recent.end(); ++it) frames.push_back(&it->second);
+  frames.push_back(&now);
+  return reconstruction::PoseByTurns(newest->second.cam_from_world, frames, intrinsics, options);
 }
 
 // The image's colour at a tracked pixel (the grey level on all three channels for a grey camera),
@@ -406,6 +428,10 @@ void Pipeline::TrackingLoop() {
   reconstruction::LivePoints live_points(options_.live_points);
   std::shared_ptr<const MapSnapshot> live_points_map;  // the snapshot live_points was last reconciled with
   std::pair<int, int> live_world{0, 1};                 // (segment, segments) of the map last posed in
+  // The tracks of the recent frames, so that a lost live pose can be carried from the map's newest
+  // camera (seconds behind on a shared CPU) to the frame now by the turns between them.
+  std::deque<std::pair<std::uint64_t, std::vector<reconstruction::TrackObservation>>> recent_tracks;
+  std::uint64_t carried_from_version = 0;  // the map version a carry was last tried from
   const bool lockstep = options_.lockstep_replay && !info_.live;
   // Only when the tracker runs ahead of the mapper (a live source, a replay not in lockstep or
   // with a lag).
@@ -513,6 +539,16 @@ void Pipeline::TrackingLoop() {
             last_good_frame = mapped.frame_id;
           }
         }
+        if (status == v1::POSE_LOST && options_.live_rotation_only && map->version != carried_from_version) {
+          // Lost, and a newer map: carried from its newest camera through the turns of the frames since.
+          carried_from_version = map->version;
+          if (std::optional<Pose> carried = CarryFromNewestCamera(*map, recent_tracks, mapped.observations, intrinsics, options_.mapper.rotation_only)) {
+            status = v1::POSE_ROTATION_ONLY;
+            last_motion.reset();
+            last_good = *carried;
+            last_good_frame = mapped.frame_id;
+          }
+        }
       }
       if (last_good) *pose.mutable_cam_from_world() = ToMessage(*last_good);
       pose.set_segment(static_cast<std::uint32_t>(map->segment));
@@ -539,6 +575,10 @@ void Pipeline::TrackingLoop() {
     // The tracker follows its tracks from the previous frame it was given, whatever frames a live
     // source dropped in between: the newest posed frame's tracks and pose are where the next turn starts.
     if (status == v1::POSE_TRACKING || status == v1::POSE_ROTATION_ONLY) posed_observations = mapped.observations;
+    if (options_.live_rotation_only && info_.live) {
+      recent_tracks.emplace_back(mapped.frame_id, mapped.observations);
+      while (recent_tracks.size() > kRecentTrackFrames) recent_tracks.pop_front();
+    }
     publisher_->Tracks(std::move(batch));
     publisher_->Pose(std::move(pose));
     const bool keyframe = options_.reconstruct && keyframes.Consider(mapped.observations).keyframe;
@@ -652,16 +692,31 @@ void Pipeline::ReconstructionLoop() {
         if (mapper_frames_.closed_and_empty()) break;
         continue;
       }
-      if (Status s = mapper.AddFrame(std::move(*frame)); !s.ok()) {
-        v1::Event event;
-        event.set_wall_time_ns(WallClockNanoseconds());
-        event.set_warning("mapper: " + s.message());
-        publisher_->Event(event);
+      auto done_with_frame = [&] {
         std::lock_guard lock(lockstep_mutex_);
         ++keyframes_done_;
         if (lockstep) map_after_keyframes_[keyframes_done_] = CurrentMap();
         lockstep_cv_.notify_all();
-        continue;
+      };
+      auto add_frame = [&](reconstruction::MapperFrame f) {
+        if (Status s = mapper.AddFrame(std::move(f)); !s.ok()) {
+          v1::Event event;
+          event.set_wall_time_ns(WallClockNanoseconds());
+          event.set_warning("mapper: " + s.message());
+          publisher_->Event(event);
+          done_with_frame();
+          return false;
+        }
+        return true;
+      };
+      if (!add_frame(std::move(*frame))) continue;
+      if (info_.live) {
+        // Every keyframe already waiting joins before the next block, so that the thinning below
+        // sees the whole backlog: a block takes longer than the frames of a window take to arrive
+        // on a shared CPU, and the queue, not the mapper, would otherwise hold it.
+        while (std::optional<reconstruction::MapperFrame> more = mapper_frames_.Pop(std::chrono::milliseconds(0))) {
+          if (add_frame(std::move(*more))) done_with_frame();
+        }
       }
       if (stop_) continue;  // stopping: take the queued frames, solve only the final map
       if (info_.live && mapper.pending_frames() > window * static_cast<std::size_t>(std::max(1, options_.max_pending_windows))) {
@@ -671,16 +726,11 @@ void Pipeline::ReconstructionLoop() {
       }
       const std::size_t shortest = static_cast<std::size_t>(mapper_options.min_window);
       if (info_.live && options_.thin_pending_keyframes && mapper.pending_frames() > 2 * shortest) {
-        const std::size_t thinned = mapper.ThinPending(shortest);
+        // Every other one at most: kept keyframes further apart than that share too few tracks.
+        const std::size_t thinned = mapper.ThinPending(std::max(shortest, (mapper.pending_frames() + 1) / 2));
         std::lock_guard lock(stats_mutex_);
         stats_.frames_skipped_by_mapper += thinned;
       }
-      auto done_with_frame = [&] {
-        std::lock_guard lock(lockstep_mutex_);
-        ++keyframes_done_;
-        if (lockstep) map_after_keyframes_[keyframes_done_] = CurrentMap();
-        lockstep_cv_.notify_all();
-      };
       while (mapper.HasBlockReady() && !stop_) {
         Expected<reconstruction::MapUpdate> update = mapper.SolveNextBlock();
         if (!update.ok()) {

@@ -317,6 +317,25 @@ std::optional<Pose> PoseByTurn(const Pose& from_pose, const std::vector<TrackObs
   return Pose(rotation, -(rotation * from_pose.Center()));
 }
 
+std::optional<Pose> PoseByTurns(const Pose& start, const std::vector<const std::vector<TrackObservation>*>& frames,
+                                const Intrinsics& intrinsics, const RotationOnlyOptions& options, int max_misses) {
+  if (frames.empty()) return std::nullopt;
+  Pose pose = start;
+  const std::vector<TrackObservation>* from = frames.front();
+  int misses = 0;
+  for (std::size_t i = 1; i < frames.size(); ++i) {
+    std::optional<Pose> turned = PoseByTurn(pose, *from, *frames[i], intrinsics, options);
+    if (!turned) {
+      if (++misses > max_misses || i + 1 == frames.size()) return std::nullopt;
+      continue;
+    }
+    misses = 0;
+    pose = *turned;
+    from = frames[i];
+  }
+  return pose;
+}
+
 Expected<MapUpdate> Mapper::Finish(const LoopSource& find_loops, const LateObservationSource& find_late) {
   const auto start = Clock::now();
   MapUpdate update;

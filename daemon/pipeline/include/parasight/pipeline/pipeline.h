@@ -77,8 +77,8 @@ struct PipelineOptions {
   // A live source whose unsolved keyframes exceed this many windows skips to the newest window.
   int max_pending_windows = 3;
   // ... and before that, once more than twice the shortest window (MapperOptions::min_window) of
-  // keyframes wait for a window, they are thinned to one shortest window (Mapper::ThinPending), so
-  // the map keeps up with the camera on a shared CPU. false: never thinned.
+  // keyframes wait for a window, every other one is dropped (Mapper::ThinPending), so the map keeps
+  // up with the camera on a shared CPU. false: never thinned.
   bool thin_pending_keyframes = true;
   bool refind_map_points = true;  // predict lost map points into the next frame (thesis 5.1.1)
   // When the tracker runs ahead of the mapper (live sources, replays without lockstep): the live

@@ -55,6 +55,15 @@ struct TrackObservation {
 std::optional<Pose> PoseByTurn(const Pose& from_pose, const std::vector<TrackObservation>& from, const std::vector<TrackObservation>& to,
                                const Intrinsics& intrinsics, const RotationOnlyOptions& options = {});
 
+// The pose of the last of `frames` (each a frame's tracks, in order) for a camera that was at
+// `start` in the first and turned about its centre since, chaining PoseByTurn from frame to frame; a
+// frame whose turn is not found is passed over (the next is turned from the one before it), and more
+// than `max_misses` in a row end the chain. nullopt when the last frame could not be turned to.
+// A live pose whose map lags the camera by seconds on a shared CPU is carried this way from the
+// map's newest camera to the frame now.
+std::optional<Pose> PoseByTurns(const Pose& start, const std::vector<const std::vector<TrackObservation>*>& frames,
+                                const Intrinsics& intrinsics, const RotationOnlyOptions& options = {}, int max_misses = 3);
+
 struct MapperFrame {
   std::uint64_t frame_id = 0;
   std::int64_t time_ns = 0;
