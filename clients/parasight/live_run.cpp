@@ -3,6 +3,7 @@
 #include <chrono>
 #include <cstdio>
 #include <mutex>
+#include <string>
 
 #include <csignal>
 #include <thread>
@@ -172,9 +173,10 @@ Expected<LiveRunResult> RunLive(const std::string& uri, const LiveRunOptions& op
   Progress progress(options.label, result.source.frame_count);
   while (!pipeline.WaitUntilFinished(std::chrono::milliseconds(250))) {
     const pipeline::PipelineStats s = pipeline.Stats();
-    char extra[160];
-    std::snprintf(extra, sizeof extra, "map %llu cameras, %llu points; poses %llu tracking, %llu lost",
-                  static_cast<unsigned long long>(s.map_cameras), static_cast<unsigned long long>(s.map_points),
+    char extra[192];
+    const std::string segments = s.map_segments > 1 ? " in " + std::to_string(s.map_segments) + " segments" : "";
+    std::snprintf(extra, sizeof extra, "map %llu cameras, %llu points%s; poses %llu tracking, %llu lost",
+                  static_cast<unsigned long long>(s.map_cameras), static_cast<unsigned long long>(s.map_points), segments.c_str(),
                   static_cast<unsigned long long>(s.poses_tracking), static_cast<unsigned long long>(s.poses_lost));
     progress.Update(static_cast<std::int64_t>(s.frames_tracked), extra);
   }

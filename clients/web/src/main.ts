@@ -44,12 +44,13 @@ const state = {
 (window as any).parasight = state;
 
 const $ = (id: string) => document.getElementById(id)!;
-const mapPoints = new Map<string, { x: number; y: number; z: number; colour: number }>();
-const mapCameras = new Map<string, { frame: number; pose: PoseLike }>();
+const mapPoints: PointMap = new Map();
+const mapCameras: CameraMap = new Map();
 let tracks = new Map<string, TrackedPoint>();
 const lostMarks: { x: number; y: number; frame: number }[] = [];
 let imageSize = { width: 640, height: 480 };
 let mapDirty = false;
+let liveSegment = 0;  // the map segment of the newest live pose: the one the 3D view shows
 let latestPose: any = null;
 let tracksChanged = false;
 // The page's frame clock: what the daemon sends (tracks at the camera's rate, the map, the live
@@ -211,22 +212,30 @@ function onPreview(p: any) {
 
 function onPose(pose: any) {
   state.poses++;
+  // A map whose session went on in a new segment is in several worlds: the 3D view shows the one the
+  // live pose is in (FramePose.segment).
+  if ((pose.segment ?? 0) !== liveSegment) {
+    liveSegment = pose.segment ?? 0;
+    mapDirty = true;
+  }
   state.poseStatus = protocol.enumName("PoseStatus", pose.status ?? 0);
   if (pose.intrinsics?.width) imageSize = { width: pose.intrinsics.width, height: pose.intrinsics.height };
   history.latency.push(pose.latencyMs ?? 0);
   latestPose = pose;
 }
 
-type PointMap = Map<string, { x: number; y: number; z: number; colour: number }>;
-type CameraMap = Map<string, { frame: number; pose: PoseLike }>;
+type PointMap = Map<string, { x: number; y: number; z: number; colour: number; segment: number }>;
+type CameraMap = Map<string, { frame: number; pose: PoseLike; segment: number }>;
 
 function applyPoints(list: any[], into: PointMap = mapPoints) {
   for (const p of list ?? []) {
-    into.set(key(p.pointId), { x: p.position?.x ?? 0, y: p.position?.y ?? 0, z: p.position?.z ?? 0, colour: p.colourRgb ?? 0 });
+    into.set(key(p.pointId), {
+      x: p.position?.x ?? 0, y: p.position?.y ?? 0, z: p.position?.z ?? 0, colour: p.colourRgb ?? 0, segment: p.segment ?? 0,
+    });
   }
 }
 function applyCameras(list: any[], into: CameraMap = mapCameras) {
-  for (const c of list ?? []) into.set(key(c.frameId), { frame: num(c.frameId), pose: c.camFromWorld ?? {} });
+  for (const c of list ?? []) into.set(key(c.frameId), { frame: num(c.frameId), pose: c.camFromWorld ?? {}, segment: c.segment ?? 0 });
 }
 // One MapDelta applied to a map (the live one, or one the timeline rebuilds).
 function applyDelta(d: any, points: PointMap, cameras: CameraMap) {
@@ -483,8 +492,8 @@ function refresh() {
   }
   if (mapDirty && scrubbedTo === null) {
     mapDirty = false;
-    view.setPoints(mapPoints.values());
-    const cameras = [...mapCameras.values()].sort((a, b) => a.frame - b.frame).map((c) => c.pose);
+    view.setPoints([...mapPoints.values()].filter((p) => p.segment === liveSegment));
+    const cameras = [...mapCameras.values()].filter((c) => c.segment === liveSegment).sort((a, b) => a.frame - b.frame).map((c) => c.pose);
     view.setCameras(cameras, imageSize.width / imageSize.height);
   }
   state.points = mapPoints.size;

@@ -639,6 +639,7 @@ void Pipeline::TrackingLoop() {
       s.set_frames_total(stats_.frames_tracked);
       s.set_map_version(stats_.map_version);
       s.set_map_points(stats_.map_points);
+      s.set_map_segments(static_cast<std::uint32_t>(stats_.map_segments));
       publisher_->Stats(std::move(s));
     }
   }
@@ -976,6 +977,7 @@ void Pipeline::PublishUpdate(const reconstruction::MapUpdate& update, bool final
     stats_.map_version = map_version_;
     stats_.map_points = map->points.size();
     stats_.map_cameras = map->cameras.size();
+    stats_.map_segments = map->segments;
     stats_.focal_px = map->intrinsics.fx;
   }
   publisher_->Map(std::move(delta), std::move(snapshot), final);

@@ -162,6 +162,7 @@ struct PipelineStats {
   reconstruction::KeyframeSelectorOptions keyframe_options;
   std::uint64_t map_version = 0;
   std::uint64_t map_points = 0, map_cameras = 0;
+  int map_segments = 1;  // apart now (reconstruction::MapSnapshot::segments)
   double focal_px = 0;               // the map's current focal length
   bool finished = false;             // a finite source ended and its map is final
   std::string last_error;
