@@ -18,7 +18,7 @@ Expected<SyntheticSourceOptions> SyntheticSourceOptions::FromUri(const SourceUri
   SyntheticSourceOptions o;
   const std::string scene = uri.path().empty() ? "object" : uri.path();
   const std::optional<synthetic::SceneKind> kind = synthetic::ParseSceneKind(scene);
-  if (!kind) return InvalidArgument("unknown synthetic scene '" + scene + "' (use room, object or terrain)");
+  if (!kind) return InvalidArgument("unknown synthetic scene '" + scene + "' (use room, object, terrain or board)");
   o.camera.scene = *kind;
 
   // Each lookup either yields a value or an error naming the parameter.

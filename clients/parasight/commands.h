@@ -28,5 +28,6 @@ Runner RegisterReconstruct(CLI::App& app);
 Runner RegisterExport(CLI::App& app);
 Runner RegisterSession(CLI::App& app);
 Runner RegisterRenderPath(CLI::App& app);
+Runner RegisterCalibrate(CLI::App& app);
 
 }  // namespace parasight::cli

@@ -34,6 +34,7 @@ int main(int argc, char** argv) {
   runners["export"] = parasight::cli::RegisterExport(app);
   runners["session"] = parasight::cli::RegisterSession(app);
   runners["render-path"] = parasight::cli::RegisterRenderPath(app);
+  runners["calibrate"] = parasight::cli::RegisterCalibrate(app);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

@@ -2,6 +2,7 @@
 parasight_add_layer_library(tracking parasight_tracking
   SOURCES
     src/affine_alignment.cpp
+    src/board_calibration.cpp
     src/image_pyramid.cpp
     src/lucas_kanade.cpp
     src/sparse_flow.cpp

@@ -37,6 +37,7 @@ CameraPath::CameraPath(SceneKind kind, std::uint64_t seed, ShakeOptions shake)
     case SceneKind::kRoom: translation_shake_metres_ = 0.01; break;
     case SceneKind::kObject: translation_shake_metres_ = 0.04; break;
     case SceneKind::kTerrain: translation_shake_metres_ = 0.3; break;
+    case SceneKind::kBoard: translation_shake_metres_ = 0.003; break;
   }
 }
 
@@ -73,6 +74,17 @@ Pose CameraPath::CamFromWorldAt(double t) const {
       target = Eigen::Vector3d(1.5 * std::sin(kTwoPi * t / 23.0), 1.0 * std::cos(kTwoPi * t / 19.0), 5.0);
       break;
     }
+    case SceneKind::kBoard: {
+      // A webcam waved over a board on a desk: 0.3 to 0.55 m away, tilted 5 to 45 degrees from
+      // straight above towards every side, the board wandering over the whole image (and partly
+      // out of it at times): the spread of views a calibration needs.
+      const double tilt = (25.0 + 20.0 * std::sin(kTwoPi * t / 17.0)) * M_PI / 180.0;
+      const double azimuth = phase_ + kTwoPi * t / 11.0;
+      const double distance = 0.425 + 0.125 * std::sin(kTwoPi * t / 7.3);
+      eye = distance * Eigen::Vector3d(std::sin(tilt) * std::cos(azimuth), std::sin(tilt) * std::sin(azimuth), std::cos(tilt));
+      target = Eigen::Vector3d(0.11 * std::sin(kTwoPi * t / 5.1), 0.08 * std::cos(kTwoPi * t / 6.7), 0.0);
+      break;
+    }
     case SceneKind::kTerrain: {
       // Fly a 150 m circle at about 75 m, looking forwards and 50 degrees down.
       const double theta = phase_ + kTwoPi * t / 90.0;
@@ -84,7 +96,17 @@ Pose CameraPath::CamFromWorldAt(double t) const {
       break;
     }
   }
+  if (kind_ == SceneKind::kBoard) {
+    // The up vector is chosen here too: the camera rolls about its axis as a hand does.
+    const double roll = M_PI / 2 + 0.6 * std::sin(kTwoPi * t / 9.0 + phase_);
+    return Shaken(eye + shake_scale_ * translation_shake_metres_ * ShakeVector(translation_waves_, t), target,
+                  Eigen::Vector3d(std::cos(roll), std::sin(roll), 0.0), t);
+  }
   eye += shake_scale_ * translation_shake_metres_ * ShakeVector(translation_waves_, t);
+  return Shaken(eye, target, up, t);
+}
+
+Pose CameraPath::Shaken(const Eigen::Vector3d& eye, const Eigen::Vector3d& target, const Eigen::Vector3d& up, double t) const {
   const Pose smooth = Pose::CamFromWorldLookAt(eye, target, up);
   if (shake_scale_ == 0.0) return smooth;
   // Rotational shake is applied in the camera frame, as a hand turns the camera about itself.

@@ -13,6 +13,8 @@ constexpr int kTextureSize = 2048;
 constexpr int kClutterTexture = 0;
 constexpr int kFacadeTexture = 1;
 constexpr int kTerrainTexture = 2;
+constexpr int kBoardTexture = 3;  // the board scene only
+constexpr int kBoardTextureSize = 1024;
 
 // Smooth random field in [lo, hi]: a small random image upsampled with bicubic interpolation.
 cv::Mat SmoothNoise(cv::RNG& rng, int size, int cells, double lo, double hi) {
@@ -145,6 +147,31 @@ cv::Mat TerrainTexture(cv::RNG& rng) {
              rng.uniform(3, 8), cv::LINE_AA);
   }
   cv::GaussianBlur(tex, tex, cv::Size(0, 0), 0.7);
+  return tex;
+}
+
+// The chessboard with its white margin, filling the whole texture: texel (u, v) covers board units
+// [u, u+1) x [v, v+1) scaled to the board's squares plus margin. Each texel is the exact share of
+// black inside it (4 x 4 samples), so edges and corners land where the geometry puts them.
+cv::Mat BoardTexture(const BoardPattern& board) {
+  const int n = kBoardTextureSize;
+  const int squares_across = board.corners_across + 1, squares_down = board.corners_down + 1;
+  const double units_across = squares_across + 2.0, units_down = squares_down + 2.0;  // with the margin
+  cv::Mat tex(n, n, CV_8U);
+  for (int v = 0; v < n; ++v) {
+    for (int u = 0; u < n; ++u) {
+      int black = 0;
+      for (int sv = 0; sv < 4; ++sv) {
+        for (int su = 0; su < 4; ++su) {
+          const double x = (u + (su + 0.5) / 4.0) / n * units_across - 1.0;  // squares from the board's corner
+          const double y = (v + (sv + 0.5) / 4.0) / n * units_down - 1.0;
+          if (x < 0 || y < 0 || x >= squares_across || y >= squares_down) continue;
+          black += ((static_cast<int>(x) + static_cast<int>(y)) % 2 == 0) ? 1 : 0;
+        }
+      }
+      tex.at<std::uint8_t>(v, u) = static_cast<std::uint8_t>(std::lround(235.0 - (235.0 - 20.0) * black / 16.0));
+    }
+  }
   return tex;
 }
 
@@ -307,6 +334,28 @@ Mesh BuildTerrain(cv::RNG& rng) {
   return b.Take();
 }
 
+// A chessboard (kBoardPattern) on a cluttered desk: a hand-held webcam pointed at a printed board.
+Mesh BuildBoard(cv::RNG& rng, const BoardPattern& board) {
+  MeshBuilder b(rng);
+  using V = Eigen::Vector3d;
+  // The desk, 2 mm under the board so the two never fight over a pixel.
+  b.AddQuad(V(-1.0, -0.8, -0.002), V(1.0, -0.8, -0.002), V(1.0, 0.8, -0.002), V(-1.0, 0.8, -0.002), kClutterTexture, 1500.0);
+  // The board: texel (0, 0) at its -x, +y corner, u along +x and v along -y (rows run down the
+  // image when the camera looks at it with +y up), the whole texture over board and margin.
+  const double half_x = 0.5 * (board.corners_across + 3) * board.square_metres;
+  const double half_y = 0.5 * (board.corners_down + 3) * board.square_metres;
+  Eigen::Matrix<double, 2, 4> uv = Eigen::Matrix<double, 2, 4>::Zero();
+  uv(0, 0) = kBoardTextureSize / (2.0 * half_x);
+  uv(0, 3) = kBoardTextureSize / 2.0;
+  uv(1, 1) = -kBoardTextureSize / (2.0 * half_y);
+  uv(1, 3) = kBoardTextureSize / 2.0;
+  const int a = b.AddVertex(V(-half_x, half_y, 0)), c = b.AddVertex(V(half_x, half_y, 0));
+  const int d = b.AddVertex(V(half_x, -half_y, 0)), e = b.AddVertex(V(-half_x, -half_y, 0));
+  b.AddTriangle({a, c, d}, kBoardTexture, uv);
+  b.AddTriangle({a, d, e}, kBoardTexture, uv);
+  return b.Take();
+}
+
 }  // namespace
 
 Texture::Texture(const cv::Mat& level0) {
@@ -325,6 +374,7 @@ std::optional<SceneKind> ParseSceneKind(std::string_view name) {
   if (name == "room") return SceneKind::kRoom;
   if (name == "object") return SceneKind::kObject;
   if (name == "terrain") return SceneKind::kTerrain;
+  if (name == "board") return SceneKind::kBoard;
   return std::nullopt;
 }
 
@@ -333,6 +383,7 @@ const char* SceneKindName(SceneKind kind) {
     case SceneKind::kRoom: return "room";
     case SceneKind::kObject: return "object";
     case SceneKind::kTerrain: return "terrain";
+    case SceneKind::kBoard: return "board";
   }
   return "unknown";
 }
@@ -506,6 +557,10 @@ std::shared_ptr<const Scene> BuildScene(SceneKind kind, std::uint64_t seed) {
                                      std::hypot(21.0, 12.5));
     case SceneKind::kTerrain:
       return std::make_shared<Scene>(kind, BuildTerrain(rng), std::move(textures), 230.0F, 300.0);
+    case SceneKind::kBoard:
+      textures.emplace_back(BoardTexture(kBoardPattern));
+      return std::make_shared<Scene>(kind, BuildBoard(rng, kBoardPattern), std::move(textures), 128.0F,
+                                     (kBoardPattern.corners_across + 3) * kBoardPattern.square_metres);
   }
   return nullptr;
 }

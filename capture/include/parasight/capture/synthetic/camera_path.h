@@ -33,6 +33,8 @@ class CameraPath {
     double phase;
   };
   Eigen::Vector3d ShakeVector(const std::array<std::array<Wave, 4>, 3>& waves, double t) const;
+  // The look-at pose with the rotational shake applied in the camera frame.
+  Pose Shaken(const Eigen::Vector3d& eye, const Eigen::Vector3d& target, const Eigen::Vector3d& up, double t) const;
 
   SceneKind kind_;
   double shake_scale_;

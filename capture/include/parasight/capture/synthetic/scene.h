@@ -1,5 +1,6 @@
 #pragma once
-// Textured triangle scenes for the synthetic camera: `room`, `object` and `terrain`.
+// Textured triangle scenes for the synthetic camera: `room`, `object`, `terrain`, and `board` (a
+// calibration chessboard lying on a desk, for `parasight calibrate`).
 //
 // World coordinates are metres with z up. Every triangle carries an affine map from a world point
 // on its plane to texel coordinates, so texturing is exact under perspective (the renderer
@@ -46,9 +47,23 @@ struct Mesh {
   std::vector<Triangle> triangles;
 };
 
-enum class SceneKind { kRoom, kObject, kTerrain };
+enum class SceneKind { kRoom, kObject, kTerrain, kBoard };
 std::optional<SceneKind> ParseSceneKind(std::string_view name);
 const char* SceneKindName(SceneKind kind);
+
+// The `board` scene's chessboard: OpenCV's classic 9 x 6 inner corners of 25 mm squares (10 x 7
+// squares inside a white margin one square wide), lying on the desk plane z = 0, centred on the
+// origin, its x axis along the world's x.
+struct BoardPattern {
+  int corners_across = 9;
+  int corners_down = 6;
+  double square_metres = 0.025;
+  // World position of inner corner (column, row), row-major from the corner at -x, +y.
+  Eigen::Vector3d Corner(int column, int row) const {
+    return {(column - 0.5 * (corners_across - 1)) * square_metres, (0.5 * (corners_down - 1) - row) * square_metres, 0.0};
+  }
+};
+inline constexpr BoardPattern kBoardPattern{};
 
 class Scene final : public SceneGeometry {
  public:

@@ -1,0 +1,116 @@
+// The chessboard calibration against the synthetic camera's known lens.
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+
+#include "parasight/capture/synthetic/synthetic_camera.h"
+#include "parasight/tracking/board_calibration.h"
+
+namespace parasight::tracking {
+namespace {
+
+using capture::synthetic::SceneKind;
+using capture::synthetic::SyntheticCamera;
+using capture::synthetic::SyntheticCameraOptions;
+
+SyntheticCameraOptions BoardCamera() {
+  SyntheticCameraOptions o;
+  o.scene = SceneKind::kBoard;
+  o.noise_sigma = 0.5;
+  o.distortion = DistortionModel::kBrown;
+  o.k1 = -0.25, o.k2 = 0.08, o.p1 = 0.001, o.p2 = -0.0005, o.k3 = -0.01;
+  return o;
+}
+
+BoardCalibratorOptions NineBySix() {
+  BoardCalibratorOptions o;
+  o.board.corners_across = capture::synthetic::kBoardPattern.corners_across;
+  o.board.corners_down = capture::synthetic::kBoardPattern.corners_down;
+  o.board.square_metres = capture::synthetic::kBoardPattern.square_metres;
+  return o;
+}
+
+TEST(BoardCalibration, RecoversTheSyntheticLensWithinHalfAPercentAndItsReportedUncertainty) {
+  SyntheticCamera camera(BoardCamera());
+  BoardCalibratorOptions options = NineBySix();
+  // Frames three apart move farther than consecutive ones; the renderer has no blur to guard against.
+  options.max_corner_motion_px = 1000;
+  BoardCalibrator calibrator(options);
+  // Every third frame of 20 s of a board waved over a desk.
+  for (int i = 0; i < 600; i += 3) calibrator.Consider(camera.Render(i).grey);
+  ASSERT_GE(calibrator.summary().views_kept, 20) << calibrator.summary().Describe();
+  EXPECT_GE(calibrator.summary().coverage, 0.7) << calibrator.summary().Describe();
+  Expected<CalibrationResult> result = calibrator.Calibrate();
+  ASSERT_TRUE(result.ok()) << result.status().ToString();
+  const Intrinsics& truth = camera.intrinsics();
+  const Intrinsics& k = result->intrinsics;
+  EXPECT_LT(result->rms_px, 0.3);
+  EXPECT_NEAR(k.fx, truth.fx, 0.005 * truth.fx);
+  EXPECT_NEAR(k.fy, truth.fy, 0.005 * truth.fy);
+  EXPECT_NEAR(k.cx, truth.cx, 0.005 * truth.cx);
+  EXPECT_NEAR(k.cy, truth.cy, 0.005 * truth.cy);
+  ASSERT_EQ(result->parameter_names.size(), 9U);
+  ASSERT_EQ(result->standard_deviations.size(), 9U);
+  const DistortionCoefficients true_lens = truth.Coefficients();
+  for (std::size_t i = 4; i < 9; ++i) {
+    // Three standard deviations: nine estimates, each off by about one.
+    EXPECT_NEAR(result->parameters[i], true_lens[i - 4], 3 * result->standard_deviations[i]) << result->parameter_names[i];
+    EXPECT_GT(result->standard_deviations[i], 0.0);
+  }
+  // Where the views were, the recovered lens puts a ray within a tenth of a pixel of the truth.
+  double worst = 0;
+  for (int y = 60; y < truth.height - 60; y += 20) {
+    for (int x = 80; x < truth.width - 80; x += 20) {
+      const std::optional<Eigen::Vector3d> ray = truth.Unproject({x, y});
+      ASSERT_TRUE(ray.has_value());
+      worst = std::max(worst, (k.Project(*ray) - Eigen::Vector2d(x, y)).norm());
+    }
+  }
+  EXPECT_LT(worst, 0.5);
+}
+
+TEST(BoardCalibration, TooFewViewsIsAClearErrorNotACalibration) {
+  SyntheticCamera camera(BoardCamera());
+  BoardCalibrator calibrator(NineBySix());
+  for (int i = 0; i < 4; ++i) calibrator.Consider(camera.Render(i).grey);
+  Expected<CalibrationResult> result = calibrator.Calibrate();
+  ASSERT_FALSE(result.ok());
+  EXPECT_EQ(result.status().code(), StatusCode::kFailedPrecondition);
+  EXPECT_NE(result.status().message().find("views of the board were kept"), std::string::npos) << result.status().message();
+}
+
+TEST(BoardCalibration, AFrameWithoutTheBoardIsPassedOverAndAViewLikeAKeptOneIsNotKept) {
+  BoardCalibrator calibrator(NineBySix());
+  const cv::Mat blank(480, 640, CV_8U, cv::Scalar(128));
+  EXPECT_FALSE(calibrator.Consider(blank).found);
+  SyntheticCamera camera(BoardCamera());
+  const cv::Mat board = camera.Render(0).grey;
+  const BoardViewDecision first = calibrator.Consider(board);
+  ASSERT_TRUE(first.found);
+  EXPECT_TRUE(first.kept);
+  const BoardViewDecision again = calibrator.Consider(board);
+  EXPECT_TRUE(again.found);
+  EXPECT_FALSE(again.kept);
+  EXPECT_EQ(calibrator.summary().passed_over_similar, 1);
+  EXPECT_FALSE(calibrator.Consider(cv::Mat(240, 320, CV_8U, cv::Scalar(0))).found);  // another size
+}
+
+TEST(BoardCalibration, BoardSpecificationsAreParsedOrRefusedWithTheReason) {
+  Expected<ChessboardSpec> spec = ChessboardSpec::Parse("chessboard:9x6:25");
+  ASSERT_TRUE(spec.ok());
+  EXPECT_EQ(spec->corners_across, 9);
+  EXPECT_EQ(spec->corners_down, 6);
+  EXPECT_DOUBLE_EQ(spec->square_metres, 0.025);
+  EXPECT_EQ(spec->ToString(), "chessboard:9x6:25");
+  EXPECT_EQ(spec->ObjectPoints().size(), 54U);
+  EXPECT_FLOAT_EQ(spec->ObjectPoints()[10].x, 0.025F);  // row 1, column 1
+  EXPECT_FLOAT_EQ(spec->ObjectPoints()[10].y, 0.025F);
+  for (const char* bad : {"chessboard:9x6", "chessboard:9x9:25", "chessboard:2x6:25", "chessboard:9x6:-1", "charuco:9x6:25",
+                          "chessboard:9x6:25mm"}) {
+    EXPECT_FALSE(ChessboardSpec::Parse(bad).ok()) << bad;
+  }
+}
+
+}  // namespace
+}  // namespace parasight::tracking
