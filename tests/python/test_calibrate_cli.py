@@ -1,0 +1,52 @@
+"""`parasight calibrate` on the synthetic board with a known lens, and its YAML used through --calib
+to reconstruct another scene seen through the same lens."""
+import json
+import re
+
+from test_cli import run
+
+LENS = "k1=-0.25&k2=0.08&k3=-0.01&p1=0.001&p2=-0.0005"
+TRUE_FOCAL = 320 / 0.6008606190275604  # 640 px over a 62 degree field of view: 0.5 width / tan(31 deg)
+
+
+def yaml_numbers(text, key):
+    block = re.search(key + r":.*?data: \[(.*?)\]", text, re.S)
+    assert block, f"no {key} in the calibration"
+    return [float(v) for v in block.group(1).replace("\n", " ").split(",")]
+
+
+def test_a_board_calibration_recovers_the_lens_and_poses_another_scene_through_it(parasight, tmp_path):
+    calib = tmp_path / "calib.yaml"
+    result = run(parasight, "calibrate", f"synthetic:board?frames=450&noise=0.5&{LENS}", "--out", calib, timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert "views kept" in result.stderr and "RMS" in result.stdout
+    text = calib.read_text()
+    camera = yaml_numbers(text, "camera_matrix")
+    fx, cx, fy, cy = camera[0], camera[2], camera[4], camera[5]
+    assert abs(fx / TRUE_FOCAL - 1) < 0.005 and abs(fy / TRUE_FOCAL - 1) < 0.005, (fx, fy)
+    assert abs(cx - 319.5) < 0.005 * 319.5 and abs(cy - 239.5) < 0.005 * 239.5, (cx, cy)
+    k1, k2, p1, p2, k3 = yaml_numbers(text, "distortion_coefficients")
+    assert abs(k1 + 0.25) < 0.01 and abs(k2 - 0.08) < 0.02, (k1, k2)
+    assert "distortion_model: plumb_bob" in text and "standard_deviations:" in text
+
+    # The same lens on the object scene, calibrated only by the file just written.
+    out = tmp_path / "object"
+    result = run(parasight, "reconstruct", f"synthetic:object?frames=90&noise=0.5&{LENS}", "--calib", calib,
+                 "--out", out, timeout=600)
+    assert result.returncode == 0, result.stderr
+    report = json.loads((out / "report.json").read_text())
+    assert report["intrinsics"]["calibrated"] is True
+    assert report["frames_posed"] == 90
+    assert report["ground_truth"]["rotation_mean_deg"] < 0.2
+    assert report["ground_truth"]["trajectory_rms_percent"] < 0.05
+
+
+def test_calibrate_refuses_a_square_board_and_says_when_it_saw_too_few_views(parasight, tmp_path):
+    result = run(parasight, "calibrate", "synthetic:board?frames=5", "--board", "chessboard:9x9:25",
+                 "--out", tmp_path / "c.yaml")
+    assert result.returncode == 2
+    assert "square board is ambiguous" in result.stderr
+    result = run(parasight, "calibrate", "synthetic:object?frames=20", "--out", tmp_path / "c.yaml", timeout=120)
+    assert result.returncode == 1
+    assert "views of the board were kept" in result.stderr
+    assert not (tmp_path / "c.yaml").exists()
