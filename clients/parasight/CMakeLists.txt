@@ -1,7 +1,7 @@
 include(GNUInstallDirs)
 configure_file(version.h.in ${CMAKE_CURRENT_BINARY_DIR}/parasight_version.h @ONLY)
 parasight_add_program(parasight
-  SOURCES main.cpp synth.cpp demo.cpp info.cpp factorize.cpp record.cpp sources.cpp track.cpp subscribe.cpp reconstruct.cpp progress.cpp live_run.cpp export.cpp session.cpp render_path.cpp client_connection.cpp calibrate.cpp
+  SOURCES main.cpp synth.cpp demo.cpp info.cpp factorize.cpp record.cpp sources.cpp track.cpp subscribe.cpp reconstruct.cpp progress.cpp live_run.cpp export.cpp session.cpp render_path.cpp client_connection.cpp calibrate.cpp scale_from.cpp
   LINK parasight_capture parasight_tracking parasight_reconstruction parasight_pipeline parasight_server parasight_io parasight_proto opencv_imgcodecs opencv_videoio CLI11::CLI11)
 target_include_directories(parasight PRIVATE ${CMAKE_CURRENT_BINARY_DIR})
 install(TARGETS parasight RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})

@@ -62,7 +62,7 @@ Runner RegisterCalibrate(CLI::App& app) {
       "no kept view covers, and OpenCV's calibration solves the camera over the kept views, dropping\n"
       "views that disagree with the rest. Move the board over the whole image, near and far, tilted\n"
       "up to ~45 degrees each way; the progress line shows views kept and the image coverage.\n"
-      "Writes the OpenCV calibration YAML that --calib and parasightd's [camera] calibration read,\n"
+      "Writes the OpenCV calibration YAML that --calib and parasightd (--calib, or calibration: in its configuration) read,\n"
       "with the RMS reprojection error and each parameter's standard deviation, and prints them.\n"
       "Stops at the end of a finite source, at --count frames, when --max-views are kept, or on\n"
       "Ctrl-C / SIGTERM (then it calibrates from the views kept so far).\n"

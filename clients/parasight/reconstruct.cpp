@@ -17,6 +17,7 @@
 
 #include "commands.h"
 #include "live_run.h"
+#include "scale_from.h"
 #include "parasight/capture/source_uri.h"
 #include "parasight/capture/synthetic_source.h"
 #include "parasight/io/map_files.h"
@@ -218,16 +219,17 @@ std::string EvaluateSynthetic(const std::string& uri, const v1::MapSnapshot& map
                 "{\"scene_size\": %.6g, \"cameras\": %zu, \"trajectory_rms\": %.6g, \"trajectory_rms_percent\": %.4f, "
                 "\"trajectory_max_percent\": %.4f, \"rotation_mean_deg\": %.4f, \"rotation_max_deg\": %.4f, "
                 "\"points_scored\": %zu, \"point_median_percent\": %.4f, \"point_p90_percent\": %.4f, \"focal_truth\": %.6g, "
-                "\"live_pose\": %s, \"segments\": %s}",
+                "\"map_to_truth_scale\": %.6g, \"live_pose\": %s, \"segments\": %s}",
                 size, cameras->centre_errors.size(), Rms(cameras->centre_errors), 100 * Rms(cameras->centre_errors) / size,
                 100 * PercentileOf(cameras->centre_errors, 1.0) / size, Mean(cameras->rotation_errors),
                 PercentileOf(cameras->rotation_errors, 1.0), point_errors.size(), 100 * PercentileOf(point_errors, 0.5) / size,
-                100 * PercentileOf(point_errors, 0.9) / size, camera.intrinsics().fx, live_json.c_str(), segments_json.c_str());
+                100 * PercentileOf(point_errors, 0.9) / size, camera.intrinsics().fx, align.scale, live_json.c_str(),
+                segments_json.c_str());
   return b;
 }
 
 struct SourceArgs {
-  std::string source, calib, out;
+  std::string source, calib, out, scale_from;
   int window = 0, overlap = 0;
   int keyframe_interval = pipeline::PipelineOptions().keyframe_interval;
   reconstruction::KeyframeSelectorOptions keyframes = pipeline::PipelineOptions().keyframes;
@@ -287,6 +289,12 @@ int ReconstructSource(const SourceArgs& args) {
   if (options.pipeline.mapper.windows.overlap >= options.pipeline.mapper.windows.window) {
     std::fprintf(stderr, "parasight reconstruct: --overlap must be smaller than --window\n");
     return kExitUsage;
+  }
+  if (!args.scale_from.empty()) {
+    if (Status s = CheckScaleFrom(args.scale_from, args.source); !s.ok()) {
+      std::fprintf(stderr, "parasight reconstruct: %s\n", s.message().c_str());
+      return kExitUsage;
+    }
   }
   options.collect_tracks = true;
   Expected<LiveRunResult> run = RunLive(args.source, options);
@@ -348,6 +356,27 @@ int ReconstructSource(const SourceArgs& args) {
     map.clear_cameras();
     for (v1::MapCamera& c : all) *map.add_cameras() = std::move(c);
   }
+  // Metres, when asked for and the board was seen: every file below is then in metres. A board that
+  // cannot fix the scale leaves the map in its own units, written all the same, and fails the run.
+  std::string scale_json = "null", scale_error;
+  if (!args.scale_from.empty()) {
+    std::fprintf(stderr, "parasight reconstruct: looking for the board (%s) in the posed frames\n", args.scale_from.c_str());
+    Expected<ScaleFromResult> scaled = ScaleMapFromBoard(args.scale_from, args.source, &map);
+    if (scaled.ok()) {
+      char sj[400];
+      std::snprintf(sj, sizeof sj,
+                    "{\"metres_per_map_unit\": %.9g, \"from\": %s, \"frames\": %d, \"corners\": %d, \"spread_percent\": %.3f, "
+                    "\"ray_angle_deg\": %.2f}",
+                    scaled->scale.metres_per_unit, io::JsonString(scaled->source).c_str(), scaled->scale.sightings,
+                    scaled->scale.corners_used, scaled->scale.spread_percent, scaled->scale.ray_angle_degrees);
+      scale_json = sj;
+      std::fprintf(stderr, "parasight reconstruct: the map is in metres (%s; %.6g m per map unit, spread %.2f %%)\n",
+                   scaled->source.c_str(), scaled->scale.metres_per_unit, scaled->scale.spread_percent);
+    } else {
+      scale_error = scaled.status().message();
+      scale_json = "{\"error\": " + io::JsonString(scale_error) + "}";
+    }
+  }
   std::vector<io::NamedFile> files;
   for (v1::ExportFormat format : {v1::EXPORT_TUM, v1::EXPORT_PLY, v1::EXPORT_COLMAP_TEXT}) {
     Expected<std::vector<io::NamedFile>> made = io::MapFiles(map, format);
@@ -389,6 +418,7 @@ int ReconstructSource(const SourceArgs& args) {
          << ",\n  \"keyframe_choice\": " << io::JsonString(keyframe_choice)
          << ",\n  \"focal_choice\": " << (run->stats.focal_choice.empty() ? std::string("null") : io::JsonString(run->stats.focal_choice))
          << ",\n  \"points\": " << map.points_size()
+         << ",\n  \"unit\": " << (map.unit() == v1::MAP_UNIT_METRES ? "\"metres\"" : "\"map units\"") << ",\n  \"scale\": " << scale_json
          << ",\n  \"rms_reprojection_px\": " << Json(observations > 0 ? std::sqrt(weighted_sq / observations) : 0.0)
          << ",\n  \"intrinsics\": {\"width\": " << k.width() << ", \"height\": " << k.height() << ", \"fx\": " << Json(k.fx())
          << ", \"fy\": " << Json(k.fy()) << ", \"cx\": " << Json(k.cx()) << ", \"cy\": " << Json(k.cy())
@@ -414,6 +444,11 @@ int ReconstructSource(const SourceArgs& args) {
   std::printf("posed %d/%.0f frames (%d keyframes), %d points, focal %.1f px, %.1f fps, live pose tracking %llu/%.0f -> %s\n",
               map.cameras_size(), frames, keyframes, map.points_size(), k.fx(), frames / run->seconds,
               static_cast<unsigned long long>(tracking), frames, args.out.c_str());
+  if (!scale_error.empty()) {
+    std::fprintf(stderr, "parasight reconstruct: no metric scale: %s; the map in %s is in map units\n", scale_error.c_str(),
+                 args.out.c_str());
+    return kExitFailure;
+  }
   if (!run->stats.last_error.empty()) {
     // The source failed before its end (a replay with ?strict=true at an undecodable frame, a
     // camera error): what came before is written, and the run is not a success.
@@ -513,6 +548,10 @@ Runner RegisterReconstruct(CLI::App& app) {
       ->capture_default_str();
   sub->add_flag("--no-live-triangulation", source_args->no_live_triangulation,
                "SOURCE with --free-running: the live pose uses only the map's points, not tracks it triangulates itself");
+  sub->add_option("--scale-from", source_args->scale_from,
+                  "SOURCE replay or synthetic: the map in metres, from a chessboard seen in the sequence "
+                  "(board:chessboard:COLSxROWS:SQUARE_MM, inner corners; its corners are triangulated with the map's poses); "
+                  "report.json says the unit and how it was fixed");
   sub->add_flag("--free-running", source_args->free_running,
                "SOURCE: do not make the tracker wait for the mapper on replays (as with a live camera: "
                "lower pose latency, results that depend on thread timing)");

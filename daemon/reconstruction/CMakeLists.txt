@@ -24,6 +24,7 @@ parasight_add_layer_library(reconstruction parasight_reconstruction
     src/view_control.cpp
     src/camera_path.cpp
     src/projective.cpp
+    src/metric_scale.cpp
   LINK parasight_common Ceres::ceres)
 # Dense linear algebra dominates; let GCC vectorize it (in the sanitizer build too, where Eigen's
 # kernels at -O1 make the reconstruction suites 20 times slower).

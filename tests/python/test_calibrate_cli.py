@@ -1,5 +1,5 @@
-"""`parasight calibrate` on the synthetic board with a known lens, and its YAML used through --calib
-to reconstruct another scene seen through the same lens."""
+"""`parasight calibrate` on the synthetic board with a known lens, its YAML used through --calib
+to reconstruct another scene seen through the same lens, and `reconstruct --scale-from` in metres."""
 import json
 import re
 
@@ -50,3 +50,29 @@ def test_calibrate_refuses_a_square_board_and_says_when_it_saw_too_few_views(par
     assert result.returncode == 1
     assert "views of the board were kept" in result.stderr
     assert not (tmp_path / "c.yaml").exists()
+
+
+def test_a_board_in_the_sequence_puts_the_map_in_metres(parasight, tmp_path):
+    out = tmp_path / "board"
+    result = run(parasight, "reconstruct", "synthetic:board?frames=150&noise=0.5", "--scale-from",
+                 "board:chessboard:9x6:25", "--out", out, timeout=600)
+    assert result.returncode == 0, result.stderr
+    report = json.loads((out / "report.json").read_text())
+    assert report["unit"] == "metres"
+    assert report["scale"]["frames"] >= 3 and report["scale"]["corners"] == 54
+    # The synthetic world is in metres: the map, scaled, needs no scale to match it.
+    assert abs(report["ground_truth"]["map_to_truth_scale"] - 1) < 0.01, report["ground_truth"]
+
+
+def test_a_metric_scale_that_cannot_be_fixed_is_said_and_the_map_is_kept_in_its_own_units(parasight, tmp_path):
+    result = run(parasight, "reconstruct", "v4l2:/dev/video0", "--scale-from", "board:chessboard:9x6:25",
+                 "--out", tmp_path / "cam")
+    assert result.returncode == 2 and "record it first" in result.stderr
+    out = tmp_path / "object"
+    result = run(parasight, "reconstruct", "synthetic:object?frames=60", "--scale-from", "board:chessboard:9x6:25",
+                 "--out", out, timeout=600)
+    assert result.returncode == 1
+    assert "no metric scale" in result.stderr
+    report = json.loads((out / "report.json").read_text())
+    assert report["unit"] == "map units" and "found in 0 posed frames" in report["scale"]["error"]
+    assert (out / "poses.tum").exists() and (out / "points.ply").exists()

@@ -13,3 +13,4 @@ parasight_add_test(reconstruction rotation_only rotation_only_test.cpp LINK para
 parasight_add_test(reconstruction view_control view_control_test.cpp LINK parasight_reconstruction)
 parasight_add_test(reconstruction camera_path camera_path_test.cpp LINK parasight_reconstruction)
 parasight_add_test(reconstruction projective projective_test.cpp LINK parasight_reconstruction)
+parasight_add_test(reconstruction metric_scale metric_scale_test.cpp LINK parasight_reconstruction)

@@ -178,6 +178,35 @@ std::string CalibrationResult::Describe() const {
   return out;
 }
 
+std::optional<std::vector<cv::Point2f>> FindChessboard(const cv::Mat& grey, const ChessboardSpec& board, int detect_below_width) {
+  if (grey.empty() || grey.type() != CV_8UC1) return std::nullopt;
+  const cv::Size pattern(board.corners_across, board.corners_down);
+  std::vector<cv::Point2f> corners;
+  // The detector's cost grows with the clutter around the board (a few frames a second at 640 x 480
+  // on a busy desk): it runs on a half-size image, and the corners are refined at full size below.
+  const int flags = cv::CALIB_CB_ADAPTIVE_THRESH | cv::CALIB_CB_NORMALIZE_IMAGE | cv::CALIB_CB_FAST_CHECK;
+  bool found = false;
+  if (grey.cols >= 2 * detect_below_width) {
+    cv::Mat half;
+    cv::resize(grey, half, cv::Size(grey.cols / 2, grey.rows / 2), 0, 0, cv::INTER_AREA);
+    found = cv::findChessboardCorners(half, pattern, corners, flags);
+    // Half-size pixel centres sit at full-size (2 x + 0.5).
+    for (cv::Point2f& p : corners) p = p * 2.0F + cv::Point2f(0.5F, 0.5F);
+  } else {
+    found = cv::findChessboardCorners(grey, pattern, corners, flags);
+  }
+  if (!found || corners.size() != static_cast<std::size_t>(pattern.area())) return std::nullopt;
+  // The refinement window must stay inside one square: under half the corner spacing.
+  double spacing = 1e9;
+  for (int i = 0; i + 1 < board.corners_across; ++i) {
+    spacing = std::min(spacing, static_cast<double>(cv::norm(corners[static_cast<std::size_t>(i + 1)] - corners[static_cast<std::size_t>(i)])));
+  }
+  const int half_window = std::clamp(static_cast<int>(0.4 * spacing), 2, 11);
+  cv::cornerSubPix(grey, corners, cv::Size(half_window, half_window), cv::Size(-1, -1),
+                   cv::TermCriteria(cv::TermCriteria::EPS + cv::TermCriteria::COUNT, 40, 0.01));
+  return corners;
+}
+
 BoardCalibrator::BoardCalibrator(BoardCalibratorOptions options) : options_(std::move(options)) {}
 
 BoardCalibrator::Descriptor BoardCalibrator::Describe(const std::vector<cv::Point2f>& c) const {
@@ -221,44 +250,22 @@ BoardViewDecision BoardCalibrator::Consider(const cv::Mat& grey) {
     decision.why = "the frame's size differs from the first frame's";
     return decision;
   }
-  const cv::Size pattern(options_.board.corners_across, options_.board.corners_down);
-  std::vector<cv::Point2f> corners;
-  // The detector's cost grows with the clutter around the board (a few frames a second at 640 x 480
-  // on a busy desk): it runs on a half-size image, and the corners are refined at full size below.
-  const int flags = cv::CALIB_CB_ADAPTIVE_THRESH | cv::CALIB_CB_NORMALIZE_IMAGE | cv::CALIB_CB_FAST_CHECK;
-  bool found = false;
-  if (grey.cols >= 2 * options_.detect_below_width) {
-    cv::Mat half;
-    cv::resize(grey, half, cv::Size(grey.cols / 2, grey.rows / 2), 0, 0, cv::INTER_AREA);
-    found = cv::findChessboardCorners(half, pattern, corners, flags);
-    // Half-size pixel centres sit at full-size (2 x + 0.5).
-    for (cv::Point2f& p : corners) p = p * 2.0F + cv::Point2f(0.5F, 0.5F);
-  } else {
-    found = cv::findChessboardCorners(grey, pattern, corners, flags);
-  }
+  std::optional<std::vector<cv::Point2f>> corners = FindChessboard(grey, options_.board, options_.detect_below_width);
   const std::vector<cv::Point2f> previous = std::move(previous_corners_);
   previous_corners_.clear();
-  if (!found || corners.size() != static_cast<std::size_t>(pattern.area())) {
+  if (!corners) {
     decision.why = "no whole board in view";
     return decision;
   }
-  // The refinement window must stay inside one square: under half the corner spacing.
-  double spacing = 1e9;
-  for (int i = 0; i + 1 < options_.board.corners_across; ++i) {
-    spacing = std::min(spacing, static_cast<double>(cv::norm(corners[static_cast<std::size_t>(i + 1)] - corners[static_cast<std::size_t>(i)])));
-  }
-  const int half_window = std::clamp(static_cast<int>(0.4 * spacing), 2, 11);
-  cv::cornerSubPix(grey, corners, cv::Size(half_window, half_window), cv::Size(-1, -1),
-                   cv::TermCriteria(cv::TermCriteria::EPS + cv::TermCriteria::COUNT, 40, 0.01));
   decision.found = true;
   ++summary_.boards_found;
-  previous_corners_ = corners;
-  if (previous.size() == corners.size() && MedianCornerMotion(corners, previous) > options_.max_corner_motion_px) {
+  previous_corners_ = *corners;
+  if (previous.size() == corners->size() && MedianCornerMotion(*corners, previous) > options_.max_corner_motion_px) {
     ++summary_.passed_over_motion;
     decision.why = "the board moves too fast (blur and the rolling shutter bend it)";
     return decision;
   }
-  const Descriptor d = Describe(corners);
+  const Descriptor d = Describe(*corners);
   for (const Descriptor& kept : descriptors_) {
     const double distance = std::abs(d.x - kept.x) + std::abs(d.y - kept.y) + std::abs(d.size - kept.size) + std::abs(d.skew - kept.skew);
     if (distance < options_.min_novelty) {
@@ -272,9 +279,9 @@ BoardViewDecision BoardCalibrator::Consider(const cv::Mat& grey) {
     decision.why = "enough views kept";
     return decision;
   }
-  views_.push_back(corners);
+  views_.push_back(*corners);
   descriptors_.push_back(d);
-  UpdateCoverage(corners);
+  UpdateCoverage(*corners);
   summary_.views_kept = static_cast<int>(views_.size());
   decision.kept = true;
   return decision;

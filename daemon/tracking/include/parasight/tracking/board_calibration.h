@@ -11,6 +11,7 @@
 
 #include <array>
 #include <cstdint>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -34,6 +35,12 @@ struct ChessboardSpec {
   // The inner corners on the board's plane (z = 0), row-major, in metres.
   std::vector<cv::Point3f> ObjectPoints() const;
 };
+
+// The board's inner corners in an 8-bit grey image, row-major and refined to a tenth of a pixel, or
+// nothing when the whole board is not in view. Images at least 2 x `detect_below_width` wide are
+// searched at half size (the search is what costs; a board worth using is large).
+std::optional<std::vector<cv::Point2f>> FindChessboard(const cv::Mat& grey, const ChessboardSpec& board,
+                                                       int detect_below_width = 320);
 
 enum class CalibrationModel {
   kBrown5,     // k1 k2 p1 p2 k3: OpenCV's default, for most webcams and camcorders

@@ -1,0 +1,149 @@
+#include "parasight/reconstruction/metric_scale.h"
+
+#include <algorithm>
+#include <cmath>
+#include <optional>
+#include <string>
+
+#include <Eigen/SVD>
+
+namespace parasight::reconstruction {
+namespace {
+
+double MedianOf(std::vector<double> values) {
+  const auto middle = values.begin() + static_cast<std::ptrdiff_t>(values.size() / 2);
+  std::nth_element(values.begin(), middle, values.end());
+  return *middle;
+}
+
+struct Triangulated {
+  Eigen::Vector3d position;
+  double ray_angle_degrees = 0;
+};
+
+// Linear triangulation (DLT on normalized rays), then the checks: in front of every camera, enough
+// parallax, and a small reprojection error.
+std::optional<Triangulated> TriangulateCorner(const std::vector<BoardSighting>& sightings,
+                                              const std::vector<Eigen::Vector3d>& rays_of_corner,
+                                              const Intrinsics& intrinsics, const MetricScaleOptions& options,
+                                              std::size_t corner) {
+  Eigen::MatrixXd a(2 * sightings.size(), 4);
+  for (std::size_t s = 0; s < sightings.size(); ++s) {
+    const Eigen::Matrix3d r = sightings[s].cam_from_world.rotation().toRotationMatrix();
+    const Eigen::Vector3d t = sightings[s].cam_from_world.translation();
+    Eigen::Matrix<double, 3, 4> p;
+    p << r, t;
+    const Eigen::Vector3d& ray = rays_of_corner[s];
+    a.row(static_cast<Eigen::Index>(2 * s)) = ray.x() * p.row(2) - p.row(0);
+    a.row(static_cast<Eigen::Index>(2 * s + 1)) = ray.y() * p.row(2) - p.row(1);
+  }
+  const Eigen::JacobiSVD<Eigen::MatrixXd> svd(a, Eigen::ComputeFullV);
+  const Eigen::Vector4d h = svd.matrixV().col(3);
+  if (std::abs(h.w()) < 1e-12) return std::nullopt;
+  Triangulated out;
+  out.position = h.head<3>() / h.w();
+  double squared = 0;
+  std::vector<Eigen::Vector3d> directions;
+  for (const BoardSighting& s : sightings) {
+    const Eigen::Vector3d in_camera = s.cam_from_world * out.position;
+    if (!(in_camera.z() > 0)) return std::nullopt;
+    const Eigen::Vector2d error = intrinsics.Project(in_camera) - s.corners[corner];
+    squared += error.squaredNorm();
+    directions.push_back((out.position - s.cam_from_world.Center()).normalized());
+  }
+  if (std::sqrt(squared / static_cast<double>(sightings.size())) > options.max_reprojection_px) return std::nullopt;
+  double widest = 0;
+  for (std::size_t i = 0; i < directions.size(); ++i) {
+    for (std::size_t j = i + 1; j < directions.size(); ++j) {
+      widest = std::max(widest, std::acos(std::clamp(directions[i].dot(directions[j]), -1.0, 1.0)));
+    }
+  }
+  out.ray_angle_degrees = widest * 180.0 / M_PI;
+  return out;
+}
+
+}  // namespace
+
+bool MetricScaleOptions::IsValid(std::string* error) const {
+  auto fail = [&](const char* why) {
+    if (error) *error = why;
+    return false;
+  };
+  if (min_sightings < 2) return fail("metric scale: min_sightings must be at least 2");
+  if (!(min_ray_angle_degrees > 0 && min_ray_angle_degrees < 90)) return fail("metric scale: min_ray_angle_degrees must be in (0, 90)");
+  if (!(max_reprojection_px > 0)) return fail("metric scale: max_reprojection_px must be positive");
+  return true;
+}
+
+Expected<MetricScale> ScaleFromBoard(const std::vector<BoardSighting>& sightings, const Intrinsics& intrinsics,
+                                     const BoardGeometry& board, const MetricScaleOptions& options) {
+  if (std::string why; !options.IsValid(&why)) return InvalidArgument(why);
+  if (board.corners_across < 2 || board.corners_down < 2 || !(board.square_metres > 0)) {
+    return InvalidArgument("metric scale: the board needs 2 x 2 corners and a positive square size");
+  }
+  const std::size_t corners = static_cast<std::size_t>(board.corners_across * board.corners_down);
+  for (const BoardSighting& s : sightings) {
+    if (s.corners.size() != corners) {
+      return InvalidArgument("metric scale: a sighting has " + std::to_string(s.corners.size()) + " corners, the board " +
+                             std::to_string(corners));
+    }
+  }
+  if (static_cast<int>(sightings.size()) < options.min_sightings) {
+    return Status(StatusCode::kFailedPrecondition, "the board was found in " + std::to_string(sightings.size()) +
+                                                       " posed frames; " + std::to_string(options.min_sightings) +
+                                                       " are needed to fix the scale");
+  }
+  // Rays through every detection, undistorted by the map's lens.
+  std::vector<std::vector<Eigen::Vector3d>> rays(corners, std::vector<Eigen::Vector3d>(sightings.size()));
+  for (std::size_t s = 0; s < sightings.size(); ++s) {
+    for (std::size_t c = 0; c < corners; ++c) {
+      const std::optional<Eigen::Vector3d> ray = intrinsics.Unproject(sightings[s].corners[c]);
+      if (!ray) return Status(StatusCode::kFailedPrecondition, "a board corner lies beyond the lens model's valid radius");
+      rays[c][s] = *ray;
+    }
+  }
+  std::vector<std::optional<Eigen::Vector3d>> positions(corners);
+  std::vector<double> angles;
+  int parallax_refused = 0;
+  for (std::size_t c = 0; c < corners; ++c) {
+    const std::optional<Triangulated> t = TriangulateCorner(sightings, rays[c], intrinsics, options, c);
+    if (!t) continue;
+    angles.push_back(t->ray_angle_degrees);
+    if (t->ray_angle_degrees < options.min_ray_angle_degrees) {
+      ++parallax_refused;
+      continue;
+    }
+    positions[c] = t->position;
+  }
+  // One scale per pair of neighbouring corners (along rows and along columns).
+  std::vector<double> per_square;
+  for (int r = 0; r < board.corners_down; ++r) {
+    for (int c = 0; c < board.corners_across; ++c) {
+      const std::size_t i = static_cast<std::size_t>(r * board.corners_across + c);
+      for (const std::size_t j : {i + 1, i + static_cast<std::size_t>(board.corners_across)}) {
+        const bool right = j == i + 1;
+        if ((right && c + 1 >= board.corners_across) || (!right && r + 1 >= board.corners_down)) continue;
+        if (!positions[i] || !positions[j]) continue;
+        const double length = (*positions[i] - *positions[j]).norm();
+        if (length > 0) per_square.push_back(board.square_metres / length);
+      }
+    }
+  }
+  MetricScale out;
+  out.sightings = static_cast<int>(sightings.size());
+  out.corners_used = static_cast<int>(std::count_if(positions.begin(), positions.end(), [](const auto& p) { return p.has_value(); }));
+  if (!angles.empty()) out.ray_angle_degrees = MedianOf(angles);
+  if (per_square.size() < corners / 2) {
+    return Status(StatusCode::kFailedPrecondition,
+                  "only " + std::to_string(out.corners_used) + " of the board's " + std::to_string(corners) +
+                      " corners could be placed (" + std::to_string(parallax_refused) +
+                      " seen from too nearly one place: show the board from views further apart)");
+  }
+  out.metres_per_unit = MedianOf(per_square);
+  std::vector<double> deviations;
+  for (double s : per_square) deviations.push_back(std::abs(s - out.metres_per_unit));
+  out.spread_percent = 100.0 * 1.4826 * MedianOf(deviations) / out.metres_per_unit;
+  return out;
+}
+
+}  // namespace parasight::reconstruction

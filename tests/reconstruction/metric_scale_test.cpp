@@ -1,0 +1,80 @@
+// Metres from a chessboard seen in posed frames, against boards projected through known cameras.
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <random>
+
+#include "parasight/reconstruction/metric_scale.h"
+
+namespace parasight::reconstruction {
+namespace {
+
+// A board of 9 x 6 corners, 25 mm squares, on z = 0, seen from `views` cameras on an arc 0.5 m
+// above it; the map is the true world shrunk by `map_per_metre` (what a map's arbitrary scale is).
+std::vector<BoardSighting> Sightings(const Intrinsics& k, int views, double arc_degrees, double map_per_metre,
+                                     double noise_px, std::uint32_t seed = 1) {
+  const BoardGeometry board;
+  std::mt19937 rng(seed);
+  std::normal_distribution<double> noise(0.0, noise_px);
+  std::vector<BoardSighting> out;
+  for (int v = 0; v < views; ++v) {
+    const double a = (v / std::max(1.0, views - 1.0) - 0.5) * arc_degrees * M_PI / 180.0;
+    const Eigen::Vector3d eye(0.5 * std::sin(a), 0.05, 0.5 * std::cos(a));
+    const Pose truth = Pose::CamFromWorldLookAt(eye, Eigen::Vector3d(0.01, -0.02, 0), Eigen::Vector3d(0, 1, 0));
+    BoardSighting s;
+    for (int r = 0; r < board.corners_down; ++r) {
+      for (int c = 0; c < board.corners_across; ++c) {
+        const Eigen::Vector3d corner(c * board.square_metres, r * board.square_metres, 0);
+        s.corners.push_back(k.Project(truth * corner) + Eigen::Vector2d(noise(rng), noise(rng)));
+      }
+    }
+    s.cam_from_world = Pose(truth.rotation(), map_per_metre * truth.translation());
+    out.push_back(s);
+  }
+  return out;
+}
+
+Intrinsics Webcam() {
+  Intrinsics k = Intrinsics::FromFieldOfView(640, 480, 62);
+  k.model = DistortionModel::kBrown;
+  k.k1 = -0.2;
+  k.k2 = 0.05;
+  return k;
+}
+
+TEST(MetricScale, ABoardSeenFromAnArcGivesTheMapsMetresWithinAFifthOfAPercent) {
+  const Intrinsics k = Webcam();
+  Expected<MetricScale> scale = ScaleFromBoard(Sightings(k, 12, 40, 0.37, 0.3), k, BoardGeometry{});
+  ASSERT_TRUE(scale.ok()) << scale.status().ToString();
+  EXPECT_NEAR(scale->metres_per_unit, 1 / 0.37, 0.002 / 0.37);
+  EXPECT_EQ(scale->sightings, 12);
+  EXPECT_EQ(scale->corners_used, 54);
+  EXPECT_GT(scale->ray_angle_degrees, 30);
+  EXPECT_LT(scale->spread_percent, 2.0);
+}
+
+TEST(MetricScale, ViewsFromOnePlaceOrTooFewViewsAreRefusedWithTheReason) {
+  const Intrinsics k = Webcam();
+  Expected<MetricScale> close = ScaleFromBoard(Sightings(k, 6, 1, 0.37, 0.3), k, BoardGeometry{});
+  ASSERT_FALSE(close.ok());
+  EXPECT_EQ(close.status().code(), StatusCode::kFailedPrecondition);
+  EXPECT_NE(close.status().message().find("too nearly one place"), std::string::npos) << close.status().message();
+  Expected<MetricScale> few = ScaleFromBoard(Sightings(k, 2, 40, 0.37, 0.3), k, BoardGeometry{});
+  ASSERT_FALSE(few.ok());
+  EXPECT_NE(few.status().message().find("found in 2 posed frames"), std::string::npos) << few.status().message();
+}
+
+TEST(MetricScale, AMisfoundCornerDoesNotMoveTheScale) {
+  const Intrinsics k = Webcam();
+  std::vector<BoardSighting> sightings = Sightings(k, 12, 40, 0.37, 0.3);
+  // Corner 20 found at another spot in every view: its rays do not meet, and it is left out.
+  for (std::size_t v = 0; v < sightings.size(); ++v) sightings[v].corners[20] += Eigen::Vector2d(v % 2 ? 9.0 : -9.0, 6.0 * (v % 3));
+  Expected<MetricScale> scale = ScaleFromBoard(sightings, k, BoardGeometry{});
+  ASSERT_TRUE(scale.ok()) << scale.status().ToString();
+  EXPECT_NEAR(scale->metres_per_unit, 1 / 0.37, 0.003 / 0.37);
+  EXPECT_EQ(scale->corners_used, 53);
+}
+
+}  // namespace
+}  // namespace parasight::reconstruction
