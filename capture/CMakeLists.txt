@@ -3,6 +3,7 @@ find_package(PkgConfig REQUIRED)
 pkg_check_modules(libcamera REQUIRED IMPORTED_TARGET libcamera)
 pkg_check_modules(libusb REQUIRED IMPORTED_TARGET libusb-1.0)
 pkg_check_modules(libjpeg REQUIRED IMPORTED_TARGET libjpeg)
+find_package(Protobuf REQUIRED)
 
 parasight_add_layer_library(capture parasight_capture
   SOURCES
@@ -14,6 +15,8 @@ parasight_add_layer_library(capture parasight_capture
     src/list_sources.cpp
     src/hotplug.cpp
     src/recording.cpp
+    src/mcap.cpp
+    src/mcap_recording.cpp
     src/replay_source.cpp
     src/libcamera_source.cpp
     src/v4l2/system_device_io.cpp
@@ -24,7 +27,10 @@ parasight_add_layer_library(capture parasight_capture
     src/synthetic/rasterizer.cpp
     src/synthetic/synthetic_camera.cpp
   LINK parasight_common opencv_core opencv_imgproc opencv_imgcodecs opencv_videoio Threads::Threads
-       PkgConfig::libcamera PkgConfig::libusb PkgConfig::libjpeg)
+       PkgConfig::libcamera PkgConfig::libusb PkgConfig::libjpeg protobuf::libprotobuf)
+# The schemas of MCAP recordings and exports (capture/proto/).
+add_subdirectory(proto)
+target_link_libraries(parasight_capture PUBLIC parasight_capture_schemas)
 # The rasterizer's inner loops are written to vectorize; -O3 lets GCC do it (about 1.5x).
 # (Its own -O3 would not match the target's precompiled header, so it parses its headers itself.)
 set_source_files_properties(src/synthetic/rasterizer.cpp PROPERTIES COMPILE_OPTIONS "-O3" SKIP_PRECOMPILE_HEADERS ON)

@@ -63,7 +63,8 @@ set(PARASIGHT_LAYER_DEPS_pipeline common capture tracking reconstruction proto s
 set(PARASIGHT_LAYER_DEPS_programs common capture tracking reconstruction proto server pipeline programs)
 set(PARASIGHT_THIRD_PARTY_common Eigen3::Eigen)
 set(PARASIGHT_THIRD_PARTY_capture opencv_core opencv_imgproc opencv_imgcodecs opencv_videoio
-                                  Threads::Threads PkgConfig::libcamera PkgConfig::libusb PkgConfig::libjpeg)
+                                  Threads::Threads PkgConfig::libcamera PkgConfig::libusb PkgConfig::libjpeg
+                                  protobuf::libprotobuf)
 set(PARASIGHT_THIRD_PARTY_tracking opencv_core opencv_imgproc opencv_features2d opencv_calib3d Threads::Threads)
 set(PARASIGHT_THIRD_PARTY_reconstruction Ceres::ceres Threads::Threads)
 set(PARASIGHT_THIRD_PARTY_proto protobuf::libprotobuf)

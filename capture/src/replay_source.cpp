@@ -9,6 +9,8 @@
 #include <opencv2/imgproc.hpp>
 #include <opencv2/videoio.hpp>
 
+#include "parasight/capture/mcap_recording.h"
+
 namespace parasight::capture {
 namespace {
 
@@ -124,11 +126,17 @@ Expected<std::unique_ptr<ReplaySource>> ReplaySource::Open(const ReplaySourceOpt
     info.width = first.cols;
     info.height = first.rows;
     info.frame_rate = options.folder_fps;
-  } else if (LooksLikeRecording(options.path)) {
-    Expected<std::unique_ptr<RecordingReader>> reader = RecordingReader::Open(options.path);
-    if (!reader.ok()) return reader.status();
+  } else if (LooksLikeRecording(options.path) || LooksLikeMcap(options.path)) {
+    if (LooksLikeMcap(options.path)) {
+      Expected<std::unique_ptr<McapRecordingReader>> reader = McapRecordingReader::Open(options.path);
+      if (!reader.ok()) return reader.status();
+      source->reader_ = std::move(*reader);
+    } else {
+      Expected<std::unique_ptr<RecordingReader>> reader = RecordingReader::Open(options.path);
+      if (!reader.ok()) return reader.status();
+      source->reader_ = std::move(*reader);
+    }
     source->kind_ = Kind::kRecording;
-    source->reader_ = std::move(*reader);
     const auto& meta = source->reader_->metadata();
     auto get = [&](const char* key) {
       auto it = meta.find(key);

@@ -24,7 +24,8 @@ const std::map<std::string, std::vector<v1::ExportFormat>>& Formats() {
       {"ply", {v1::EXPORT_PLY}},
       {"tum", {v1::EXPORT_TUM}},
       {"colmap", {v1::EXPORT_COLMAP_TEXT}},
-      {"all", {v1::EXPORT_PLY, v1::EXPORT_TUM, v1::EXPORT_COLMAP_TEXT}}};
+      {"mcap", {v1::EXPORT_MCAP}},
+      {"all", {v1::EXPORT_PLY, v1::EXPORT_TUM, v1::EXPORT_COLMAP_TEXT, v1::EXPORT_MCAP}}};
   return kFormats;
 }
 
@@ -103,7 +104,7 @@ Runner RegisterExport(CLI::App& app) {
   socket->excludes(tcp)->excludes(session);
   tcp->excludes(session);
   sub->add_option("--token", args->token, "token for TCP listeners");
-  sub->add_option("--format", args->format, "ply, tum, colmap or all")
+  sub->add_option("--format", args->format, "ply, tum, colmap, mcap (map.mcap: the snapshot, and the points and cameras in Foxglove's schemas) or all")
       ->check(CLI::IsMember({"ply", "tum", "colmap", "all"}))
       ->capture_default_str();
   sub->add_option("--out,-o", args->out, "output folder (created)")->required();

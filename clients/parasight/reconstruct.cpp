@@ -378,9 +378,13 @@ int ReconstructSource(const SourceArgs& args) {
     }
   }
   std::vector<io::NamedFile> files;
-  for (v1::ExportFormat format : {v1::EXPORT_TUM, v1::EXPORT_PLY, v1::EXPORT_COLMAP_TEXT}) {
+  for (v1::ExportFormat format : {v1::EXPORT_TUM, v1::EXPORT_PLY, v1::EXPORT_COLMAP_TEXT, v1::EXPORT_MCAP}) {
     Expected<std::vector<io::NamedFile>> made = io::MapFiles(map, format);
-    if (made.ok()) files.insert(files.end(), made->begin(), made->end());
+    if (made.ok()) {
+      files.insert(files.end(), made->begin(), made->end());
+    } else {
+      std::fprintf(stderr, "parasight reconstruct: %s\n", made.status().ToString().c_str());
+    }
   }
   // Live pose figures over the frames after the first map.
   std::vector<double> latency;

@@ -1,11 +1,14 @@
-// parasight record SOURCE --out FILE [--count N]: any source to a replayable .psrec file.
+// parasight record SOURCE --out FILE [--count N] [--format psrec|mcap]: any source to a replayable
+// recording.
 
 #include <csignal>
+#include <filesystem>
 #include <cstdio>
 #include <string>
 
 #include "commands.h"
 #include "parasight/capture/open_source.h"
+#include "parasight/capture/mcap_recording.h"
 #include "parasight/capture/recording.h"
 #include "progress.h"
 
@@ -23,18 +26,23 @@ Runner RegisterRecord(CLI::App& app) {
     std::string out;
     std::int64_t count = 0;
     int timeout_ms = 2000;
+    std::string format;
   };
   auto args = std::make_shared<Args>();
   CLI::App* sub = app.add_subcommand(
       "record",
-      "Record a source to a parasight recording (.psrec, docs/recording-format.md): frames as\n"
-      "captured (MJPEG kept compressed) with their timestamps. Replay it with replay:FILE.\n"
+      "Record a source to a parasight recording (.psrec, docs/recording-format.md) or an MCAP file\n"
+      "(--format mcap, or an --out ending in .mcap; docs/recording-format.md): frames as captured\n"
+      "(MJPEG kept compressed) with their timestamps. Replay either with replay:FILE; Foxglove and\n"
+      "the mcap tools open the MCAP file (its images are on /camera/image or /camera/image/compressed).\n"
       "Stops at --count frames, at the end of a finite source, or on Ctrl-C / SIGTERM; the file\n"
       "is readable up to its last whole frame even if the recorder is killed.");
   sub->add_option("source", args->uri, "source URI, e.g. v4l2:/dev/video0 or synthetic:room")->required();
   sub->add_option("--out,-o", args->out, "recording to write (overwritten)")->required();
   sub->add_option("--count,-n", args->count, "stop after N frames (0 = until the source ends)")
       ->check(CLI::NonNegativeNumber);
+  sub->add_option("--format", args->format, "psrec or mcap (default: mcap when --out ends in .mcap, else psrec)")
+      ->check(CLI::IsMember({"psrec", "mcap"}));
   sub->add_option("--timeout-ms", args->timeout_ms, "give up when no frame arrives for this long")
       ->check(CLI::PositiveNumber)
       ->capture_default_str();
@@ -49,11 +57,27 @@ Runner RegisterRecord(CLI::App& app) {
       return kExitFailure;
     }
     const capture::SourceInfo info = (*source)->Info();
-    Expected<std::unique_ptr<capture::RecordingWriter>> writer = capture::RecordingWriter::Create(args->out, info);
-    if (!writer.ok()) {
-      std::fprintf(stderr, "parasight record: %s\n", writer.status().ToString().c_str());
-      return kExitFailure;
+    const bool mcap = args->format == "mcap" ||
+                      (args->format.empty() && args->out.size() > 5 && args->out.compare(args->out.size() - 5, 5, ".mcap") == 0);
+    // One of the two writers, behind the calls the loop makes.
+    std::unique_ptr<capture::RecordingWriter> psrec;
+    std::unique_ptr<capture::McapRecordingWriter> mcap_writer;
+    if (mcap) {
+      Expected<std::unique_ptr<capture::McapRecordingWriter>> made = capture::McapRecordingWriter::Create(args->out, info);
+      if (!made.ok()) {
+        std::fprintf(stderr, "parasight record: %s\n", made.status().ToString().c_str());
+        return kExitFailure;
+      }
+      mcap_writer = std::move(*made);
+    } else {
+      Expected<std::unique_ptr<capture::RecordingWriter>> made = capture::RecordingWriter::Create(args->out, info);
+      if (!made.ok()) {
+        std::fprintf(stderr, "parasight record: %s\n", made.status().ToString().c_str());
+        return kExitFailure;
+      }
+      psrec = std::move(*made);
     }
+    auto append = [&](const capture::Frame& f) { return mcap ? mcap_writer->Append(f) : psrec->Append(f); };
     std::signal(SIGINT, OnSignal);
     std::signal(SIGTERM, OnSignal);
     std::optional<std::int64_t> total;
@@ -89,7 +113,7 @@ Runner RegisterRecord(CLI::App& app) {
         break;
       }
       last_frame = std::chrono::steady_clock::now();
-      if (Status s = (*writer)->Append(*frame); !s.ok()) {
+      if (Status s = append(*frame); !s.ok()) {
         std::fprintf(stderr, "\nparasight record: %s\n", s.ToString().c_str());
         result = kExitFailure;
         break;
@@ -97,12 +121,14 @@ Runner RegisterRecord(CLI::App& app) {
       ++written;
       progress.Update(written);
     }
-    const Status closed = (*writer)->Close();
+    const Status closed = mcap ? mcap_writer->Close() : psrec->Close();
+    std::error_code size_error;
+    const auto bytes = std::filesystem::file_size(args->out, size_error);
     (void)(*source)->Stop();
     const capture::SourceStats stats = (*source)->Stats();
     progress.Finish(written);
     std::printf("recorded %lld frames (%.1f MB) to %s; dropped %llu, corrupt %llu, reconnections %llu\n",
-                static_cast<long long>(written), static_cast<double>((*writer)->bytes_written()) / 1e6,
+                static_cast<long long>(written), size_error ? 0.0 : static_cast<double>(bytes) / 1e6,
                 args->out.c_str(), static_cast<unsigned long long>(stats.dropped),
                 static_cast<unsigned long long>(stats.corrupt),
                 static_cast<unsigned long long>(stats.segments > 0 ? stats.segments - 1 : 0));

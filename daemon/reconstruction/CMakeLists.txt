@@ -29,4 +29,10 @@ parasight_add_layer_library(reconstruction parasight_reconstruction
 # Dense linear algebra dominates; let GCC vectorize it (in the sanitizer build too, where Eigen's
 # kernels at -O1 make the reconstruction suites 20 times slower).
 target_compile_options(parasight_reconstruction PRIVATE -O3)
+# In the sanitizer build this library keeps AddressSanitizer but not UBSan: UBSan's checks on Eigen's
+# templates double its compile time (the five largest files take 2.5 minutes each), and its numeric
+# code is what ASan and the plain build's tests already cover.
+if(PARASIGHT_SANITIZE MATCHES "undefined")
+  target_compile_options(parasight_reconstruction PRIVATE -fno-sanitize=undefined)
+endif()
 parasight_precompile(parasight_reconstruction <Eigen/Dense> <algorithm> <string> <vector>)

@@ -11,7 +11,11 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/videoio.hpp>
 
+#include "parasight/capture/mcap.h"
+#include "parasight/capture/mcap_recording.h"
 #include "parasight/capture/open_source.h"
+#include "parasight/capture/recorded_frame.pb.h"
+#include <google/protobuf/descriptor.pb.h>
 #include "parasight/capture/recording.h"
 #include "parasight/capture/replay_source.h"
 #include "parasight/capture/v4l2/v4l2_source.h"
@@ -313,6 +317,112 @@ TEST(Recording, ACutShortRecordingReplaysUpToItsLastWholeFrame) {
       }
     }
   }
+}
+
+TEST(Mcap, MessagesWrittenAreReadBackByTopicWithTheirTimesAndTheSchemasAsFileDescriptorSets) {
+  TempDir dir;
+  const std::string path = dir / "two.mcap";
+  {
+    Expected<std::unique_ptr<McapWriter>> writer = McapWriter::Create(path);
+    ASSERT_TRUE(writer.ok());
+    const std::uint16_t a = (*writer)->AddProtobufChannel("/a", v1::RecordedFrame::descriptor(), {{"k", "v"}});
+    const std::uint16_t b = (*writer)->AddProtobufChannel("/b", v1::RecordedFrame::descriptor());
+    ASSERT_TRUE((*writer)->WriteMetadata("about", {{"who", "test"}}).ok());
+    for (int i = 0; i < 5; ++i) ASSERT_TRUE((*writer)->WriteMessage(i % 2 ? b : a, 1000 + i, "msg" + std::to_string(i)).ok());
+    ASSERT_TRUE((*writer)->Close().ok());
+  }
+  ASSERT_TRUE(LooksLikeMcap(path));
+  Expected<std::unique_ptr<McapReader>> reader = McapReader::Open(path);
+  ASSERT_TRUE(reader.ok()) << reader.status().ToString();
+  EXPECT_EQ((*reader)->truncated_bytes(), 0u);
+  EXPECT_EQ((*reader)->MessageCount("/a"), 3u);
+  EXPECT_EQ((*reader)->MessageCount("/b"), 2u);
+  Expected<McapMessage> third = (*reader)->ReadMessage("/a", 2);
+  ASSERT_TRUE(third.ok());
+  EXPECT_EQ(third->data, "msg4");
+  EXPECT_EQ(third->log_time_ns, 1004u);
+  EXPECT_EQ(third->sequence, 2u);
+  EXPECT_EQ((*reader)->metadata().at("about").at("who"), "test");
+  ASSERT_EQ((*reader)->schemas().size(), 1u);  // one schema shared by both channels
+  const McapSchema& schema = (*reader)->schemas().begin()->second;
+  EXPECT_EQ(schema.name, "parasight.capture.v1.RecordedFrame");
+  EXPECT_EQ(schema.encoding, "protobuf");
+  google::protobuf::FileDescriptorSet set;
+  ASSERT_TRUE(set.ParseFromString(schema.data));
+  EXPECT_EQ(set.file(set.file_size() - 1).name(), "parasight/capture/recorded_frame.proto");
+  EXPECT_EQ((*reader)->channels().at(0).metadata.at("k"), "v");
+}
+
+TEST(Mcap, ARecordingReplaysBitIdenticalAndACutShortOneUpToItsLastWholeFrame) {
+  TempDir dir;
+  const std::string path = dir / "room.mcap";
+  // Frames large against the summary, so that a cut at 90 % falls inside the last frame.
+  std::unique_ptr<FrameSource> camera = Open("synthetic:room?frames=6&width=320&height=240&noise=2");
+  ASSERT_TRUE(camera);
+  std::vector<Frame> original = ReadAll(*camera);
+  {
+    Expected<std::unique_ptr<McapRecordingWriter>> writer = McapRecordingWriter::Create(path, camera->Info());
+    ASSERT_TRUE(writer.ok());
+    for (const Frame& f : original) ASSERT_TRUE((*writer)->Append(f).ok());
+    ASSERT_TRUE((*writer)->Close().ok());
+  }
+  std::unique_ptr<FrameSource> replay = Open("replay:" + path);
+  ASSERT_TRUE(replay);
+  EXPECT_EQ(replay->Info().frame_count, 6);
+  EXPECT_EQ(replay->Info().width, 320);
+  std::vector<Frame> replayed = ReadAll(*replay);
+  ASSERT_EQ(replayed.size(), original.size());
+  for (std::size_t i = 0; i < original.size(); ++i) {
+    EXPECT_EQ(replayed[i].device_time.nanoseconds(), original[i].device_time.nanoseconds());
+    EXPECT_EQ(replayed[i].sequence, original[i].sequence);
+    EXPECT_EQ(cv::norm(replayed[i].grey, original[i].grey, cv::NORM_INF), 0.0) << i;
+  }
+  // Cut anywhere inside the last frame's messages (the frame and its image, then the summary).
+  const std::uintmax_t size = fs::file_size(path);
+  std::vector<char> bytes(size);
+  std::ifstream(path, std::ios::binary).read(bytes.data(), static_cast<std::streamsize>(size));
+  const std::string cut_path = dir / "cut.mcap";
+  std::ofstream(cut_path, std::ios::binary).write(bytes.data(), static_cast<std::streamsize>(size * 9 / 10));
+  Expected<std::unique_ptr<ReplaySource>> cut = ReplaySource::Open({.path = cut_path});
+  ASSERT_TRUE(cut.ok()) << cut.status().ToString();
+  const std::vector<Frame> kept = ReadAll(**cut);
+  EXPECT_GE(kept.size(), 4u);
+  EXPECT_LT(kept.size(), 6u);
+  EXPECT_GT((*cut)->truncated_bytes(), 0u);
+  for (std::size_t i = 0; i < kept.size(); ++i) EXPECT_EQ(cv::norm(kept[i].grey, original[i].grey, cv::NORM_INF), 0.0);
+}
+
+TEST(Mcap, AnMcapFileWithoutParasightFramesOrWithCompressedChunksIsRefusedWithTheReason) {
+  TempDir dir;
+  const std::string foreign = dir / "foreign.mcap";
+  {
+    Expected<std::unique_ptr<McapWriter>> writer = McapWriter::Create(foreign);
+    ASSERT_TRUE(writer.ok());
+    const std::uint16_t c = (*writer)->AddProtobufChannel("/other", v1::RecordedFrame::descriptor());
+    ASSERT_TRUE((*writer)->WriteMessage(c, 1, "x").ok());
+    ASSERT_TRUE((*writer)->Close().ok());
+  }
+  Expected<std::unique_ptr<ReplaySource>> replay = ReplaySource::Open({.path = foreign});
+  ASSERT_FALSE(replay.ok());
+  EXPECT_NE(replay.status().message().find("without parasight frames"), std::string::npos) << replay.status().message();
+  // A chunk compressed with zstd: opcode 0x06, then the chunk's fields.
+  std::string chunk;
+  auto put64 = [&](std::uint64_t v) { for (int i = 0; i < 8; ++i) chunk.push_back(static_cast<char>(v >> (8 * i))); };
+  auto put32 = [&](std::uint32_t v) { for (int i = 0; i < 4; ++i) chunk.push_back(static_cast<char>(v >> (8 * i))); };
+  put64(0), put64(0), put64(10), put32(0), put32(4);
+  chunk += "zstd";
+  put64(3);
+  chunk += "abc";
+  std::string file(kMcapMagic, 8);
+  file.push_back('\x06');
+  for (int i = 0; i < 8; ++i) file.push_back(static_cast<char>(chunk.size() >> (8 * i)));
+  file += chunk;
+  const std::string zstd = dir / "zstd.mcap";
+  std::ofstream(zstd, std::ios::binary) << file;
+  Expected<std::unique_ptr<McapReader>> reader = McapReader::Open(zstd);
+  ASSERT_FALSE(reader.ok());
+  EXPECT_EQ(reader.status().code(), StatusCode::kUnsupported);
+  EXPECT_NE(reader.status().message().find("mcap convert"), std::string::npos) << reader.status().message();
 }
 
 TEST(Recording, AFlippedPayloadByteLosesOnlyTheDamagedFrame) {

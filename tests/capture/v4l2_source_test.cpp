@@ -314,7 +314,7 @@ TEST(ListSources, NamesEachCaptureNodeWithTheUriThatOpensItAndLeavesMetadataNode
   EXPECT_NE(sources[0].formats.find("MJPG 1280x720"), std::string::npos) << sources[0].formats;
   int synthetic = 0;
   for (const SourceListing& s : sources) synthetic += s.backend == "synthetic";
-  EXPECT_EQ(synthetic, 3);  // object, room, terrain
+  EXPECT_EQ(synthetic, 4);  // object, room, terrain, board
 
   FakeCameraConfig metadata = FakeCameraConfig::TypicalWebcam();
   metadata.device_caps = V4L2_CAP_META_CAPTURE | V4L2_CAP_STREAMING;

@@ -24,7 +24,9 @@ LAYER_DEPS = {
 ALLOWED = {
     "common": {"Eigen3::Eigen"},
     "capture": {"opencv_core", "opencv_imgproc", "opencv_imgcodecs", "opencv_videoio", "Threads::Threads",
-                "PkgConfig::libcamera", "PkgConfig::libusb", "PkgConfig::libjpeg"},
+                "PkgConfig::libcamera", "PkgConfig::libusb", "PkgConfig::libjpeg",
+                # MCAP recordings: frames as protobuf messages of capture's own schema (not the protocol's)
+                "protobuf::libprotobuf"},
     "tracking": {"opencv_core", "opencv_imgproc", "opencv_features2d", "opencv_calib3d", "Threads::Threads"},
     "reconstruction": {"Ceres::ceres", "Threads::Threads"},
     "proto": {"protobuf::libprotobuf"},

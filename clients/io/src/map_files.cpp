@@ -5,6 +5,13 @@
 #include <cstdlib>
 #include <map>
 
+#include <cstring>
+#include <memory>
+
+#include "foxglove/FrameTransform.pb.h"
+#include "foxglove/PointCloud.pb.h"
+#include "foxglove/PosesInFrame.pb.h"
+#include "parasight/capture/mcap.h"
 #include "parasight/io/atomic_file.h"
 #include "parasight/io/formats.h"
 
@@ -12,6 +19,93 @@ namespace parasight::io {
 namespace {
 
 Eigen::Vector3d PointFrom(const v1::Vector3& m) { return {m.x(), m.y(), m.z()}; }
+
+void SetStamp(google::protobuf::Timestamp* stamp, std::int64_t ns) {
+  const std::int64_t clamped = std::max<std::int64_t>(0, ns);
+  stamp->set_seconds(clamped / 1000000000);
+  stamp->set_nanos(static_cast<std::int32_t>(clamped % 1000000000));
+}
+
+// The camera's place in the map: world_from_cam, in Foxglove's Pose.
+void SetWorldFromCamera(const Pose& cam_from_world, foxglove::Vector3* position, foxglove::Quaternion* orientation) {
+  const Eigen::Vector3d centre = cam_from_world.Center();
+  const Eigen::Quaterniond q = cam_from_world.rotation().conjugate();
+  position->set_x(centre.x());
+  position->set_y(centre.y());
+  position->set_z(centre.z());
+  orientation->set_x(q.x());
+  orientation->set_y(q.y());
+  orientation->set_z(q.z());
+  orientation->set_w(q.w());
+}
+
+// map.mcap: "/parasight/map" (the snapshot as the protocol has it), "/map/points"
+// (foxglove.PointCloud of x y z float32 and the grey level), "/camera/poses" (foxglove.PosesInFrame,
+// every camera) and "/tf" (foxglove.FrameTransform map -> camera at each camera's time), so
+// Foxglove's 3D panel shows the map and plays the camera along its path.
+Expected<std::string> MapMcap(const v1::MapSnapshot& map) {
+  Expected<std::unique_ptr<capture::McapWriter>> writer = capture::McapWriter::CreateInMemory();
+  if (!writer.ok()) return writer.status();
+  capture::McapWriter& w = **writer;
+  const std::map<std::string, std::string> unit = {
+      {"unit", map.unit() == v1::MAP_UNIT_METRES ? "metres" : "map units"}, {"scale_source", map.scale_source()}};
+  const std::uint16_t snapshot = w.AddProtobufChannel("/parasight/map", v1::MapSnapshot::descriptor(), unit);
+  const std::uint16_t cloud = w.AddProtobufChannel("/map/points", foxglove::PointCloud::descriptor(), unit);
+  const std::uint16_t poses = w.AddProtobufChannel("/camera/poses", foxglove::PosesInFrame::descriptor(), unit);
+  const std::uint16_t tf = w.AddProtobufChannel("/tf", foxglove::FrameTransform::descriptor(), unit);
+  std::int64_t last_ns = 0;
+  for (const v1::MapCamera& c : map.cameras()) last_ns = std::max(last_ns, c.device_time_ns());
+  const std::uint64_t last = static_cast<std::uint64_t>(std::max<std::int64_t>(0, last_ns));
+  if (Status s = w.WriteMessage(snapshot, last, map.SerializeAsString()); !s.ok()) return s;
+
+  foxglove::PointCloud points;
+  SetStamp(points.mutable_timestamp(), last_ns);
+  points.set_frame_id("map");
+  points.mutable_pose()->mutable_orientation()->set_w(1.0);
+  points.mutable_pose()->mutable_position();
+  points.set_point_stride(16);
+  const char* names[4] = {"x", "y", "z", "grey"};
+  for (int i = 0; i < 4; ++i) {
+    foxglove::PackedElementField* f = points.add_fields();
+    f->set_name(names[i]);
+    f->set_offset(static_cast<std::uint32_t>(4 * i));
+    f->set_type(foxglove::PackedElementField::FLOAT32);
+  }
+  std::string data(16 * static_cast<std::size_t>(map.points_size()), '\0');
+  for (int i = 0; i < map.points_size(); ++i) {
+    const v1::MapPoint& p = map.points(i);
+    const std::uint32_t rgb = p.colour_rgb();
+    const float values[4] = {static_cast<float>(p.position().x()), static_cast<float>(p.position().y()),
+                             static_cast<float>(p.position().z()),
+                             rgb != 0 ? static_cast<float>((rgb >> 8) & 0xFF) : 200.0F};
+    std::memcpy(data.data() + 16 * static_cast<std::size_t>(i), values, sizeof values);  // little-endian machine
+  }
+  points.set_data(std::move(data));
+  if (Status s = w.WriteMessage(cloud, last, points.SerializeAsString()); !s.ok()) return s;
+
+  foxglove::PosesInFrame path;
+  SetStamp(path.mutable_timestamp(), last_ns);
+  path.set_frame_id("map");
+  for (const v1::MapCamera& c : map.cameras()) {
+    foxglove::Pose* pose = path.add_poses();
+    SetWorldFromCamera(FromMessage(c.cam_from_world()), pose->mutable_position(), pose->mutable_orientation());
+  }
+  if (Status s = w.WriteMessage(poses, last, path.SerializeAsString()); !s.ok()) return s;
+
+  for (const v1::MapCamera& c : map.cameras()) {
+    foxglove::FrameTransform t;
+    SetStamp(t.mutable_timestamp(), c.device_time_ns());
+    t.set_parent_frame_id("map");
+    t.set_child_frame_id("camera");
+    SetWorldFromCamera(FromMessage(c.cam_from_world()), t.mutable_translation(), t.mutable_rotation());
+    if (Status s = w.WriteMessage(tf, static_cast<std::uint64_t>(std::max<std::int64_t>(0, c.device_time_ns())), t.SerializeAsString());
+        !s.ok()) {
+      return s;
+    }
+  }
+  if (Status s = w.Close(); !s.ok()) return s;
+  return w.bytes();
+}
 
 }  // namespace
 
@@ -93,6 +187,12 @@ Expected<std::vector<NamedFile>> OneWorldFiles(const v1::MapSnapshot& map, v1::E
       files.push_back({"colmap/cameras.txt", model.cameras});
       files.push_back({"colmap/images.txt", model.images});
       files.push_back({"colmap/points3D.txt", model.points});
+      break;
+    }
+    case v1::EXPORT_MCAP: {
+      Expected<std::string> mcap = MapMcap(map);
+      if (!mcap.ok()) return mcap.status();
+      files.push_back({"map.mcap", std::move(*mcap)});
       break;
     }
     default:

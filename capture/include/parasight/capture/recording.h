@@ -77,9 +77,23 @@ struct RecordedFrame {
   std::shared_ptr<const std::vector<std::uint8_t>> payload;
 };
 
-class RecordingReader {
+// What a replay reads a recording through: a .psrec file (RecordingReader) or an MCAP recording
+// (McapRecordingReader, mcap_recording.h).
+class RecordedFrameReader {
  public:
-  ~RecordingReader();
+  virtual ~RecordedFrameReader() = default;
+  // The recording's description of its source: uri, backend, name, format, width, height,
+  // frame_rate, created.
+  virtual const std::map<std::string, std::string>& metadata() const = 0;
+  virtual std::size_t frame_count() const = 0;
+  virtual std::uint64_t truncated_bytes() const = 0;
+  virtual std::uint64_t damaged_frames() const = 0;
+  virtual Expected<RecordedFrame> Read(std::size_t index) = 0;
+};
+
+class RecordingReader final : public RecordedFrameReader {
+ public:
+  ~RecordingReader() override;
   RecordingReader(const RecordingReader&) = delete;
   RecordingReader& operator=(const RecordingReader&) = delete;
 
@@ -87,13 +101,13 @@ class RecordingReader {
   // header is damaged; a damaged tail is not an error (see truncated()).
   static Expected<std::unique_ptr<RecordingReader>> Open(const std::string& path);
 
-  const std::map<std::string, std::string>& metadata() const { return metadata_; }
-  std::size_t frame_count() const { return offsets_.size(); }
+  const std::map<std::string, std::string>& metadata() const override { return metadata_; }
+  std::size_t frame_count() const override { return offsets_.size(); }
   // Bytes after the last complete record (a write cut short); 0 for a clean file.
-  std::uint64_t truncated_bytes() const { return truncated_bytes_; }
+  std::uint64_t truncated_bytes() const override { return truncated_bytes_; }
   // Whole records whose payload failed its CRC; they are left out of the index.
-  std::uint64_t damaged_frames() const { return damaged_frames_; }
-  Expected<RecordedFrame> Read(std::size_t index);
+  std::uint64_t damaged_frames() const override { return damaged_frames_; }
+  Expected<RecordedFrame> Read(std::size_t index) override;
 
  private:
   explicit RecordingReader(std::FILE* file) : file_(file) {}

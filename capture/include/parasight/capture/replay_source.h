@@ -1,7 +1,7 @@
 #pragma once
 // `replay:<path>?...`: recorded input as a FrameSource. The path may be
-//   - a parasight recording (.psrec, recognised by its magic): frames bit-identical to the capture,
-//     with their original timestamps and format;
+//   - a parasight recording (.psrec or MCAP, recognised by its magic; mcap_recording.h): frames
+//     bit-identical to the capture, with their original timestamps and format;
 //   - a folder of images (png, jpg, pgm, ppm, bmp, tif), in natural order (seq2 before seq10);
 //     frames are numbered 0, 1, 2, ... and that index, in seconds, is their time;
 //   - a video file OpenCV's videoio can read (FFmpeg: mp4, avi, mkv, ...), timed by its
@@ -76,7 +76,7 @@ class ReplaySource final : public FrameSource {
   ReplaySourceOptions options_;
   std::string uri_;
   Kind kind_ = Kind::kFolder;
-  std::unique_ptr<RecordingReader> reader_;
+  std::unique_ptr<RecordedFrameReader> reader_;
   std::vector<std::string> files_;
   std::unique_ptr<cv::VideoCapture> video_;
   std::int64_t video_frames_ = -1;
