@@ -9,7 +9,7 @@ import zlib
 import numpy as np
 import pytest
 
-SUBCOMMANDS = ["sources", "info", "record", "track", "factorize", "reconstruct", "subscribe", "export", "demo", "synth"]
+SUBCOMMANDS = ["sources", "info", "record", "track", "factorize", "reconstruct", "subscribe", "export", "demo", "synth", "calibrate"]
 
 
 def run(exe, *args, timeout=300):

@@ -122,7 +122,7 @@ def test_export_over_the_socket_answers_with_the_current_map(parasightd, parasig
             return r.returncode == 0
 
         wait_until(exported, 90, "an export succeeds")
-        for name in ["points.ply", "poses.tum", "colmap/cameras.txt", "colmap/images.txt", "colmap/points3D.txt"]:
+        for name in ["points.ply", "poses.tum", "colmap/cameras.txt", "colmap/images.txt", "colmap/points3D.txt", "map.mcap"]:
             assert (out / name).stat().st_size > 0, name
     finally:
         daemon.send_signal(signal.SIGTERM)
