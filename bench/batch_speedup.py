@@ -25,9 +25,9 @@ def jobs(data):
             out.append(f"synthetic:{scene}?frames=120&noise=0.5&seed={seed}")
     if data.is_dir():
         out += [f"replay:{data / 'hotel'}", f"replay:{data / 'dinosaur'}"]
-        out += [f"synthetic:room?frames=120&noise=0.5&seed={s}" for s in (4, 5)]
+        out += [f"synthetic:room?frames=120&noise=0.5&seed={s}" for s in (4, 5, 6, 7, 8, 9)]
     else:
-        out += [f"synthetic:room?frames=120&noise=0.5&seed={s}" for s in (4, 5, 6, 7)]
+        out += [f"synthetic:room?frames=120&noise=0.5&seed={s}" for s in (4, 5, 6, 7, 8, 9)]
     return out[:20]
 
 
