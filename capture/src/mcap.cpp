@@ -133,6 +133,25 @@ std::string ProtobufSchemaData(const google::protobuf::Descriptor* message) {
 
 // ---- writer ------------------------------------------------------------------------------------
 
+std::string McapWriter::SchemaBody(const Schema& schema) {
+  std::string body;
+  PutInt<std::uint16_t>(&body, schema.id);
+  PutString(&body, schema.name);
+  PutString(&body, schema.encoding);
+  PutString(&body, schema.data);
+  return body;
+}
+
+std::string McapWriter::ChannelBody(const Channel& channel) {
+  std::string body;
+  PutInt<std::uint16_t>(&body, channel.id);
+  PutInt<std::uint16_t>(&body, channel.schema_id);
+  PutString(&body, channel.topic);
+  PutString(&body, channel.message_encoding);
+  PutMap(&body, channel.metadata);
+  return body;
+}
+
 McapWriter::~McapWriter() {
   if (file_ != nullptr) (void)Close();
 }
@@ -186,23 +205,12 @@ std::uint16_t McapWriter::AddProtobufChannel(const std::string& topic, const goo
   } else {
     schema_id = static_cast<std::uint16_t>(schemas_.size() + 1);  // 0 means "no schema"
     Schema schema{schema_id, name, "protobuf", ProtobufSchemaData(message)};
-    std::string body;
-    PutInt<std::uint16_t>(&body, schema.id);
-    PutString(&body, schema.name);
-    PutString(&body, schema.encoding);
-    PutString(&body, schema.data);
-    (void)Put(kSchema, body);
+    (void)Put(kSchema, SchemaBody(schema));
     schemas_.push_back(std::move(schema));
     schema_ids_[name] = schema_id;
   }
   Channel channel{static_cast<std::uint16_t>(channels_.size()), schema_id, topic, "protobuf", metadata};
-  std::string body;
-  PutInt<std::uint16_t>(&body, channel.id);
-  PutInt<std::uint16_t>(&body, channel.schema_id);
-  PutString(&body, channel.topic);
-  PutString(&body, channel.message_encoding);
-  PutMap(&body, channel.metadata);
-  (void)Put(kChannel, body);
+  (void)Put(kChannel, ChannelBody(channel));
   channels_.push_back(std::move(channel));
   return channels_.back().id;
 }
@@ -254,25 +262,11 @@ Status McapWriter::Close() {
     groups.push_back({opcode, start, std::ftell(file_) - start});
   };
   std::vector<std::string> bodies;
-  for (const Schema& s : schemas_) {
-    std::string body;
-    PutInt<std::uint16_t>(&body, s.id);
-    PutString(&body, s.name);
-    PutString(&body, s.encoding);
-    PutString(&body, s.data);
-    bodies.push_back(std::move(body));
-  }
+  // The summary repeats every schema and channel record of the data section.
+  for (const Schema& s : schemas_) bodies.push_back(SchemaBody(s));
   group(kSchema, bodies);
   bodies.clear();
-  for (const Channel& c : channels_) {
-    std::string body;
-    PutInt<std::uint16_t>(&body, c.id);
-    PutInt<std::uint16_t>(&body, c.schema_id);
-    PutString(&body, c.topic);
-    PutString(&body, c.message_encoding);
-    PutMap(&body, c.metadata);
-    bodies.push_back(std::move(body));
-  }
+  for (const Channel& c : channels_) bodies.push_back(ChannelBody(c));
   group(kChannel, bodies);
   std::string stats;
   PutInt<std::uint64_t>(&stats, message_count_);

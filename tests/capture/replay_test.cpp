@@ -212,6 +212,21 @@ TEST(ReplaySource, ADamagedVideoFrameIsSkippedAndNamedAndTheLaterFramesKeepTheir
   EXPECT_EQ(source->Stats().corrupt, 1u);
 }
 
+// The recording at `path` replays as `original`: every frame, its timestamp, sequence and pixels.
+void ExpectReplaysAs(const std::string& path, const std::vector<Frame>& original, int width) {
+  std::unique_ptr<FrameSource> replay = Open("replay:" + path);
+  ASSERT_TRUE(replay);
+  EXPECT_EQ(replay->Info().frame_count, static_cast<std::int64_t>(original.size()));
+  EXPECT_EQ(replay->Info().width, width);
+  std::vector<Frame> replayed = ReadAll(*replay);
+  ASSERT_EQ(replayed.size(), original.size());
+  for (std::size_t i = 0; i < original.size(); ++i) {
+    EXPECT_EQ(replayed[i].device_time.nanoseconds(), original[i].device_time.nanoseconds());
+    EXPECT_EQ(replayed[i].sequence, original[i].sequence);
+    EXPECT_EQ(cv::norm(replayed[i].grey, original[i].grey, cv::NORM_INF), 0.0) << i;
+  }
+}
+
 TEST(Recording, ASyntheticRecordingReplaysBitIdenticalWithItsTimestamps) {
   TempDir dir;
   const std::string path = dir / "synthetic.psrec";
@@ -224,17 +239,7 @@ TEST(Recording, ASyntheticRecordingReplaysBitIdenticalWithItsTimestamps) {
     for (const Frame& f : original) ASSERT_TRUE((*writer)->Append(f).ok());
     ASSERT_TRUE((*writer)->Close().ok());
   }
-  std::unique_ptr<FrameSource> replay = Open("replay:" + path);
-  ASSERT_TRUE(replay);
-  EXPECT_EQ(replay->Info().frame_count, 8);
-  EXPECT_EQ(replay->Info().width, 160);
-  std::vector<Frame> replayed = ReadAll(*replay);
-  ASSERT_EQ(replayed.size(), original.size());
-  for (std::size_t i = 0; i < original.size(); ++i) {
-    EXPECT_EQ(replayed[i].device_time.nanoseconds(), original[i].device_time.nanoseconds());
-    EXPECT_EQ(replayed[i].sequence, original[i].sequence);
-    EXPECT_EQ(cv::norm(replayed[i].grey, original[i].grey, cv::NORM_INF), 0.0) << i;
-  }
+  ExpectReplaysAs(path, original, 160);
 }
 
 TEST(Recording, MjpegFromACameraIsKeptAsCapturedByteForByte) {
@@ -366,17 +371,7 @@ TEST(Mcap, ARecordingReplaysBitIdenticalAndACutShortOneUpToItsLastWholeFrame) {
     for (const Frame& f : original) ASSERT_TRUE((*writer)->Append(f).ok());
     ASSERT_TRUE((*writer)->Close().ok());
   }
-  std::unique_ptr<FrameSource> replay = Open("replay:" + path);
-  ASSERT_TRUE(replay);
-  EXPECT_EQ(replay->Info().frame_count, 6);
-  EXPECT_EQ(replay->Info().width, 320);
-  std::vector<Frame> replayed = ReadAll(*replay);
-  ASSERT_EQ(replayed.size(), original.size());
-  for (std::size_t i = 0; i < original.size(); ++i) {
-    EXPECT_EQ(replayed[i].device_time.nanoseconds(), original[i].device_time.nanoseconds());
-    EXPECT_EQ(replayed[i].sequence, original[i].sequence);
-    EXPECT_EQ(cv::norm(replayed[i].grey, original[i].grey, cv::NORM_INF), 0.0) << i;
-  }
+  ExpectReplaysAs(path, original, 320);
   // Cut anywhere inside the last frame's messages (the frame and its image, then the summary).
   const std::uintmax_t size = fs::file_size(path);
   std::vector<char> bytes(size);

@@ -86,6 +86,9 @@ class McapWriter {
     std::uint64_t offset, length;  // of the whole record
     std::string name;
   };
+  static std::string SchemaBody(const Schema& schema);
+  static std::string ChannelBody(const Channel& channel);
+
   std::vector<Schema> schemas_;
   std::vector<MetadataIndex> metadata_index_;
   std::vector<Channel> channels_;
