@@ -2,12 +2,14 @@
 
 #include <unistd.h>
 
+#include <algorithm>
 #include <cstdlib>
 #include <cstring>
 #include <set>
 
 #include <google/protobuf/descriptor.h>
 #include <google/protobuf/descriptor.pb.h>
+#include <google/protobuf/timestamp.pb.h>
 
 namespace parasight::capture {
 namespace {
@@ -116,6 +118,12 @@ bool LooksLikeMcap(const std::string& path) {
   const bool ok = std::fread(magic, 1, 8, f) == 8 && std::memcmp(magic, kMcapMagic, 8) == 0;
   std::fclose(f);
   return ok;
+}
+
+void SetTimestamp(google::protobuf::Timestamp* stamp, std::int64_t nanoseconds) {
+  const std::int64_t clamped = std::max<std::int64_t>(0, nanoseconds);
+  stamp->set_seconds(clamped / 1000000000);
+  stamp->set_nanos(static_cast<std::int32_t>(clamped % 1000000000));
 }
 
 std::string ProtobufSchemaData(const google::protobuf::Descriptor* message) {

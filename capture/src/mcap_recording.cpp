@@ -10,12 +10,6 @@
 namespace parasight::capture {
 namespace {
 
-void SetStamp(google::protobuf::Timestamp* stamp, std::int64_t ns) {
-  const std::int64_t clamped = std::max<std::int64_t>(0, ns);
-  stamp->set_seconds(clamped / 1000000000);
-  stamp->set_nanos(static_cast<std::int32_t>(clamped % 1000000000));
-}
-
 // Foxglove's RawImage encoding of a raw payload, or empty when it has none.
 const char* RawImageEncoding(PixelFormat format) {
   switch (format) {
@@ -92,7 +86,7 @@ Status McapRecordingWriter::Append(const Frame& frame) {
   // The same frame for viewers.
   if (format == PixelFormat::kMjpeg) {
     foxglove::CompressedImage image;
-    SetStamp(image.mutable_timestamp(), frame.device_time.nanoseconds());
+    SetTimestamp(image.mutable_timestamp(), frame.device_time.nanoseconds());
     image.set_frame_id("camera");
     image.set_format("jpeg");
     image.set_data(record.payload());
@@ -100,7 +94,7 @@ Status McapRecordingWriter::Append(const Frame& frame) {
     if (Status s = writer_->WriteMessage(*compressed_channel_, time, image.SerializeAsString()); !s.ok()) return s;
   } else if (*RawImageEncoding(format) != '\0') {
     foxglove::RawImage image;
-    SetStamp(image.mutable_timestamp(), frame.device_time.nanoseconds());
+    SetTimestamp(image.mutable_timestamp(), frame.device_time.nanoseconds());
     image.set_frame_id("camera");
     image.set_width(static_cast<std::uint32_t>(frame.width));
     image.set_height(static_cast<std::uint32_t>(frame.height));

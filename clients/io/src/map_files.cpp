@@ -20,12 +20,6 @@ namespace {
 
 Eigen::Vector3d PointFrom(const v1::Vector3& m) { return {m.x(), m.y(), m.z()}; }
 
-void SetStamp(google::protobuf::Timestamp* stamp, std::int64_t ns) {
-  const std::int64_t clamped = std::max<std::int64_t>(0, ns);
-  stamp->set_seconds(clamped / 1000000000);
-  stamp->set_nanos(static_cast<std::int32_t>(clamped % 1000000000));
-}
-
 // The camera's place in the map: world_from_cam, in Foxglove's Pose.
 void SetWorldFromCamera(const Pose& cam_from_world, foxglove::Vector3* position, foxglove::Quaternion* orientation) {
   const Eigen::Vector3d centre = cam_from_world.Center();
@@ -59,7 +53,7 @@ Expected<std::string> MapMcap(const v1::MapSnapshot& map) {
   if (Status s = w.WriteMessage(snapshot, last, map.SerializeAsString()); !s.ok()) return s;
 
   foxglove::PointCloud points;
-  SetStamp(points.mutable_timestamp(), last_ns);
+  capture::SetTimestamp(points.mutable_timestamp(), last_ns);
   points.set_frame_id("map");
   points.mutable_pose()->mutable_orientation()->set_w(1.0);
   points.mutable_pose()->mutable_position();
@@ -84,7 +78,7 @@ Expected<std::string> MapMcap(const v1::MapSnapshot& map) {
   if (Status s = w.WriteMessage(cloud, last, points.SerializeAsString()); !s.ok()) return s;
 
   foxglove::PosesInFrame path;
-  SetStamp(path.mutable_timestamp(), last_ns);
+  capture::SetTimestamp(path.mutable_timestamp(), last_ns);
   path.set_frame_id("map");
   for (const v1::MapCamera& c : map.cameras()) {
     foxglove::Pose* pose = path.add_poses();
@@ -94,7 +88,7 @@ Expected<std::string> MapMcap(const v1::MapSnapshot& map) {
 
   for (const v1::MapCamera& c : map.cameras()) {
     foxglove::FrameTransform t;
-    SetStamp(t.mutable_timestamp(), c.device_time_ns());
+    capture::SetTimestamp(t.mutable_timestamp(), c.device_time_ns());
     t.set_parent_frame_id("map");
     t.set_child_frame_id("camera");
     SetWorldFromCamera(FromMessage(c.cam_from_world()), t.mutable_translation(), t.mutable_rotation());

@@ -18,6 +18,7 @@
 
 namespace google::protobuf {
 class Descriptor;
+class Timestamp;
 }
 
 namespace parasight::capture {
@@ -30,6 +31,9 @@ bool LooksLikeMcap(const std::string& path);
 // The serialized google.protobuf.FileDescriptorSet of `message`'s file and everything it imports
 // (the schema data of MCAP's protobuf encoding).
 std::string ProtobufSchemaData(const google::protobuf::Descriptor* message);
+
+// Nanoseconds (negative clamped to 0) as the google.protobuf.Timestamp Foxglove's schemas carry.
+void SetTimestamp(google::protobuf::Timestamp* stamp, std::int64_t nanoseconds);
 
 class McapWriter {
  public:
