@@ -190,7 +190,7 @@ Status McapWriter::WriteHeader(const std::string& profile, const std::string& li
   return Put(kHeader, header);
 }
 
-Status McapWriter::Put(std::uint8_t opcode, const std::string& body, bool /*data_section*/) {
+Status McapWriter::Put(std::uint8_t opcode, const std::string& body) {
   if (!error_.ok()) return error_;
   std::string record;
   record.reserve(body.size() + 9);
@@ -396,11 +396,20 @@ Expected<std::unique_ptr<McapReader>> McapReader::Open(const std::string& path) 
     std::uint64_t length = 0;
     for (int i = 0; i < 8; ++i) length |= static_cast<std::uint64_t>(head[1 + i]) << (8 * i);
     if (length > kMaxRecordBytes || length > size - at - 9) break;  // cut short (or damaged): stop here
+    const std::uint64_t body_offset = at + 9;
+    const std::uint8_t opcode = head[0];
+    if (opcode == kMessage) {
+      // Only its channel is needed to index it; ReadMessage reads the rest when asked.
+      std::uint8_t channel[2];
+      if (length < 2 || std::fread(channel, 1, 2, f) != 2) return Status(StatusCode::kCorrupt, path + ": a malformed message record");
+      reader->messages_[static_cast<std::uint16_t>(channel[0] | (channel[1] << 8))].push_back({body_offset, length});
+      at += 9 + length;
+      if (std::fseek(f, static_cast<long>(at), SEEK_SET) != 0) break;
+      continue;
+    }
     std::string body(length, '\0');
     if (length > 0 && std::fread(body.data(), 1, length, f) != length) break;
-    const std::uint64_t body_offset = at + 9;
     at += 9 + length;
-    const std::uint8_t opcode = head[0];
     if (opcode == kDataEnd || opcode == kFooter) {
       ended = true;
       break;

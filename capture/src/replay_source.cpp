@@ -126,8 +126,8 @@ Expected<std::unique_ptr<ReplaySource>> ReplaySource::Open(const ReplaySourceOpt
     info.width = first.cols;
     info.height = first.rows;
     info.frame_rate = options.folder_fps;
-  } else if (LooksLikeRecording(options.path) || LooksLikeMcap(options.path)) {
-    if (LooksLikeMcap(options.path)) {
+  } else if (const bool mcap = LooksLikeMcap(options.path); mcap || LooksLikeRecording(options.path)) {
+    if (mcap) {
       Expected<std::unique_ptr<McapRecordingReader>> reader = McapRecordingReader::Open(options.path);
       if (!reader.ok()) return reader.status();
       source->reader_ = std::move(*reader);

@@ -134,7 +134,7 @@ Runner RegisterCalibrate(CLI::App& app) {
         break;  // calibrate from what was kept
       }
       const tracking::BoardViewDecision decision = calibrator.Consider(frame->grey);
-      if (!decision.found && decision.why.rfind("the frame's size", 0) == 0) {
+      if (decision.other_size) {
         std::fprintf(stderr, "\nparasight calibrate: frame %llu is %dx%d, the first was another size; passed over\n",
                      static_cast<unsigned long long>(frame->id.value()), frame->grey.cols, frame->grey.rows);
       }

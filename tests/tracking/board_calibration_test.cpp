@@ -93,7 +93,9 @@ TEST(BoardCalibration, AFrameWithoutTheBoardIsPassedOverAndAViewLikeAKeptOneIsNo
   EXPECT_TRUE(again.found);
   EXPECT_FALSE(again.kept);
   EXPECT_EQ(calibrator.summary().passed_over_similar, 1);
-  EXPECT_FALSE(calibrator.Consider(cv::Mat(240, 320, CV_8U, cv::Scalar(0))).found);  // another size
+  const BoardViewDecision other = calibrator.Consider(cv::Mat(240, 320, CV_8U, cv::Scalar(0)));
+  EXPECT_FALSE(other.found);
+  EXPECT_TRUE(other.other_size);
 }
 
 TEST(BoardCalibration, BoardSpecificationsAreParsedOrRefusedWithTheReason) {

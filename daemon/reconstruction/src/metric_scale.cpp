@@ -7,14 +7,12 @@
 
 #include <Eigen/SVD>
 
+#include "statistics.h"
+
 namespace parasight::reconstruction {
 namespace {
 
-double MedianOf(std::vector<double> values) {
-  const auto middle = values.begin() + static_cast<std::ptrdiff_t>(values.size() / 2);
-  std::nth_element(values.begin(), middle, values.end());
-  return *middle;
-}
+using detail::Median;
 
 struct Triangulated {
   Eigen::Vector3d position;
@@ -132,17 +130,17 @@ Expected<MetricScale> ScaleFromBoard(const std::vector<BoardSighting>& sightings
   MetricScale out;
   out.sightings = static_cast<int>(sightings.size());
   out.corners_used = static_cast<int>(std::count_if(positions.begin(), positions.end(), [](const auto& p) { return p.has_value(); }));
-  if (!angles.empty()) out.ray_angle_degrees = MedianOf(angles);
+  if (!angles.empty()) out.ray_angle_degrees = Median(angles);
   if (per_square.size() < corners / 2) {
     return Status(StatusCode::kFailedPrecondition,
                   "only " + std::to_string(out.corners_used) + " of the board's " + std::to_string(corners) +
                       " corners could be placed (" + std::to_string(parallax_refused) +
                       " seen from too nearly one place: show the board from views further apart)");
   }
-  out.metres_per_unit = MedianOf(per_square);
+  out.metres_per_unit = Median(per_square);
   std::vector<double> deviations;
   for (double s : per_square) deviations.push_back(std::abs(s - out.metres_per_unit));
-  out.spread_percent = 100.0 * 1.4826 * MedianOf(deviations) / out.metres_per_unit;
+  out.spread_percent = 100.0 * 1.4826 * Median(deviations) / out.metres_per_unit;
   return out;
 }
 

@@ -11,15 +11,12 @@
 #include "parasight/reconstruction/loop_closure.h"
 #include "parasight/reconstruction/mapper.h"
 #include "parasight/reconstruction/similarity.h"
+#include "statistics.h"
 
 namespace parasight::reconstruction {
 namespace {
 
-double Median(std::vector<double> values) {
-  if (values.empty()) return 0;
-  std::nth_element(values.begin(), values.begin() + static_cast<std::ptrdiff_t>(values.size() / 2), values.end());
-  return values[values.size() / 2];
-}
+using detail::Median;
 
 // The similarity taking world A to world B for one camera seen in both (cam_from_a, cam_from_b),
 // `scale` being how much larger B's units are: the camera lands on itself.

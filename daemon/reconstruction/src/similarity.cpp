@@ -5,14 +5,12 @@
 
 #include <Eigen/Dense>
 
+#include "statistics.h"
+
 namespace parasight::reconstruction {
 namespace {
 
-double Median(std::vector<double> v) {
-  if (v.empty()) return 0;
-  std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(v.size() / 2), v.end());
-  return v[v.size() / 2];
-}
+using detail::Median;
 
 // One weighted Umeyama solve; false when degenerate.
 bool Umeyama(const std::vector<Eigen::Vector3d>& from, const std::vector<Eigen::Vector3d>& to,

@@ -247,6 +247,7 @@ BoardViewDecision BoardCalibrator::Consider(const cv::Mat& grey) {
   }
   if (image_size_.area() == 0) image_size_ = grey.size();
   if (grey.size() != image_size_) {
+    decision.other_size = true;
     decision.why = "the frame's size differs from the first frame's";
     return decision;
   }

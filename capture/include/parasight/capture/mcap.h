@@ -66,7 +66,7 @@ class McapWriter {
 
  private:
   McapWriter(std::FILE* file, std::string path) : file_(file), path_(std::move(path)) {}
-  Status Put(std::uint8_t opcode, const std::string& body, bool data_section = true);
+  Status Put(std::uint8_t opcode, const std::string& body);
 
   struct Schema {
     std::uint16_t id;

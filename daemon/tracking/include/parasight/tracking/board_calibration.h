@@ -77,6 +77,7 @@ struct BoardCalibratorOptions {
 struct BoardViewDecision {
   bool found = false;  // every inner corner was found
   bool kept = false;
+  bool other_size = false;  // the frame's size is not the first frame's (it was not searched)
   std::string why;     // why a found board was not kept
 };
 
