@@ -35,5 +35,6 @@ target_link_libraries(parasight_capture PUBLIC parasight_capture_schemas)
 # (Its own -O3 would not match the target's precompiled header, so it parses its headers itself.)
 set_source_files_properties(src/synthetic/rasterizer.cpp PROPERTIES COMPILE_OPTIONS "-O3" SKIP_PRECOMPILE_HEADERS ON)
 # libcamera's headers are not clean under our warning set (old-style casts, shadowing).
-set_source_files_properties(src/libcamera_source.cpp PROPERTIES COMPILE_OPTIONS "-Wno-old-style-cast;-Wno-shadow=local;-Wno-pedantic")
+set_source_files_properties(src/libcamera_source.cpp PROPERTIES COMPILE_OPTIONS
+  "-Wno-old-style-cast;-Wno-pedantic;$<IF:$<CXX_COMPILER_ID:GNU>,-Wno-shadow=local,-Wno-shadow-uncaptured-local>")
 parasight_precompile(parasight_capture <opencv2/core.hpp> <opencv2/imgproc.hpp> <Eigen/Core> <Eigen/Geometry> <string> <vector>)

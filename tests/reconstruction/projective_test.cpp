@@ -35,20 +35,22 @@ TEST(Projective, AnalyticJacobiansMatchCentralDifferences) {
     Eigen::Matrix<double, 2, 12> d_motion;
     Eigen::Matrix<double, 2, 3> d_point;
     ProjectHomogeneous(m, s, &d_motion, &d_point);
+    // Central differences at h = 1e-6 agree to about 1e-8 (rounding, which moves with the
+    // compiler's instruction choice); a wrong term is off by its own size.
     const double h = 1e-6;
     for (int k = 0; k < 12; ++k) {
       Eigen::Matrix<double, 3, 4> plus = m, minus = m;
       plus(k / 4, k % 4) += h;
       minus(k / 4, k % 4) -= h;
       const Eigen::Vector2d numeric = (ProjectHomogeneous(plus, s) - ProjectHomogeneous(minus, s)) / (2 * h);
-      EXPECT_NEAR((numeric - d_motion.col(k)).norm(), 0.0, 1e-8) << "motion entry " << k;
+      EXPECT_NEAR((numeric - d_motion.col(k)).norm(), 0.0, 1e-7) << "motion entry " << k;
     }
     for (int k = 0; k < 3; ++k) {
       Eigen::Vector3d plus = s, minus = s;
       plus(k) += h;
       minus(k) -= h;
       const Eigen::Vector2d numeric = (ProjectHomogeneous(m, plus) - ProjectHomogeneous(m, minus)) / (2 * h);
-      EXPECT_NEAR((numeric - d_point.col(k)).norm(), 0.0, 1e-8) << "point coordinate " << k;
+      EXPECT_NEAR((numeric - d_point.col(k)).norm(), 0.0, 1e-7) << "point coordinate " << k;
     }
   }
 }

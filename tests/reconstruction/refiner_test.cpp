@@ -4,8 +4,10 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <array>
 #include <cmath>
+#include <optional>
 #include <random>
 
 #include <Eigen/Geometry>
@@ -157,7 +159,17 @@ TEST(Refine, ReleasedIntrinsicsRecoverFocalLengthAndBrownDistortion) {
   ASSERT_TRUE(s.ok());
   EXPECT_TRUE(s->intrinsics_released);
   EXPECT_NEAR(t.problem.intrinsics[0].fx / k.fx, 1.0, 0.01);
-  EXPECT_NEAR(t.problem.intrinsics[0].k1, k.k1, 0.02);
+  // The lens as a map: k1 and k2 trade against each other along a valley the image barely
+  // constrains (two compilers' rounding end 0.02 apart in k1 on the same scene), but every ray the
+  // scene shows must land where the true lens puts it.
+  double worst_px = 0;
+  for (const BundleObservation& o : t.problem.observations) {
+    const std::optional<Eigen::Vector3d> ray = k.Unproject(o.pixel);
+    ASSERT_TRUE(ray.has_value());
+    worst_px = std::max(worst_px, (t.problem.intrinsics[0].Project(*ray) - o.pixel).norm());
+  }
+  EXPECT_LT(worst_px, 1.0);
+  EXPECT_NEAR(t.problem.intrinsics[0].k1, k.k1, 0.04);
   EXPECT_LT(s->final_rms_px, 0.6);
 }
 

@@ -609,8 +609,11 @@ TEST(Tracker, OnTheTerrainNewFeaturesAvoidTheLowerThirdWhichTheForwardMotionEmpt
   const double without = lower_third_share_of_births(RunOnSynthetic(uri, plain));
   const double with = lower_third_share_of_births(RunOnSynthetic(uri));
   std::printf("births in the lower third: %.3f without the time in view, %.3f with it\n", without, with);
-  EXPECT_GT(without, 0.15);
+  // Without the weighting about a sixth of the births land there (0.20 built by GCC, 0.14 by clang:
+  // the rendered pixels round differently), with it almost none.
+  EXPECT_GT(without, 0.10);
   EXPECT_LT(with, 0.05);
+  EXPECT_LT(with, 0.25 * without);
 }
 
 TEST(Tracker, TracksMatchGroundTruthAndConfidenceFallsWithError) {

@@ -420,8 +420,8 @@ int Mapper::AddObservations(const LateObservations& late) {
     const std::optional<std::size_t> index = FrameIndex(frame_id);
     if (!index || cameras_.count(*index) == 0 || PointIn(observation.track, CameraSegment(*index)) == nullptr) continue;
     std::vector<TrackObservation>& observations = frames_[*index].observations;
-    const bool seen = std::any_of(observations.begin(), observations.end(),
-                                  [&](const TrackObservation& o) { return o.track == observation.track; });
+    const std::uint64_t track = observation.track;  // (a structured binding is not captured by clang 14)
+    const bool seen = std::any_of(observations.begin(), observations.end(), [&](const TrackObservation& o) { return o.track == track; });
     if (seen) continue;
     observations.push_back(observation);
     ++count;
