@@ -33,7 +33,15 @@ list(APPEND CMAKE_MODULE_PATH "${CMAKE_CURRENT_SOURCE_DIR}/cmake")
 include(Parasight)
 
 find_package(Eigen3 3.4 REQUIRED NO_MODULE)
-find_package(OpenCV 4.5 REQUIRED COMPONENTS core imgproc imgcodecs features2d calib3d)
+find_package(OpenCV 4.5 REQUIRED COMPONENTS core imgproc imgcodecs features2d calib3d OPTIONAL_COMPONENTS aruco)
+# ArUco markers (metric scale from a marker, the synthetic marker scene) need OpenCV's contrib
+# aruco module (Debian: libopencv-contrib-dev); without it they say so at run time.
+if(TARGET opencv_aruco)
+  set(PARASIGHT_HAVE_ARUCO ON)
+else()
+  set(PARASIGHT_HAVE_ARUCO OFF)
+  message(STATUS "OpenCV's aruco module was not found: ArUco markers are unavailable in this build")
+endif()
 find_package(CLI11 REQUIRED)
 if(PARASIGHT_TESTS)
   find_package(GTest REQUIRED)

@@ -28,6 +28,11 @@ parasight_add_layer_library(capture parasight_capture
     src/synthetic/synthetic_camera.cpp
   LINK parasight_common opencv_core opencv_imgproc opencv_imgcodecs opencv_videoio Threads::Threads
        PkgConfig::libcamera PkgConfig::libusb PkgConfig::libjpeg protobuf::libprotobuf)
+if(PARASIGHT_HAVE_ARUCO)
+  # The synthetic camera's marker scene draws its ArUco marker with OpenCV's own dictionary.
+  target_link_libraries(parasight_capture PRIVATE opencv_aruco)
+  set_source_files_properties(src/synthetic/scene.cpp PROPERTIES COMPILE_DEFINITIONS PARASIGHT_HAVE_ARUCO)
+endif()
 # The schemas of MCAP recordings and exports (capture/proto/).
 add_subdirectory(proto)
 target_link_libraries(parasight_capture PUBLIC parasight_capture_schemas)

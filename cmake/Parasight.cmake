@@ -64,8 +64,8 @@ set(PARASIGHT_LAYER_DEPS_programs common capture tracking reconstruction proto s
 set(PARASIGHT_THIRD_PARTY_common Eigen3::Eigen)
 set(PARASIGHT_THIRD_PARTY_capture opencv_core opencv_imgproc opencv_imgcodecs opencv_videoio
                                   Threads::Threads PkgConfig::libcamera PkgConfig::libusb PkgConfig::libjpeg
-                                  protobuf::libprotobuf)
-set(PARASIGHT_THIRD_PARTY_tracking opencv_core opencv_imgproc opencv_features2d opencv_calib3d Threads::Threads)
+                                  protobuf::libprotobuf opencv_aruco)
+set(PARASIGHT_THIRD_PARTY_tracking opencv_core opencv_imgproc opencv_features2d opencv_calib3d opencv_aruco Threads::Threads)
 set(PARASIGHT_THIRD_PARTY_reconstruction Ceres::ceres Threads::Threads)
 set(PARASIGHT_THIRD_PARTY_proto protobuf::libprotobuf)
 set(PARASIGHT_THIRD_PARTY_server Threads::Threads PkgConfig::libsystemd PkgConfig::libwebsockets)

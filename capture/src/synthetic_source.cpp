@@ -18,7 +18,11 @@ Expected<SyntheticSourceOptions> SyntheticSourceOptions::FromUri(const SourceUri
   SyntheticSourceOptions o;
   const std::string scene = uri.path().empty() ? "object" : uri.path();
   const std::optional<synthetic::SceneKind> kind = synthetic::ParseSceneKind(scene);
-  if (!kind) return InvalidArgument("unknown synthetic scene '" + scene + "' (use room, object, terrain or board)");
+  if (!kind) return InvalidArgument("unknown synthetic scene '" + scene + "' (use room, object, terrain, board or marker)");
+  if (*kind == synthetic::SceneKind::kMarker && !synthetic::MarkerSceneAvailable()) {
+    return Status(StatusCode::kUnsupported, "synthetic:marker needs OpenCV's aruco module, which this build was made without "
+                                            "(Debian: libopencv-contrib-dev)");
+  }
   o.camera.scene = *kind;
 
   // Each lookup either yields a value or an error naming the parameter.

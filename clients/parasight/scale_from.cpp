@@ -1,6 +1,8 @@
 #include "scale_from.h"
 
 #include <algorithm>
+#include <array>
+#include <optional>
 #include <cstdio>
 #include <map>
 #include <unordered_set>
@@ -9,23 +11,63 @@
 #include "parasight/capture/source_uri.h"
 #include "parasight/io/map_files.h"
 #include "parasight/tracking/board_calibration.h"
+#include "parasight/tracking/marker.h"
 
 namespace parasight::cli {
 namespace {
 
-Expected<tracking::ChessboardSpec> ParseBoardScale(const std::string& scale_from) {
-  const std::string prefix = "board:";
-  if (scale_from.rfind(prefix, 0) != 0) {
-    return InvalidArgument("--scale-from '" + scale_from + "': expected board:chessboard:COLSxROWS:SQUARE_MM");
+// What --scale-from names: a chessboard or an ArUco marker.
+struct ScaleObject {
+  std::optional<tracking::ChessboardSpec> board;
+  std::optional<tracking::MarkerSpec> marker;
+  std::string ToString() const { return board ? board->ToString() : "marker:" + marker->ToString(); }
+};
+
+Expected<ScaleObject> ParseScaleObject(const std::string& scale_from) {
+  const std::string board_prefix = "board:", marker_prefix = "marker:";
+  ScaleObject object;
+  if (scale_from.rfind(board_prefix, 0) == 0) {
+    Expected<tracking::ChessboardSpec> board = tracking::ChessboardSpec::Parse(scale_from.substr(board_prefix.size()));
+    if (!board.ok()) return board.status();
+    object.board = *board;
+    return object;
   }
-  return tracking::ChessboardSpec::Parse(scale_from.substr(prefix.size()));
+  if (scale_from.rfind(marker_prefix, 0) == 0) {
+    Expected<tracking::MarkerSpec> marker = tracking::MarkerSpec::Parse(scale_from.substr(marker_prefix.size()));
+    if (!marker.ok()) return marker.status();
+    if (!tracking::ArucoAvailable()) {
+      return Status(StatusCode::kUnsupported, "--scale-from marker: this build has no ArUco support (OpenCV's aruco module, "
+                                              "Debian's libopencv-contrib-dev, was missing when it was built)");
+    }
+    object.marker = *marker;
+    return object;
+  }
+  return InvalidArgument("--scale-from '" + scale_from +
+                         "': expected board:chessboard:COLSxROWS:SQUARE_MM or marker:DICT:ID:SIZE_MM (e.g. marker:4x4_50:7:100)");
+}
+
+// The object's points in one frame (the board's inner corners, the marker's four corners), or
+// nothing when it is not seen whole.
+Expected<std::optional<std::vector<Eigen::Vector2d>>> FindObject(const cv::Mat& grey, const ScaleObject& object) {
+  std::vector<Eigen::Vector2d> points;
+  if (object.board) {
+    std::optional<std::vector<cv::Point2f>> corners = tracking::FindChessboard(grey, *object.board);
+    if (!corners) return std::optional<std::vector<Eigen::Vector2d>>{};
+    for (const cv::Point2f& p : *corners) points.emplace_back(p.x, p.y);
+    return std::optional<std::vector<Eigen::Vector2d>>(std::move(points));
+  }
+  Expected<std::optional<std::array<cv::Point2f, 4>>> corners = tracking::FindMarker(grey, *object.marker);
+  if (!corners.ok()) return corners.status();
+  if (!*corners) return std::optional<std::vector<Eigen::Vector2d>>{};
+  for (const cv::Point2f& p : **corners) points.emplace_back(p.x, p.y);
+  return std::optional<std::vector<Eigen::Vector2d>>(std::move(points));
 }
 
 }  // namespace
 
 Status CheckScaleFrom(const std::string& scale_from, const std::string& source_uri) {
-  Expected<tracking::ChessboardSpec> board = ParseBoardScale(scale_from);
-  if (!board.ok()) return board.status();
+  Expected<ScaleObject> object = ParseScaleObject(scale_from);
+  if (!object.ok()) return object.status();
   Expected<capture::SourceUri> uri = capture::SourceUri::Parse(source_uri);
   if (!uri.ok()) return uri.status();
   if (uri->scheme() != "replay" && uri->scheme() != "synthetic") {
@@ -35,10 +77,10 @@ Status CheckScaleFrom(const std::string& scale_from, const std::string& source_u
   return Status::Ok();
 }
 
-Expected<ScaleFromResult> ScaleMapFromBoard(const std::string& scale_from, const std::string& source_uri, v1::MapSnapshot* map,
-                                            int max_frames) {
-  Expected<tracking::ChessboardSpec> board = ParseBoardScale(scale_from);
-  if (!board.ok()) return board.status();
+Expected<ScaleFromResult> ScaleMapFrom(const std::string& scale_from, const std::string& source_uri, v1::MapSnapshot* map,
+                                       int max_frames) {
+  Expected<ScaleObject> object = ParseScaleObject(scale_from);
+  if (!object.ok()) return object.status();
   if (map->cameras_size() == 0) return Status(StatusCode::kFailedPrecondition, "the map has no cameras");
   // The largest segment: the others are in worlds (and scales) of their own.
   std::map<std::uint32_t, int> cameras_per_segment;
@@ -72,16 +114,21 @@ Expected<ScaleFromResult> ScaleMapFromBoard(const std::string& scale_from, const
     const std::uint64_t id = frame->id.value();
     if (id > last) break;
     if (candidates.count(id) == 0) continue;
-    std::optional<std::vector<cv::Point2f>> corners = tracking::FindChessboard(frame->grey, *board);
-    if (!corners) continue;
+    Expected<std::optional<std::vector<Eigen::Vector2d>>> points = FindObject(frame->grey, *object);
+    if (!points.ok()) return points.status();
+    if (!*points) continue;
     reconstruction::BoardSighting s;
     s.cam_from_world = posed.at(id);
-    for (const cv::Point2f& p : *corners) s.corners.emplace_back(p.x, p.y);
+    s.corners = std::move(**points);
     sightings.push_back(std::move(s));
   }
   if (Status stopped = (*source)->Stop(); !stopped.ok()) return stopped;
-  const reconstruction::BoardGeometry geometry{board->corners_across, board->corners_down, board->square_metres};
-  Expected<reconstruction::MetricScale> scale = reconstruction::ScaleFromBoard(sightings, intrinsics, geometry);
+  const Expected<reconstruction::MetricScale> scale = [&] {
+    if (!object->board) return reconstruction::ScaleFromMarker(sightings, intrinsics, object->marker->side_metres);
+    const reconstruction::BoardGeometry geometry{object->board->corners_across, object->board->corners_down,
+                                                 object->board->square_metres};
+    return reconstruction::ScaleFromBoard(sightings, intrinsics, geometry);
+  }();
   if (!scale.ok()) return scale.status();
 
   const double s = scale->metres_per_unit;
@@ -100,7 +147,7 @@ Expected<ScaleFromResult> ScaleMapFromBoard(const std::string& scale_from, const
   }
   ScaleFromResult result;
   result.scale = *scale;
-  result.source = board->ToString() + " in " + std::to_string(scale->sightings) + " frames";
+ result.source = object->ToString() + " in " + std::to_string(scale->sightings) + " frames";
   if (cameras_per_segment.size() > 1) result.source += " (segment " + std::to_string(segment) + "; the others keep map units)";
   map->set_unit(v1::MAP_UNIT_METRES);
   map->set_scale_source(result.source);

@@ -134,8 +134,11 @@ Runner RegisterSynth(CLI::App& app) {
       "Render the synthetic camera to files: DIR/NNNNNN.png, groundtruth.tum (time tx ty tz qx qy qz qw,\n"
       "camera-to-world), intrinsics.yaml (OpenCV calibration layout), points.ply (scene surface\n"
       "samples) and source.txt (the equivalent source URI).");
-  sub->add_option("scene", args->scene, "room, object, terrain or board (a calibration chessboard on a desk)")->required()
-      ->check(CLI::IsMember({"room", "object", "terrain", "board"}));
+  sub->add_option("scene", args->scene,
+                  "room, object, terrain, board (a calibration chessboard on a desk) or marker (an ArUco marker, "
+                  "DICT_4X4_50 id 7 of 100 mm, on the desk)")
+      ->required()
+      ->check(CLI::IsMember({"room", "object", "terrain", "board", "marker"}));
   sub->add_option("--out", args->out, "output directory (created if missing)")->required();
   sub->add_option("--frames", args->frames, "number of frames")->capture_default_str()->check(CLI::Range(1LL, 10000000LL));
   sub->add_option("--seed", args->seed, "scene, path, shake and noise seed")->capture_default_str()->check(CLI::NonNegativeNumber);

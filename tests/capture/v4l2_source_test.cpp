@@ -7,6 +7,7 @@
 
 #include "parasight/capture/list_sources.h"
 #include "parasight/capture/source_uri.h"
+#include "parasight/capture/synthetic/scene.h"
 #include "parasight/capture/v4l2/v4l2_source.h"
 #include "support/fake_v4l2.h"
 
@@ -314,7 +315,8 @@ TEST(ListSources, NamesEachCaptureNodeWithTheUriThatOpensItAndLeavesMetadataNode
   EXPECT_NE(sources[0].formats.find("MJPG 1280x720"), std::string::npos) << sources[0].formats;
   int synthetic = 0;
   for (const SourceListing& s : sources) synthetic += s.backend == "synthetic";
-  EXPECT_EQ(synthetic, 4);  // object, room, terrain, board
+  // object, room, terrain, board, and the marker where the build has OpenCV's aruco module
+  EXPECT_EQ(synthetic, synthetic::MarkerSceneAvailable() ? 5 : 4);
 
   FakeCameraConfig metadata = FakeCameraConfig::TypicalWebcam();
   metadata.device_caps = V4L2_CAP_META_CAPTURE | V4L2_CAP_STREAMING;

@@ -26,8 +26,10 @@ ALLOWED = {
     "capture": {"opencv_core", "opencv_imgproc", "opencv_imgcodecs", "opencv_videoio", "Threads::Threads",
                 "PkgConfig::libcamera", "PkgConfig::libusb", "PkgConfig::libjpeg",
                 # MCAP recordings: frames as protobuf messages of capture's own schema (not the protocol's)
-                "protobuf::libprotobuf"},
-    "tracking": {"opencv_core", "opencv_imgproc", "opencv_features2d", "opencv_calib3d", "Threads::Threads"},
+                "protobuf::libprotobuf",
+                # the synthetic camera's marker scene draws its ArUco marker
+                "opencv_aruco"},
+    "tracking": {"opencv_core", "opencv_imgproc", "opencv_features2d", "opencv_calib3d", "opencv_aruco", "Threads::Threads"},
     "reconstruction": {"Ceres::ceres", "Threads::Threads"},
     "proto": {"protobuf::libprotobuf"},
     "server": {"Threads::Threads", "PkgConfig::libsystemd", "PkgConfig::libwebsockets"},

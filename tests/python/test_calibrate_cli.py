@@ -3,6 +3,8 @@ to reconstruct another scene seen through the same lens, and `reconstruct --scal
 import json
 import re
 
+import pytest
+
 from test_cli import run
 
 LENS = "k1=-0.25&k2=0.08&k3=-0.01&p1=0.001&p2=-0.0005"
@@ -62,6 +64,29 @@ def test_a_board_in_the_sequence_puts_the_map_in_metres(parasight, tmp_path):
     assert report["scale"]["frames"] >= 3 and report["scale"]["corners"] == 54
     # The synthetic world is in metres: the map, scaled, needs no scale to match it.
     assert abs(report["ground_truth"]["map_to_truth_scale"] - 1) < 0.01, report["ground_truth"]
+
+
+def test_an_aruco_marker_in_the_sequence_puts_the_map_in_metres(parasight, tmp_path):
+    out = tmp_path / "marker"
+    result = run(parasight, "reconstruct", "synthetic:marker?frames=150&noise=0.5", "--scale-from",
+                 "marker:4x4_50:7:100", "--out", out, timeout=600)
+    if "no ArUco support" in result.stderr:
+        pytest.skip("this build has no OpenCV aruco module")
+    assert result.returncode == 0, result.stderr
+    report = json.loads((out / "report.json").read_text())
+    assert report["unit"] == "metres"
+    assert report["scale"]["from"].startswith("marker:4x4_50:7:100mm in ")
+    assert report["scale"]["frames"] >= 3 and report["scale"]["corners"] == 4
+    assert abs(report["ground_truth"]["map_to_truth_scale"] - 1) < 0.01, report["ground_truth"]
+    # Another id is not in the scene: the scale cannot be fixed, and the run says so.
+    out = tmp_path / "other"
+    result = run(parasight, "reconstruct", "synthetic:marker?frames=60&noise=0.5", "--scale-from",
+                 "marker:4x4_50:8:100", "--out", out, timeout=600)
+    assert result.returncode == 1
+    assert "found in 0 posed frames" in json.loads((out / "report.json").read_text())["scale"]["error"]
+    result = run(parasight, "reconstruct", "synthetic:marker?frames=5", "--scale-from", "marker:9x9:1:100",
+                 "--out", tmp_path / "bad")
+    assert result.returncode == 2 and "unknown dictionary" in result.stderr
 
 
 def test_a_metric_scale_that_cannot_be_fixed_is_said_and_the_map_is_kept_in_its_own_units(parasight, tmp_path):

@@ -76,5 +76,33 @@ TEST(MetricScale, AMisfoundCornerDoesNotMoveTheScale) {
   EXPECT_EQ(scale->corners_used, 53);
 }
 
+// A 100 mm marker seen from the same arc: its four corners and sides fix the scale as well.
+TEST(MetricScale, AMarkersFourCornersGiveTheMapsMetresWithinAPercent) {
+  const Intrinsics k = Webcam();
+  std::mt19937 rng(4);
+  std::normal_distribution<double> noise(0.0, 0.3);
+  const double side = 0.1, map_per_metre = 0.37;
+  const Eigen::Vector3d corners[4] = {{-0.05, 0.05, 0}, {0.05, 0.05, 0}, {0.05, -0.05, 0}, {-0.05, -0.05, 0}};
+  std::vector<BoardSighting> sightings;
+  for (int v = 0; v < 10; ++v) {
+    const double a = (v / 9.0 - 0.5) * 40 * M_PI / 180.0;
+    const Pose truth = Pose::CamFromWorldLookAt(Eigen::Vector3d(0.5 * std::sin(a), 0.05, 0.5 * std::cos(a)), Eigen::Vector3d::Zero(),
+                                                Eigen::Vector3d(0, 1, 0));
+    BoardSighting s;
+    for (const Eigen::Vector3d& c : corners) s.corners.push_back(k.Project(truth * c) + Eigen::Vector2d(noise(rng), noise(rng)));
+    s.cam_from_world = Pose(truth.rotation(), map_per_metre * truth.translation());
+    sightings.push_back(s);
+  }
+  Expected<MetricScale> scale = ScaleFromMarker(sightings, k, side);
+  ASSERT_TRUE(scale.ok()) << scale.status().ToString();
+  EXPECT_NEAR(scale->metres_per_unit, 1 / map_per_metre, 0.01 / map_per_metre);
+  EXPECT_EQ(scale->corners_used, 4);
+  // The marker's corner count is checked, and a marker seen from one place refused.
+  sightings[3].corners.pop_back();
+  EXPECT_EQ(ScaleFromMarker(sightings, k, side).status().code(), StatusCode::kInvalidArgument);
+  sightings.resize(2);
+  EXPECT_EQ(ScaleFromMarker(sightings, k, side).status().code(), StatusCode::kFailedPrecondition);
+}
+
 }  // namespace
 }  // namespace parasight::reconstruction

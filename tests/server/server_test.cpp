@@ -100,12 +100,16 @@ bool Eventually(Predicate p, std::chrono::milliseconds limit = 3000ms) {
 TEST(Server, GreetsAClientAndStreamsWhatItSubscribedTo) {
   auto options = Quiet();
   options.session_id = "session-1";
+  options.map_unit = v1::MAP_UNIT_METRES;
+  options.scale_source = "marker:4x4_50:7:100mm in 9 frames";
   Expected<std::unique_ptr<Server>> server = Server::Start(options);
   ASSERT_TRUE(server.ok()) << server.status().ToString();
   Peer peer(**server);
   const v1::Envelope welcome = peer.Hello();
   ASSERT_TRUE(welcome.has_welcome()) << welcome.DebugString();
   EXPECT_EQ(welcome.welcome().session_id(), "session-1");
+  EXPECT_EQ(welcome.welcome().map_unit(), v1::MAP_UNIT_METRES);
+  EXPECT_EQ(welcome.welcome().scale_source(), "marker:4x4_50:7:100mm in 9 frames");
   peer.Subscribe({v1::STREAM_POSES});
   ASSERT_TRUE(Eventually([&] { return (*server)->Stats().clients == 1; }));
   std::this_thread::sleep_for(50ms);  // the subscription is processed

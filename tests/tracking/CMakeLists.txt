@@ -1,2 +1,3 @@
 parasight_add_test(tracking tracker tracking_test.cpp LONG TIMEOUT 40 LINK parasight_tracking parasight_capture opencv_imgproc)
 parasight_add_test(tracking board_calibration board_calibration_test.cpp LONG TIMEOUT 60 LINK parasight_tracking parasight_capture)
+parasight_add_test(tracking marker marker_test.cpp TIMEOUT 30 LINK parasight_tracking parasight_capture)

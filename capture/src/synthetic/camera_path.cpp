@@ -37,7 +37,8 @@ CameraPath::CameraPath(SceneKind kind, std::uint64_t seed, ShakeOptions shake)
     case SceneKind::kRoom: translation_shake_metres_ = 0.01; break;
     case SceneKind::kObject: translation_shake_metres_ = 0.04; break;
     case SceneKind::kTerrain: translation_shake_metres_ = 0.3; break;
-    case SceneKind::kBoard: translation_shake_metres_ = 0.003; break;
+    case SceneKind::kBoard:
+    case SceneKind::kMarker: translation_shake_metres_ = 0.003; break;
   }
 }
 
@@ -74,7 +75,8 @@ Pose CameraPath::CamFromWorldAt(double t) const {
       target = Eigen::Vector3d(1.5 * std::sin(kTwoPi * t / 23.0), 1.0 * std::cos(kTwoPi * t / 19.0), 5.0);
       break;
     }
-    case SceneKind::kBoard: {
+    case SceneKind::kBoard:
+    case SceneKind::kMarker: {
       // A webcam waved over a board on a desk: 0.3 to 0.55 m away, tilted 5 to 45 degrees from
       // straight above towards every side, the board wandering over the whole image (and partly
       // out of it at times): the spread of views a calibration needs.
@@ -96,7 +98,7 @@ Pose CameraPath::CamFromWorldAt(double t) const {
       break;
     }
   }
-  if (kind_ == SceneKind::kBoard) {
+  if (kind_ == SceneKind::kBoard || kind_ == SceneKind::kMarker) {
     // The up vector is chosen here too: the camera rolls about its axis as a hand does.
     const double roll = M_PI / 2 + 0.6 * std::sin(kTwoPi * t / 9.0 + phase_);
     return Shaken(eye + shake_scale_ * translation_shake_metres_ * ShakeVector(translation_waves_, t), target,

@@ -1,5 +1,9 @@
 #include "parasight/capture/synthetic/scene.h"
 
+#ifdef PARASIGHT_HAVE_ARUCO
+#include <opencv2/aruco.hpp>
+#endif
+
 #include <algorithm>
 #include <cmath>
 #include <limits>
@@ -356,7 +360,52 @@ Mesh BuildBoard(cv::RNG& rng, const BoardPattern& board) {
   return b.Take();
 }
 
+// The marker in its white margin, filling the whole texture; its cells land on whole texels (a 4x4
+// marker is 6 cells with its border, drawn 768 texels wide in the 1024 of marker and margin).
+cv::Mat MarkerTexture(const MarkerPattern& marker) {
+  const int n = kBoardTextureSize, inner = n * 3 / 4;
+  cv::Mat tex(n, n, CV_8U, cv::Scalar(235));
+#ifdef PARASIGHT_HAVE_ARUCO
+  cv::Mat bits;
+  const int dictionary = std::string(marker.dictionary) == "4x4_50" ? cv::aruco::DICT_4X4_50 : -1;
+  CV_Assert(dictionary >= 0);
+  cv::aruco::getPredefinedDictionary(dictionary)->drawMarker(marker.id, inner, bits, 1);
+  cv::Mat grey;
+  bits.convertTo(grey, CV_8U, (235.0 - 20.0) / 255.0, 20.0);
+  grey.copyTo(tex(cv::Rect((n - inner) / 2, (n - inner) / 2, inner, inner)));
+#else
+  (void)marker;
+#endif
+  return tex;
+}
+
+// An ArUco marker (kMarkerPattern) on the board scene's cluttered desk.
+Mesh BuildMarker(cv::RNG& rng, const MarkerPattern& marker) {
+  MeshBuilder b(rng);
+  using V = Eigen::Vector3d;
+  b.AddQuad(V(-1.0, -0.8, -0.002), V(1.0, -0.8, -0.002), V(1.0, 0.8, -0.002), V(-1.0, 0.8, -0.002), kClutterTexture, 1500.0);
+  const double half = 0.5 * marker.side_metres * 4.0 / 3.0;  // marker and margin
+  Eigen::Matrix<double, 2, 4> uv = Eigen::Matrix<double, 2, 4>::Zero();
+  uv(0, 0) = kBoardTextureSize / (2.0 * half);
+  uv(0, 3) = kBoardTextureSize / 2.0;
+  uv(1, 1) = -kBoardTextureSize / (2.0 * half);
+  uv(1, 3) = kBoardTextureSize / 2.0;
+  const int a = b.AddVertex(V(-half, half, 0)), c = b.AddVertex(V(half, half, 0));
+  const int d = b.AddVertex(V(half, -half, 0)), e = b.AddVertex(V(-half, -half, 0));
+  b.AddTriangle({a, c, d}, kBoardTexture, uv);
+  b.AddTriangle({a, d, e}, kBoardTexture, uv);
+  return b.Take();
+}
+
 }  // namespace
+
+bool MarkerSceneAvailable() {
+#ifdef PARASIGHT_HAVE_ARUCO
+  return true;
+#else
+  return false;
+#endif
+}
 
 Texture::Texture(const cv::Mat& level0) {
   CV_Assert(level0.type() == CV_8UC1 && level0.rows == level0.cols && level0.cols >= 4 &&
@@ -375,6 +424,7 @@ std::optional<SceneKind> ParseSceneKind(std::string_view name) {
   if (name == "object") return SceneKind::kObject;
   if (name == "terrain") return SceneKind::kTerrain;
   if (name == "board") return SceneKind::kBoard;
+  if (name == "marker") return SceneKind::kMarker;
   return std::nullopt;
 }
 
@@ -384,6 +434,7 @@ const char* SceneKindName(SceneKind kind) {
     case SceneKind::kObject: return "object";
     case SceneKind::kTerrain: return "terrain";
     case SceneKind::kBoard: return "board";
+    case SceneKind::kMarker: return "marker";
   }
   return "unknown";
 }
@@ -561,6 +612,10 @@ std::shared_ptr<const Scene> BuildScene(SceneKind kind, std::uint64_t seed) {
       textures.emplace_back(BoardTexture(kBoardPattern));
       return std::make_shared<Scene>(kind, BuildBoard(rng, kBoardPattern), std::move(textures), 128.0F,
                                      (kBoardPattern.corners_across + 3) * kBoardPattern.square_metres);
+    case SceneKind::kMarker:
+      textures.emplace_back(MarkerTexture(kMarkerPattern));
+      return std::make_shared<Scene>(kind, BuildMarker(rng, kMarkerPattern), std::move(textures), 128.0F,
+                                     kMarkerPattern.side_metres * 4.0 / 3.0);
   }
   return nullptr;
 }

@@ -73,37 +73,45 @@ bool MetricScaleOptions::IsValid(std::string* error) const {
   return true;
 }
 
-Expected<MetricScale> ScaleFromBoard(const std::vector<BoardSighting>& sightings, const Intrinsics& intrinsics,
-                                     const BoardGeometry& board, const MetricScaleOptions& options) {
-  if (std::string why; !options.IsValid(&why)) return InvalidArgument(why);
-  if (board.corners_across < 2 || board.corners_down < 2 || !(board.square_metres > 0)) {
-    return InvalidArgument("metric scale: the board needs 2 x 2 corners and a positive square size");
-  }
-  const std::size_t corners = static_cast<std::size_t>(board.corners_across * board.corners_down);
+namespace {
+
+// Two of the object's points and their printed distance.
+struct KnownLength {
+  std::size_t a, b;
+  double metres;
+};
+
+// The scale from an object whose `points` points are in every sighting: each point triangulated
+// with the map's poses, each known length against the map's, the median of those ratios.
+// `what` names the object in messages ("board", "marker"); at least `min_lengths` lengths must be
+// measured.
+Expected<MetricScale> ScaleFromKnownLengths(const std::vector<BoardSighting>& sightings, const Intrinsics& intrinsics,
+                                            std::size_t points, const std::vector<KnownLength>& lengths, std::size_t min_lengths,
+                                            const std::string& what, const MetricScaleOptions& options) {
   for (const BoardSighting& s : sightings) {
-    if (s.corners.size() != corners) {
-      return InvalidArgument("metric scale: a sighting has " + std::to_string(s.corners.size()) + " corners, the board " +
-                             std::to_string(corners));
+    if (s.corners.size() != points) {
+      return InvalidArgument("metric scale: a sighting has " + std::to_string(s.corners.size()) + " corners, the " + what + " " +
+                             std::to_string(points));
     }
   }
   if (static_cast<int>(sightings.size()) < options.min_sightings) {
-    return Status(StatusCode::kFailedPrecondition, "the board was found in " + std::to_string(sightings.size()) +
+    return Status(StatusCode::kFailedPrecondition, "the " + what + " was found in " + std::to_string(sightings.size()) +
                                                        " posed frames; " + std::to_string(options.min_sightings) +
                                                        " are needed to fix the scale");
   }
   // Rays through every detection, undistorted by the map's lens.
-  std::vector<std::vector<Eigen::Vector3d>> rays(corners, std::vector<Eigen::Vector3d>(sightings.size()));
+  std::vector<std::vector<Eigen::Vector3d>> rays(points, std::vector<Eigen::Vector3d>(sightings.size()));
   for (std::size_t s = 0; s < sightings.size(); ++s) {
-    for (std::size_t c = 0; c < corners; ++c) {
+    for (std::size_t c = 0; c < points; ++c) {
       const std::optional<Eigen::Vector3d> ray = intrinsics.Unproject(sightings[s].corners[c]);
-      if (!ray) return Status(StatusCode::kFailedPrecondition, "a board corner lies beyond the lens model's valid radius");
+      if (!ray) return Status(StatusCode::kFailedPrecondition, "a " + what + " corner lies beyond the lens model's valid radius");
       rays[c][s] = *ray;
     }
   }
-  std::vector<std::optional<Eigen::Vector3d>> positions(corners);
+  std::vector<std::optional<Eigen::Vector3d>> positions(points);
   std::vector<double> angles;
   int parallax_refused = 0;
-  for (std::size_t c = 0; c < corners; ++c) {
+  for (std::size_t c = 0; c < points; ++c) {
     const std::optional<Triangulated> t = TriangulateCorner(sightings, rays[c], intrinsics, options, c);
     if (!t) continue;
     angles.push_back(t->ray_angle_degrees);
@@ -113,35 +121,57 @@ Expected<MetricScale> ScaleFromBoard(const std::vector<BoardSighting>& sightings
     }
     positions[c] = t->position;
   }
-  // One scale per pair of neighbouring corners (along rows and along columns).
-  std::vector<double> per_square;
-  for (int r = 0; r < board.corners_down; ++r) {
-    for (int c = 0; c < board.corners_across; ++c) {
-      const std::size_t i = static_cast<std::size_t>(r * board.corners_across + c);
-      for (const std::size_t j : {i + 1, i + static_cast<std::size_t>(board.corners_across)}) {
-        const bool right = j == i + 1;
-        if ((right && c + 1 >= board.corners_across) || (!right && r + 1 >= board.corners_down)) continue;
-        if (!positions[i] || !positions[j]) continue;
-        const double length = (*positions[i] - *positions[j]).norm();
-        if (length > 0) per_square.push_back(board.square_metres / length);
-      }
-    }
+  std::vector<double> ratios;
+  for (const KnownLength& l : lengths) {
+    if (!positions[l.a] || !positions[l.b]) continue;
+    const double length = (*positions[l.a] - *positions[l.b]).norm();
+    if (length > 0) ratios.push_back(l.metres / length);
   }
   MetricScale out;
   out.sightings = static_cast<int>(sightings.size());
   out.corners_used = static_cast<int>(std::count_if(positions.begin(), positions.end(), [](const auto& p) { return p.has_value(); }));
   if (!angles.empty()) out.ray_angle_degrees = Median(angles);
-  if (per_square.size() < corners / 2) {
+  if (ratios.size() < min_lengths) {
     return Status(StatusCode::kFailedPrecondition,
-                  "only " + std::to_string(out.corners_used) + " of the board's " + std::to_string(corners) +
-                      " corners could be placed (" + std::to_string(parallax_refused) +
-                      " seen from too nearly one place: show the board from views further apart)");
+                  "only " + std::to_string(out.corners_used) + " of the " + what + "'s " + std::to_string(points) +
+                      " corners could be placed (" + std::to_string(parallax_refused) + " seen from too nearly one place: show the " +
+                      what + " from views further apart)");
   }
-  out.metres_per_unit = Median(per_square);
+  out.metres_per_unit = Median(ratios);
   std::vector<double> deviations;
-  for (double s : per_square) deviations.push_back(std::abs(s - out.metres_per_unit));
+  for (double r : ratios) deviations.push_back(std::abs(r - out.metres_per_unit));
   out.spread_percent = 100.0 * 1.4826 * Median(deviations) / out.metres_per_unit;
   return out;
+}
+
+}  // namespace
+
+Expected<MetricScale> ScaleFromBoard(const std::vector<BoardSighting>& sightings, const Intrinsics& intrinsics,
+                                     const BoardGeometry& board, const MetricScaleOptions& options) {
+  if (std::string why; !options.IsValid(&why)) return InvalidArgument(why);
+  if (board.corners_across < 2 || board.corners_down < 2 || !(board.square_metres > 0)) {
+    return InvalidArgument("metric scale: the board needs 2 x 2 corners and a positive square size");
+  }
+  const std::size_t corners = static_cast<std::size_t>(board.corners_across * board.corners_down);
+  // One length per pair of neighbouring corners (along rows and along columns).
+  std::vector<KnownLength> lengths;
+  for (int r = 0; r < board.corners_down; ++r) {
+    for (int c = 0; c < board.corners_across; ++c) {
+      const std::size_t i = static_cast<std::size_t>(r * board.corners_across + c);
+      if (c + 1 < board.corners_across) lengths.push_back({i, i + 1, board.square_metres});
+      if (r + 1 < board.corners_down) lengths.push_back({i, i + static_cast<std::size_t>(board.corners_across), board.square_metres});
+    }
+  }
+  return ScaleFromKnownLengths(sightings, intrinsics, corners, lengths, corners / 2, "board", options);
+}
+
+Expected<MetricScale> ScaleFromMarker(const std::vector<BoardSighting>& sightings, const Intrinsics& intrinsics,
+                                      double side_metres, const MetricScaleOptions& options) {
+  if (std::string why; !options.IsValid(&why)) return InvalidArgument(why);
+  if (!(side_metres > 0)) return InvalidArgument("metric scale: the marker needs a positive side");
+  // Its four sides; the diagonals are the same points again and would only weight them twice.
+  const std::vector<KnownLength> sides = {{0, 1, side_metres}, {1, 2, side_metres}, {2, 3, side_metres}, {3, 0, side_metres}};
+  return ScaleFromKnownLengths(sightings, intrinsics, 4, sides, 3, "marker", options);
 }
 
 }  // namespace parasight::reconstruction

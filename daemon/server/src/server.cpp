@@ -508,6 +508,8 @@ struct Server::Impl {
         w->set_source_uri(options.source_uri);
       }
       w->set_max_message_bytes(options.max_message_bytes);
+      w->set_map_unit(options.map_unit);
+      w->set_scale_source(options.scale_source);
       Send(client, welcome);
       return;
     }

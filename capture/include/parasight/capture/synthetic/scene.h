@@ -47,7 +47,7 @@ struct Mesh {
   std::vector<Triangle> triangles;
 };
 
-enum class SceneKind { kRoom, kObject, kTerrain, kBoard };
+enum class SceneKind { kRoom, kObject, kTerrain, kBoard, kMarker };
 std::optional<SceneKind> ParseSceneKind(std::string_view name);
 const char* SceneKindName(SceneKind kind);
 
@@ -64,6 +64,22 @@ struct BoardPattern {
   }
 };
 inline constexpr BoardPattern kBoardPattern{};
+
+// The `marker` scene's ArUco marker (OpenCV's DICT_4X4_50, id 7, 100 mm including its black
+// border, in a white margin a sixth of that wide) lying on the desk plane z = 0, centred on the
+// origin, its top edge towards +y; drawn only where the build has OpenCV's aruco module.
+struct MarkerPattern {
+  const char* dictionary = "4x4_50";
+  int id = 7;
+  double side_metres = 0.1;
+  // World position of corner k, clockwise from the top-left as printed (as cv::aruco returns them).
+  Eigen::Vector3d Corner(int k) const {
+    const double h = 0.5 * side_metres;
+    const double x[4] = {-h, h, h, -h}, y[4] = {h, h, -h, -h};
+    return {x[k], y[k], 0.0};
+  }
+};
+inline constexpr MarkerPattern kMarkerPattern{};
 
 class Scene final : public SceneGeometry {
  public:
@@ -111,5 +127,7 @@ class Scene final : public SceneGeometry {
 
 // Builds the scene; textures and object placement depend on `seed` only.
 std::shared_ptr<const Scene> BuildScene(SceneKind kind, std::uint64_t seed);
+// Whether this build can draw the marker scene (OpenCV's aruco module).
+bool MarkerSceneAvailable();
 
 }  // namespace parasight::capture::synthetic

@@ -3,7 +3,8 @@
 // fixes it); an object of known size seen in posed frames fixes it in metres. Here the object is a
 // chessboard: its inner corners, found in several posed frames, are triangulated with the map's
 // poses, and the map's length of a square against the printed one is the scale. The median over
-// every pair of neighbouring corners keeps a misfound corner from moving it.
+// every pair of neighbouring corners keeps a misfound corner from moving it. An ArUco marker works
+// the same way with its four corners and sides.
 
 #include <vector>
 
@@ -22,8 +23,9 @@ struct BoardGeometry {
   double square_metres = 0.025;
 };
 
-// The board's inner corners (row-major, `corners_across` per row, as the detector returns them) in
-// one frame, with the map's pose of that frame.
+// The board's inner corners (row-major, `corners_across` per row, as the detector returns them), or
+// a marker's four corners (clockwise from its top-left), in one frame, with the map's pose of that
+// frame.
 struct BoardSighting {
   Pose cam_from_world;
   std::vector<Eigen::Vector2d> corners;  // pixels
@@ -53,5 +55,10 @@ struct MetricScale {
 // little parallax, corners behind a camera, or too few corners triangulated.
 Expected<MetricScale> ScaleFromBoard(const std::vector<BoardSighting>& sightings, const Intrinsics& intrinsics,
                                      const BoardGeometry& board, const MetricScaleOptions& options = {});
+
+// The same from an ArUco marker of `side_metres` (black border included): 3 of its 4 sides must be
+// measured.
+Expected<MetricScale> ScaleFromMarker(const std::vector<BoardSighting>& sightings, const Intrinsics& intrinsics,
+                                      double side_metres, const MetricScaleOptions& options = {});
 
 }  // namespace parasight::reconstruction

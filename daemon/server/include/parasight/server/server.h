@@ -58,6 +58,10 @@ struct ServerOptions {
   std::string server_name = "parasightd";
   std::string session_id;
   std::string source_uri;
+  // What Welcome says of the unit of the positions streamed (parasightd: arbitrary, its live maps
+  // are not scaled) and how it was fixed.
+  v1::MapUnit map_unit = v1::MAP_UNIT_ARBITRARY;
+  std::string scale_source;
   // The loop runs on a thread of its own. False: nothing runs until the caller turns the loop with
   // RunOnce() (one thread for everything: the fuzz target uses this so that each input's coverage
   // is its own and runs are repeatable).

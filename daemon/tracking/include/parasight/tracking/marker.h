@@ -1,0 +1,39 @@
+#pragma once
+// ArUco markers (OpenCV's aruco module): a printed square of known size and id that fixes a map's
+// metric scale when it is seen in posed frames (`parasight reconstruct --scale-from marker:...`).
+// Built only where OpenCV has the aruco module (ArucoAvailable()); elsewhere finding one fails with
+// that reason.
+
+#include <array>
+#include <optional>
+#include <string>
+
+#include <opencv2/core.hpp>
+
+#include "parasight/common/status.h"
+
+namespace parasight::tracking {
+
+// Whether this build can find ArUco markers.
+bool ArucoAvailable();
+
+struct MarkerSpec {
+  std::string dictionary = "4x4_50";  // OpenCV's predefined dictionaries: 4x4_50 ... 7x7_1000, original
+  int id = 0;
+  double side_metres = 0.1;  // the black square's side, border included (as printed)
+
+  // "DICT:ID:SIZE", SIZE in millimetres ("100", "100mm") or with a unit ("10cm", "0.1m"),
+  // e.g. "4x4_50:7:100" for marker 7 of DICT_4X4_50 printed 100 mm wide.
+  static Expected<MarkerSpec> Parse(const std::string& text);
+  std::string ToString() const;  // "4x4_50:7:100mm"
+};
+
+// The marker's four corners in an 8-bit grey image (clockwise from its top-left, as printed),
+// refined to subpixel, or nothing when it is not in view whole. kUnsupported without aruco.
+Expected<std::optional<std::array<cv::Point2f, 4>>> FindMarker(const cv::Mat& grey, const MarkerSpec& marker);
+
+// The marker's canonical image (black border included), `side_pixels` square, for renderers and
+// printing. kUnsupported without aruco.
+Expected<cv::Mat> DrawMarker(const MarkerSpec& marker, int side_pixels);
+
+}  // namespace parasight::tracking
