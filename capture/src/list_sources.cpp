@@ -41,8 +41,8 @@ std::vector<SourceListing> ListSources(v4l2::DeviceIo& io, const ListSourcesOpti
   if (options.synthetic) {
     for (synthetic::SceneKind kind :
          {synthetic::SceneKind::kObject, synthetic::SceneKind::kRoom, synthetic::SceneKind::kTerrain,
-          synthetic::SceneKind::kBoard, synthetic::SceneKind::kMarker}) {
-      if (kind == synthetic::SceneKind::kMarker && !synthetic::MarkerSceneAvailable()) continue;
+          synthetic::SceneKind::kBoard, synthetic::SceneKind::kMarker, synthetic::SceneKind::kCharuco}) {
+      if ((kind == synthetic::SceneKind::kMarker || kind == synthetic::SceneKind::kCharuco) && !synthetic::MarkerSceneAvailable()) continue;
       const std::string scene = synthetic::SceneKindName(kind);
       sources.push_back({"synthetic:" + scene, "synthetic", scene + " (rendered, with ground truth)", "GREY 640x480@30"});
     }

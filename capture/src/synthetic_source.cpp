@@ -18,9 +18,9 @@ Expected<SyntheticSourceOptions> SyntheticSourceOptions::FromUri(const SourceUri
   SyntheticSourceOptions o;
   const std::string scene = uri.path().empty() ? "object" : uri.path();
   const std::optional<synthetic::SceneKind> kind = synthetic::ParseSceneKind(scene);
-  if (!kind) return InvalidArgument("unknown synthetic scene '" + scene + "' (use room, object, terrain, board or marker)");
-  if (*kind == synthetic::SceneKind::kMarker && !synthetic::MarkerSceneAvailable()) {
-    return Status(StatusCode::kUnsupported, "synthetic:marker needs OpenCV's aruco module, which this build was made without "
+  if (!kind) return InvalidArgument("unknown synthetic scene '" + scene + "' (use room, object, terrain, board, marker or charuco)");
+  if ((*kind == synthetic::SceneKind::kMarker || *kind == synthetic::SceneKind::kCharuco) && !synthetic::MarkerSceneAvailable()) {
+    return Status(StatusCode::kUnsupported, "synthetic:" + scene + " needs OpenCV's aruco module, which this build was made without "
                                             "(Debian: libopencv-contrib-dev)");
   }
   o.camera.scene = *kind;

@@ -1,5 +1,5 @@
 // parasight calibrate SOURCE --board chessboard:COLSxROWS:SQUARE_MM --out calib.yaml: a camera
-// calibration from a chessboard waved in front of the camera.
+// calibration from a chessboard (or a ChArUco board) waved in front of the camera.
 
 #include <csignal>
 #include <cstdio>
@@ -57,8 +57,8 @@ Runner RegisterCalibrate(CLI::App& app) {
   auto args = std::make_shared<Args>();
   CLI::App* sub = app.add_subcommand(
       "calibrate",
-      "Calibrate a camera from a printed chessboard shown to it: the board's inner corners are found\n"
-      "in every frame, a frame is kept as a view when its board is somewhere (position, size, tilt)\n"
+      "Calibrate a camera from a printed chessboard or ChArUco board shown to it: the board's inner corners\n"
+      "are found in every frame (a ChArUco board's visible ones, when it is partly out of view), a frame is kept as a view when its board is somewhere (position, size, tilt)\n"
       "no kept view covers, and OpenCV's calibration solves the camera over the kept views, dropping\n"
       "views that disagree with the rest. Move the board over the whole image, near and far, tilted\n"
       "up to ~45 degrees each way; the progress line shows views kept and the image coverage.\n"
@@ -66,11 +66,12 @@ Runner RegisterCalibrate(CLI::App& app) {
       "with the RMS reprojection error and each parameter's standard deviation, and prints them.\n"
       "Stops at the end of a finite source, at --count frames, when --max-views are kept, or on\n"
       "Ctrl-C / SIGTERM (then it calibrates from the views kept so far).\n"
-      "synthetic:board renders a board with a known camera (parasight synth board writes its truth).");
+      "synthetic:board and synthetic:charuco render a board with a known camera (parasight synth board writes its truth).");
   sub->add_option("source", args->uri, "source URI, e.g. v4l2:/dev/video0, replay:DIR or synthetic:board")->required();
   sub->add_option("--board", args->board,
                   "the board: chessboard:COLSxROWS:SQUARE_MM, counting inner corners (OpenCV's pattern size; "
-                  "synthetic:board shows chessboard:9x6:25)")
+                  "synthetic:board shows chessboard:9x6:25), or charuco:COLSxROWS:SQUARE_MM:MARKER_MM[:DICT], counting "
+                  "squares (synthetic:charuco shows charuco:10x7:25:18:4x4_50; needs OpenCV's aruco module)")
       ->capture_default_str();
   sub->add_option("--model", args->model,
                   "lens model: brown (k1 k2 p1 p2 k3, most webcams), rational (+ k4 k5 k6, wide lenses) or fisheye "

@@ -14,7 +14,7 @@ int main(int argc, char** argv) {
   CLI::App app{
       "parasight: live 3D reconstruction from a camera, by windowed confidence-weighted\n"
       "paraperspective factorization. Run 'parasight SUBCOMMAND --help' for each subcommand.\n"
-      "Sources are URIs: synthetic:<room|object|terrain|board|marker>?frames=N&seed=S&noise=SIGMA,\n"
+      "Sources are URIs: synthetic:<room|object|terrain|board|marker|charuco>?frames=N&seed=S&noise=SIGMA,\n"
       "v4l2:/dev/videoN (or /dev/v4l/by-id/...), libcamera:<id>, replay:<video|folder|recording>."};
   app.footer("Exit codes: 0 done; 1 a runtime failure (a camera, a file, a solver, a source that stopped early);\n"
              "2 a usage or configuration error (an unknown flag or key, a value of the wrong type or out of range).");

@@ -135,10 +135,10 @@ Runner RegisterSynth(CLI::App& app) {
       "camera-to-world), intrinsics.yaml (OpenCV calibration layout), points.ply (scene surface\n"
       "samples) and source.txt (the equivalent source URI).");
   sub->add_option("scene", args->scene,
-                  "room, object, terrain, board (a calibration chessboard on a desk) or marker (an ArUco marker, "
-                  "DICT_4X4_50 id 7 of 100 mm, on the desk)")
+                  "room, object, terrain, board (a calibration chessboard on a desk), marker (an ArUco marker, "
+                  "DICT_4X4_50 id 7 of 100 mm, on the desk) or charuco (a ChArUco board, charuco:10x7:25:18:4x4_50, on the desk)")
       ->required()
-      ->check(CLI::IsMember({"room", "object", "terrain", "board", "marker"}));
+      ->check(CLI::IsMember({"room", "object", "terrain", "board", "marker", "charuco"}));
   sub->add_option("--out", args->out, "output directory (created if missing)")->required();
   sub->add_option("--frames", args->frames, "number of frames")->capture_default_str()->check(CLI::Range(1LL, 10000000LL));
   sub->add_option("--seed", args->seed, "scene, path, shake and noise seed")->capture_default_str()->check(CLI::NonNegativeNumber);

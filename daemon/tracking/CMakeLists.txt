@@ -14,7 +14,7 @@ parasight_add_layer_library(tracking parasight_tracking
   LINK parasight_common opencv_core opencv_imgproc opencv_features2d opencv_calib3d)
 if(PARASIGHT_HAVE_ARUCO)
   target_link_libraries(parasight_tracking PRIVATE opencv_aruco)
-  set_source_files_properties(src/marker.cpp PROPERTIES COMPILE_DEFINITIONS PARASIGHT_HAVE_ARUCO)
+  set_source_files_properties(src/marker.cpp src/board_calibration.cpp PROPERTIES COMPILE_DEFINITIONS PARASIGHT_HAVE_ARUCO)
 endif()
 # The window loops (bilinear sampling, gradient sums) are written to vectorize.
 target_compile_options(parasight_tracking PRIVATE -O3)

@@ -315,8 +315,8 @@ TEST(ListSources, NamesEachCaptureNodeWithTheUriThatOpensItAndLeavesMetadataNode
   EXPECT_NE(sources[0].formats.find("MJPG 1280x720"), std::string::npos) << sources[0].formats;
   int synthetic = 0;
   for (const SourceListing& s : sources) synthetic += s.backend == "synthetic";
-  // object, room, terrain, board, and the marker where the build has OpenCV's aruco module
-  EXPECT_EQ(synthetic, synthetic::MarkerSceneAvailable() ? 5 : 4);
+  // object, room, terrain, board, and the marker and ChArUco board where the build has OpenCV's aruco module
+  EXPECT_EQ(synthetic, synthetic::MarkerSceneAvailable() ? 6 : 4);
 
   FakeCameraConfig metadata = FakeCameraConfig::TypicalWebcam();
   metadata.device_caps = V4L2_CAP_META_CAPTURE | V4L2_CAP_STREAMING;

@@ -43,6 +43,21 @@ def test_a_board_calibration_recovers_the_lens_and_poses_another_scene_through_i
     assert report["ground_truth"]["trajectory_rms_percent"] < 0.05
 
 
+def test_a_charuco_board_calibration_recovers_the_lens(parasight, tmp_path):
+    calib = tmp_path / "charuco.yaml"
+    result = run(parasight, "calibrate", f"synthetic:charuco?frames=450&noise=0.5&{LENS}", "--board",
+                 "charuco:10x7:25:18:4x4_50", "--out", calib, timeout=300)
+    if "aruco module" in result.stderr:
+        pytest.skip("this build has no OpenCV aruco module")
+    assert result.returncode == 0, result.stderr
+    text = calib.read_text()
+    assert 'board: "charuco:10x7:25:18:4x4_50"' in text
+    camera = yaml_numbers(text, "camera_matrix")
+    fx, cx, fy, cy = camera[0], camera[2], camera[4], camera[5]
+    assert abs(fx / TRUE_FOCAL - 1) < 0.005 and abs(fy / TRUE_FOCAL - 1) < 0.005, (fx, fy)
+    assert abs(cx - 319.5) < 0.005 * 319.5 and abs(cy - 239.5) < 0.005 * 239.5, (cx, cy)
+
+
 def test_calibrate_refuses_a_square_board_and_says_when_it_saw_too_few_views(parasight, tmp_path):
     result = run(parasight, "calibrate", "synthetic:board?frames=5", "--board", "chessboard:9x9:25",
                  "--out", tmp_path / "c.yaml")

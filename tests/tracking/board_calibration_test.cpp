@@ -6,6 +6,7 @@
 
 #include "parasight/capture/synthetic/synthetic_camera.h"
 #include "parasight/tracking/board_calibration.h"
+#include "parasight/tracking/marker.h"
 
 namespace parasight::tracking {
 namespace {
@@ -109,8 +110,54 @@ TEST(BoardCalibration, BoardSpecificationsAreParsedOrRefusedWithTheReason) {
   EXPECT_FLOAT_EQ(spec->ObjectPoints()[10].x, 0.025F);  // row 1, column 1
   EXPECT_FLOAT_EQ(spec->ObjectPoints()[10].y, 0.025F);
   for (const char* bad : {"chessboard:9x6", "chessboard:9x9:25", "chessboard:2x6:25", "chessboard:9x6:-1", "charuco:9x6:25",
-                          "chessboard:9x6:25mm"}) {
+                          "chessboard:9x6:25mm", "charuco:10x7:25:30", "charuco:10x7:25:18:9x9_50", "charuco:20x20:25:18:4x4_50",
+                          "charuco:10x7:25:18:"}) {
     EXPECT_FALSE(ChessboardSpec::Parse(bad).ok()) << bad;
+  }
+  Expected<ChessboardSpec> charuco = ChessboardSpec::Parse("charuco:10x7:25:18:DICT_5X5_100");
+  ASSERT_TRUE(charuco.ok()) << charuco.status().ToString();
+  EXPECT_EQ(charuco->kind, ChessboardSpec::Kind::kCharuco);
+  EXPECT_EQ(charuco->corners_across, 9);  // squares less one
+  EXPECT_EQ(charuco->corners_down, 6);
+  EXPECT_DOUBLE_EQ(charuco->marker_metres, 0.018);
+  EXPECT_EQ(charuco->ToString(), "charuco:10x7:25:18:5x5_100");
+  EXPECT_EQ(ChessboardSpec::Parse("charuco:10x7:25:18")->dictionary, "4x4_50");
+}
+
+// A ChArUco board partly out of view still gives its visible corners, so more frames give views than
+// of the chessboard on the same path, and the lens comes out as well.
+TEST(BoardCalibration, AChArUcoBoardPartlyOutOfViewStillGivesViewsAndTheLens) {
+  if (!ArucoAvailable()) GTEST_SKIP() << "this build has no OpenCV aruco module";
+  SyntheticCameraOptions o = BoardCamera();
+  o.scene = SceneKind::kCharuco;
+  SyntheticCamera camera(o);
+  SyntheticCamera chessboard_camera(BoardCamera());
+  BoardCalibratorOptions options = NineBySix();
+  options.board = *ChessboardSpec::Parse("charuco:10x7:25:18:4x4_50");
+  options.max_corner_motion_px = 1000;
+  BoardCalibrator calibrator(options);
+  int partial = 0, chessboards = 0;
+  for (int i = 0; i < 600; i += 5) {
+    const BoardViewDecision d = calibrator.Consider(camera.Render(i).grey);
+    if (d.kept && calibrator.views().back().pixels.size() < 54) ++partial;
+    if (i % 20 == 0) chessboards += FindChessboard(chessboard_camera.Render(i).grey, NineBySix().board).has_value();
+  }
+  const int charucos = calibrator.summary().boards_found;  // of 120 frames
+  std::printf("ChArUco found in %d of 120 frames (%d kept views partial), the chessboard in %d of 30\n", charucos, partial,
+              chessboards);
+  EXPECT_GT(partial, 0);
+  EXPECT_GT(charucos / 120.0, chessboards / 30.0 + 0.05);
+  Expected<CalibrationResult> result = calibrator.Calibrate();
+  ASSERT_TRUE(result.ok()) << result.status().ToString();
+  const Intrinsics& truth = camera.intrinsics();
+  EXPECT_LT(result->rms_px, 0.3);
+  EXPECT_NEAR(result->intrinsics.fx, truth.fx, 0.005 * truth.fx);
+  EXPECT_NEAR(result->intrinsics.fy, truth.fy, 0.005 * truth.fy);
+  EXPECT_NEAR(result->intrinsics.cx, truth.cx, 0.005 * truth.cx);
+  EXPECT_NEAR(result->intrinsics.cy, truth.cy, 0.005 * truth.cy);
+  const DistortionCoefficients true_lens = truth.Coefficients();
+  for (std::size_t i = 4; i < 9; ++i) {
+    EXPECT_NEAR(result->parameters[i], true_lens[i - 4], 3 * result->standard_deviations[i]) << result->parameter_names[i];
   }
 }
 

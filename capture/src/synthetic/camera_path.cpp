@@ -38,7 +38,8 @@ CameraPath::CameraPath(SceneKind kind, std::uint64_t seed, ShakeOptions shake)
     case SceneKind::kObject: translation_shake_metres_ = 0.04; break;
     case SceneKind::kTerrain: translation_shake_metres_ = 0.3; break;
     case SceneKind::kBoard:
-    case SceneKind::kMarker: translation_shake_metres_ = 0.003; break;
+    case SceneKind::kMarker:
+    case SceneKind::kCharuco: translation_shake_metres_ = 0.003; break;
   }
 }
 
@@ -76,7 +77,8 @@ Pose CameraPath::CamFromWorldAt(double t) const {
       break;
     }
     case SceneKind::kBoard:
-    case SceneKind::kMarker: {
+    case SceneKind::kMarker:
+    case SceneKind::kCharuco: {
       // A webcam waved over a board on a desk: 0.3 to 0.55 m away, tilted 5 to 45 degrees from
       // straight above towards every side, the board wandering over the whole image (and partly
       // out of it at times): the spread of views a calibration needs.
@@ -98,7 +100,7 @@ Pose CameraPath::CamFromWorldAt(double t) const {
       break;
     }
   }
-  if (kind_ == SceneKind::kBoard || kind_ == SceneKind::kMarker) {
+  if (kind_ == SceneKind::kBoard || kind_ == SceneKind::kMarker || kind_ == SceneKind::kCharuco) {
     // The up vector is chosen here too: the camera rolls about its axis as a hand does.
     const double roll = M_PI / 2 + 0.6 * std::sin(kTwoPi * t / 9.0 + phase_);
     return Shaken(eye + shake_scale_ * translation_shake_metres_ * ShakeVector(translation_waves_, t), target,

@@ -2,6 +2,7 @@
 
 #ifdef PARASIGHT_HAVE_ARUCO
 #include <opencv2/aruco.hpp>
+#include <opencv2/aruco/charuco.hpp>
 #endif
 
 #include <algorithm>
@@ -379,6 +380,27 @@ cv::Mat MarkerTexture(const MarkerPattern& marker) {
   return tex;
 }
 
+// The ChArUco board with the chessboard's white margin (one square), filling the whole texture as
+// BoardTexture does: OpenCV draws it at 64 pixels a square, and the drawing is averaged down.
+cv::Mat CharucoTexture(const CharucoPattern& board) {
+  const int n = kBoardTextureSize;
+  cv::Mat tex(n, n, CV_8U, cv::Scalar(235));
+#ifdef PARASIGHT_HAVE_ARUCO
+  const int per_square = 64;
+  const cv::Ptr<cv::aruco::CharucoBoard> charuco = cv::aruco::CharucoBoard::create(
+      board.squares_across, board.squares_down, static_cast<float>(board.square_metres), static_cast<float>(board.marker_metres),
+      cv::aruco::getPredefinedDictionary(cv::aruco::DICT_4X4_50));
+  cv::Mat drawn;
+  charuco->draw(cv::Size((board.squares_across + 2) * per_square, (board.squares_down + 2) * per_square), drawn, per_square, 1);
+  cv::Mat grey;
+  drawn.convertTo(grey, CV_8U, (235.0 - 20.0) / 255.0, 20.0);
+  cv::resize(grey, tex, cv::Size(n, n), 0, 0, cv::INTER_AREA);
+#else
+  (void)board;
+#endif
+  return tex;
+}
+
 // An ArUco marker (kMarkerPattern) on the board scene's cluttered desk.
 Mesh BuildMarker(cv::RNG& rng, const MarkerPattern& marker) {
   MeshBuilder b(rng);
@@ -425,6 +447,7 @@ std::optional<SceneKind> ParseSceneKind(std::string_view name) {
   if (name == "terrain") return SceneKind::kTerrain;
   if (name == "board") return SceneKind::kBoard;
   if (name == "marker") return SceneKind::kMarker;
+  if (name == "charuco") return SceneKind::kCharuco;
   return std::nullopt;
 }
 
@@ -435,6 +458,7 @@ const char* SceneKindName(SceneKind kind) {
     case SceneKind::kTerrain: return "terrain";
     case SceneKind::kBoard: return "board";
     case SceneKind::kMarker: return "marker";
+    case SceneKind::kCharuco: return "charuco";
   }
   return "unknown";
 }
@@ -612,6 +636,12 @@ std::shared_ptr<const Scene> BuildScene(SceneKind kind, std::uint64_t seed) {
       textures.emplace_back(BoardTexture(kBoardPattern));
       return std::make_shared<Scene>(kind, BuildBoard(rng, kBoardPattern), std::move(textures), 128.0F,
                                      (kBoardPattern.corners_across + 3) * kBoardPattern.square_metres);
+    case SceneKind::kCharuco: {
+      // The chessboard's mesh (the same squares and margin) with the ChArUco drawing on it.
+      textures.emplace_back(CharucoTexture(kCharucoPattern));
+      return std::make_shared<Scene>(kind, BuildBoard(rng, kBoardPattern), std::move(textures), 128.0F,
+                                     (kBoardPattern.corners_across + 3) * kBoardPattern.square_metres);
+    }
     case SceneKind::kMarker:
       textures.emplace_back(MarkerTexture(kMarkerPattern));
       return std::make_shared<Scene>(kind, BuildMarker(rng, kMarkerPattern), std::move(textures), 128.0F,

@@ -7,6 +7,11 @@
 
 #include <opencv2/calib3d.hpp>
 #include <opencv2/imgproc.hpp>
+#ifdef PARASIGHT_HAVE_ARUCO
+#include <opencv2/aruco/charuco.hpp>
+#endif
+
+#include "parasight/tracking/marker.h"
 
 namespace parasight::tracking {
 namespace {
@@ -19,12 +24,21 @@ double Median(std::vector<double> values) {
 }
 
 // Median distance between corresponding corners, or between the corners and the reversed list
-// (the detector may start from either end of the board): the smaller.
-double MedianCornerMotion(const std::vector<cv::Point2f>& a, const std::vector<cv::Point2f>& b) {
+// (a chessboard's detector may start from either end of the board): the smaller. Corners known by
+// id (ChArUco) are matched by id; nothing shared gives 0.
+double MedianCornerMotion(const BoardCorners& a, const BoardCorners& b, bool by_id) {
   std::vector<double> forward, backward;
-  for (std::size_t i = 0; i < a.size(); ++i) {
-    forward.push_back(cv::norm(a[i] - b[i]));
-    backward.push_back(cv::norm(a[i] - b[b.size() - 1 - i]));
+  if (by_id) {
+    for (std::size_t i = 0; i < a.ids.size(); ++i) {
+      const auto j = std::find(b.ids.begin(), b.ids.end(), a.ids[i]);
+      if (j != b.ids.end()) forward.push_back(cv::norm(a.pixels[i] - b.pixels[static_cast<std::size_t>(j - b.ids.begin())]));
+    }
+    return Median(forward);
+  }
+  if (a.pixels.size() != b.pixels.size()) return 0.0;
+  for (std::size_t i = 0; i < a.pixels.size(); ++i) {
+    forward.push_back(cv::norm(a.pixels[i] - b.pixels[i]));
+    backward.push_back(cv::norm(a.pixels[i] - b.pixels[b.pixels.size() - 1 - i]));
   }
   return std::min(Median(forward), Median(backward));
 }
@@ -86,7 +100,48 @@ Expected<Solve> RunSolve(CalibrationModel model, const std::vector<std::vector<c
 
 }  // namespace
 
+namespace {
+
+Expected<ChessboardSpec> ParseCharuco(const std::string& text) {
+  ChessboardSpec spec;
+  spec.kind = ChessboardSpec::Kind::kCharuco;
+  int squares_across = 0, squares_down = 0, used = 0;
+  double square_mm = 0, marker_mm = 0;
+  const std::string prefix = "charuco:";
+  const auto usage = [&](const std::string& why) {
+    return InvalidArgument("board '" + text + "': " + why +
+                           " (expected charuco:COLSxROWS:SQUARE_MM:MARKER_MM[:DICT], squares, e.g. charuco:10x7:25:18:4x4_50)");
+  };
+  if (std::sscanf(text.c_str() + prefix.size(), "%dx%d:%lf:%lf%n", &squares_across, &squares_down, &square_mm, &marker_mm, &used) != 4) {
+    return usage("four fields");
+  }
+  const std::string rest = text.substr(prefix.size() + static_cast<std::size_t>(used));
+  if (!rest.empty()) {
+    if (rest[0] != ':') return usage("a dictionary after ':'");
+    spec.dictionary = ArucoDictionaryName(rest.substr(1));
+    if (ArucoDictionaryId(spec.dictionary) < 0) return usage("unknown dictionary '" + rest.substr(1) + "'");
+  }
+  if (squares_across < 3 || squares_down < 3 || squares_across > 100 || squares_down > 100) {
+    return usage("a ChArUco board needs 3 to 100 squares along each side");
+  }
+  if (!(square_mm > 0.0 && square_mm < 10000.0) || !(marker_mm > 0.0 && marker_mm < square_mm)) {
+    return usage("the square must be a positive number of millimetres and the marker smaller than the square");
+  }
+  // Markers sit in the white squares: half of them, each a different code of the dictionary.
+  if (squares_across * squares_down / 2 > ArucoDictionaryCodes(spec.dictionary)) {
+    return usage("the board has more markers than the dictionary " + spec.dictionary + " has codes");
+  }
+  spec.corners_across = squares_across - 1;
+  spec.corners_down = squares_down - 1;
+  spec.square_metres = square_mm / 1000.0;
+  spec.marker_metres = marker_mm / 1000.0;
+  return spec;
+}
+
+}  // namespace
+
 Expected<ChessboardSpec> ChessboardSpec::Parse(const std::string& text) {
+  if (text.rfind("charuco:", 0) == 0) return ParseCharuco(text);
   ChessboardSpec spec;
   int across = 0, down = 0, used = 0;
   double square_mm = 0;
@@ -94,7 +149,9 @@ Expected<ChessboardSpec> ChessboardSpec::Parse(const std::string& text) {
   if (text.rfind(prefix, 0) != 0 ||
       std::sscanf(text.c_str() + prefix.size(), "%dx%d:%lf%n", &across, &down, &square_mm, &used) != 3 ||
       prefix.size() + static_cast<std::size_t>(used) != text.size()) {
-    return InvalidArgument("board '" + text + "': expected chessboard:COLSxROWS:SQUARE_MM (inner corners, e.g. chessboard:9x6:25)");
+    return InvalidArgument("board '" + text +
+                           "': expected chessboard:COLSxROWS:SQUARE_MM (inner corners, e.g. chessboard:9x6:25) or "
+                           "charuco:COLSxROWS:SQUARE_MM:MARKER_MM[:DICT] (squares, e.g. charuco:10x7:25:18)");
   }
   if (across < 3 || down < 3 || across > 100 || down > 100) {
     return InvalidArgument("board '" + text + "': a chessboard needs 3 to 100 inner corners along each side");
@@ -113,8 +170,13 @@ Expected<ChessboardSpec> ChessboardSpec::Parse(const std::string& text) {
 }
 
 std::string ChessboardSpec::ToString() const {
-  char text[80];
-  std::snprintf(text, sizeof text, "chessboard:%dx%d:%g", corners_across, corners_down, square_metres * 1000.0);
+  char text[120];
+  if (kind == Kind::kCharuco) {
+    std::snprintf(text, sizeof text, "charuco:%dx%d:%g:%g:%s", corners_across + 1, corners_down + 1, square_metres * 1000.0,
+                  marker_metres * 1000.0, dictionary.c_str());
+  } else {
+    std::snprintf(text, sizeof text, "chessboard:%dx%d:%g", corners_across, corners_down, square_metres * 1000.0);
+  }
   return text;
 }
 
@@ -144,6 +206,9 @@ bool BoardCalibratorOptions::IsValid(std::string* error) const {
   };
   if (board.corners_across < 3 || board.corners_down < 3) return fail("calibration: the board needs at least 3 x 3 inner corners");
   if (!(board.square_metres > 0)) return fail("calibration: the board's square size must be positive");
+  if (board.kind == ChessboardSpec::Kind::kCharuco && !(board.marker_metres > 0 && board.marker_metres < board.square_metres)) {
+    return fail("calibration: a ChArUco board's markers must be smaller than its squares");
+  }
   if (min_views < 3) return fail("calibration: min_views must be at least 3");
   if (max_views < min_views) return fail("calibration: max_views must be at least min_views");
   if (!(min_novelty >= 0)) return fail("calibration: min_novelty must be >= 0");
@@ -180,6 +245,13 @@ std::string CalibrationResult::Describe() const {
 
 std::optional<std::vector<cv::Point2f>> FindChessboard(const cv::Mat& grey, const ChessboardSpec& board, int detect_below_width) {
   if (grey.empty() || grey.type() != CV_8UC1) return std::nullopt;
+  if (board.kind == ChessboardSpec::Kind::kCharuco) {
+    Expected<std::optional<BoardCorners>> found = FindBoardCorners(grey, board, detect_below_width, board.Corners());
+    if (!found.ok() || !*found || (*found)->pixels.size() != static_cast<std::size_t>(board.Corners())) return std::nullopt;
+    std::vector<cv::Point2f> ordered(static_cast<std::size_t>(board.Corners()));
+    for (std::size_t i = 0; i < (*found)->ids.size(); ++i) ordered[static_cast<std::size_t>((*found)->ids[i])] = (*found)->pixels[i];
+    return ordered;
+  }
   const cv::Size pattern(board.corners_across, board.corners_down);
   std::vector<cv::Point2f> corners;
   // The detector's cost grows with the clutter around the board (a few frames a second at 640 x 480
@@ -207,10 +279,65 @@ std::optional<std::vector<cv::Point2f>> FindChessboard(const cv::Mat& grey, cons
   return corners;
 }
 
+Expected<std::optional<BoardCorners>> FindBoardCorners(const cv::Mat& grey, const ChessboardSpec& board, int detect_below_width,
+                                                       int min_charuco_corners) {
+  if (grey.empty() || grey.type() != CV_8UC1) return InvalidArgument("FindBoardCorners: needs an 8-bit grey image");
+  if (board.kind == ChessboardSpec::Kind::kChessboard) {
+    std::optional<std::vector<cv::Point2f>> corners = FindChessboard(grey, board, detect_below_width);
+    if (!corners) return std::optional<BoardCorners>{};
+    BoardCorners out;
+    out.pixels = std::move(*corners);
+    out.ids.resize(out.pixels.size());
+    std::iota(out.ids.begin(), out.ids.end(), 0);
+    return std::optional<BoardCorners>(std::move(out));
+  }
+#ifdef PARASIGHT_HAVE_ARUCO
+  const cv::Ptr<cv::aruco::Dictionary> dictionary = cv::aruco::getPredefinedDictionary(ArucoDictionaryId(board.dictionary));
+  const cv::Ptr<cv::aruco::CharucoBoard> charuco =
+      cv::aruco::CharucoBoard::create(board.corners_across + 1, board.corners_down + 1, static_cast<float>(board.square_metres),
+                                      static_cast<float>(board.marker_metres), dictionary);
+  std::vector<std::vector<cv::Point2f>> marker_corners;
+  std::vector<int> marker_ids;
+  cv::aruco::detectMarkers(grey, dictionary, marker_corners, marker_ids);
+  if (marker_ids.empty()) return std::optional<BoardCorners>{};
+  // Each corner between two markers is placed through their local homography and refined on the
+  // image (OpenCV's interpolation, with its corner refinement).
+  std::vector<cv::Point2f> corners;
+  std::vector<int> ids;
+  cv::aruco::interpolateCornersCharuco(marker_corners, marker_ids, grey, charuco, corners, ids);
+  if (static_cast<int>(ids.size()) < std::max(4, min_charuco_corners)) return std::optional<BoardCorners>{};
+  BoardCorners out;
+  out.pixels = std::move(corners);
+  out.ids = std::move(ids);
+  return std::optional<BoardCorners>(std::move(out));
+#else
+  (void)detect_below_width;
+  (void)min_charuco_corners;
+  return Status(StatusCode::kUnsupported, "ChArUco boards need OpenCV's aruco module, which this build was made without "
+                                          "(Debian: libopencv-contrib-dev)");
+#endif
+}
+
 BoardCalibrator::BoardCalibrator(BoardCalibratorOptions options) : options_(std::move(options)) {}
 
-BoardCalibrator::Descriptor BoardCalibrator::Describe(const std::vector<cv::Point2f>& c) const {
+std::optional<BoardCalibrator::Descriptor> BoardCalibrator::Describe(const BoardCorners& seen) const {
   const int across = options_.board.corners_across, down = options_.board.corners_down;
+  const std::size_t all = static_cast<std::size_t>(across * down);
+  std::vector<cv::Point2f> c;
+  if (seen.pixels.size() == all) {
+    c.resize(all);
+    for (std::size_t i = 0; i < all; ++i) c[static_cast<std::size_t>(seen.ids[i])] = seen.pixels[i];
+  } else {
+    // Part of a ChArUco board: the whole board where the homography of its visible corners puts it.
+    const std::vector<cv::Point3f> object = options_.board.ObjectPoints();
+    std::vector<cv::Point2f> plane;
+    for (int id : seen.ids) plane.emplace_back(object[static_cast<std::size_t>(id)].x, object[static_cast<std::size_t>(id)].y);
+    const cv::Mat h = cv::findHomography(plane, seen.pixels, 0);
+    if (h.empty()) return std::nullopt;
+    std::vector<cv::Point2f> whole;
+    for (const cv::Point3f& p : object) whole.emplace_back(p.x, p.y);
+    cv::perspectiveTransform(whole, c, h);
+  }
   const cv::Point2f a = c[0], b = c[static_cast<std::size_t>(across - 1)];
   const cv::Point2f d = c[static_cast<std::size_t>((down - 1) * across)], e = c[c.size() - 1];
   cv::Point2f centre(0, 0);
@@ -251,22 +378,33 @@ BoardViewDecision BoardCalibrator::Consider(const cv::Mat& grey) {
     decision.why = "the frame's size differs from the first frame's";
     return decision;
   }
-  std::optional<std::vector<cv::Point2f>> corners = FindChessboard(grey, options_.board, options_.detect_below_width);
-  const std::vector<cv::Point2f> previous = std::move(previous_corners_);
-  previous_corners_.clear();
-  if (!corners) {
-    decision.why = "no whole board in view";
+  Expected<std::optional<BoardCorners>> found = FindBoardCorners(grey, options_.board, options_.detect_below_width);
+  const BoardCorners previous = std::move(previous_corners_);
+  previous_corners_ = {};
+  if (!found.ok()) {
+    decision.why = found.status().message();
     return decision;
   }
+  if (!*found) {
+    decision.why = options_.board.kind == ChessboardSpec::Kind::kCharuco ? "too few board corners in view" : "no whole board in view";
+    return decision;
+  }
+  const BoardCorners& corners = **found;
   decision.found = true;
   ++summary_.boards_found;
-  previous_corners_ = *corners;
-  if (previous.size() == corners->size() && MedianCornerMotion(*corners, previous) > options_.max_corner_motion_px) {
+  previous_corners_ = corners;
+  const bool by_id = options_.board.kind == ChessboardSpec::Kind::kCharuco;
+  if (!previous.pixels.empty() && MedianCornerMotion(corners, previous, by_id) > options_.max_corner_motion_px) {
     ++summary_.passed_over_motion;
     decision.why = "the board moves too fast (blur and the rolling shutter bend it)";
     return decision;
   }
-  const Descriptor d = Describe(*corners);
+  const std::optional<Descriptor> described = Describe(corners);
+  if (!described) {
+    decision.why = "where the board lies cannot be told from its visible corners";
+    return decision;
+  }
+  const Descriptor d = *described;
   for (const Descriptor& kept : descriptors_) {
     const double distance = std::abs(d.x - kept.x) + std::abs(d.y - kept.y) + std::abs(d.size - kept.size) + std::abs(d.skew - kept.skew);
     if (distance < options_.min_novelty) {
@@ -280,9 +418,9 @@ BoardViewDecision BoardCalibrator::Consider(const cv::Mat& grey) {
     decision.why = "enough views kept";
     return decision;
   }
-  views_.push_back(*corners);
+  views_.push_back(corners);
   descriptors_.push_back(d);
-  UpdateCoverage(*corners);
+  UpdateCoverage(corners.pixels);
   summary_.views_kept = static_cast<int>(views_.size());
   decision.kept = true;
   return decision;
@@ -295,8 +433,14 @@ Expected<CalibrationResult> BoardCalibrator::Calibrate() const {
                       " are needed: show the board at more places and tilts (" + summary_.Describe() + ")");
   }
   const std::vector<cv::Point3f> board = options_.board.ObjectPoints();
-  std::vector<std::vector<cv::Point3f>> objects(views_.size(), board);
-  std::vector<std::vector<cv::Point2f>> images = views_;
+  std::vector<std::vector<cv::Point3f>> objects;
+  std::vector<std::vector<cv::Point2f>> images;
+  for (const BoardCorners& view : views_) {
+    std::vector<cv::Point3f> object;
+    for (int id : view.ids) object.push_back(board[static_cast<std::size_t>(id)]);
+    objects.push_back(std::move(object));
+    images.push_back(view.pixels);
+  }
   Expected<Solve> solve = RunSolve(options_.model, objects, images, image_size_);
   if (!solve.ok()) return solve.status();
   CalibrationResult result;
@@ -304,13 +448,16 @@ Expected<CalibrationResult> BoardCalibrator::Calibrate() const {
   // the solve towards itself: dropped, and the rest solved again.
   const double median = Median(solve->view_rms);
   std::vector<std::vector<cv::Point2f>> kept;
+  std::vector<std::vector<cv::Point3f>> kept_objects;
   for (std::size_t v = 0; v < images.size(); ++v) {
-    if (solve->view_rms[v] <= options_.outlier_view_ratio * median) kept.push_back(images[v]);
+    if (solve->view_rms[v] > options_.outlier_view_ratio * median) continue;
+    kept.push_back(images[v]);
+    kept_objects.push_back(objects[v]);
   }
   if (kept.size() < images.size() && static_cast<int>(kept.size()) >= options_.min_views) {
     result.views_dropped = static_cast<int>(images.size() - kept.size());
     images = std::move(kept);
-    objects.resize(images.size());
+    objects = std::move(kept_objects);
     solve = RunSolve(options_.model, objects, images, image_size_);
     if (!solve.ok()) return solve.status();
   }

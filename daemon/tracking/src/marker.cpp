@@ -1,5 +1,6 @@
 #include "parasight/tracking/marker.h"
 
+#include <cctype>
 #include <cstdio>
 #include <map>
 #include <vector>
@@ -38,6 +39,23 @@ cv::Ptr<cv::aruco::Dictionary> DictionaryOf(const MarkerSpec& marker) {
 
 }  // namespace
 
+std::string ArucoDictionaryName(const std::string& name) {
+  std::string lower = name;
+  for (char& c : lower) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+  if (lower.rfind("dict_", 0) == 0) lower = lower.substr(5);
+  return Dictionaries().count(lower) != 0 ? lower : name;
+}
+
+int ArucoDictionaryId(const std::string& name) {
+  auto it = Dictionaries().find(ArucoDictionaryName(name));
+  return it == Dictionaries().end() ? -1 : it->second;
+}
+
+int ArucoDictionaryCodes(const std::string& name) {
+  const std::string canonical = ArucoDictionaryName(name);
+  return Dictionaries().count(canonical) != 0 ? CodesIn(canonical) : 0;
+}
+
 bool ArucoAvailable() {
 #ifdef PARASIGHT_HAVE_ARUCO
   return true;
@@ -54,9 +72,7 @@ Expected<MarkerSpec> MarkerSpec::Parse(const std::string& text) {
   const std::size_t second = first == std::string::npos ? std::string::npos : text.find(':', first + 1);
   if (second == std::string::npos) return usage("three fields separated by ':'");
   MarkerSpec spec;
-  spec.dictionary = text.substr(0, first);
-  for (char& c : spec.dictionary) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
-  if (spec.dictionary.rfind("dict_", 0) == 0) spec.dictionary = spec.dictionary.substr(5);
+  spec.dictionary = ArucoDictionaryName(text.substr(0, first));
   if (Dictionaries().count(spec.dictionary) == 0) {
     std::string known;
     for (const auto& [name, id] : Dictionaries()) known += (known.empty() ? "" : ", ") + name;

@@ -47,7 +47,7 @@ struct Mesh {
   std::vector<Triangle> triangles;
 };
 
-enum class SceneKind { kRoom, kObject, kTerrain, kBoard, kMarker };
+enum class SceneKind { kRoom, kObject, kTerrain, kBoard, kMarker, kCharuco };
 std::optional<SceneKind> ParseSceneKind(std::string_view name);
 const char* SceneKindName(SceneKind kind);
 
@@ -80,6 +80,18 @@ struct MarkerPattern {
   }
 };
 inline constexpr MarkerPattern kMarkerPattern{};
+
+// The `charuco` scene's board: the board scene's 10 x 7 squares of 25 mm (9 x 6 inner corners) with
+// an ArUco marker of 18 mm (DICT_4X4_50) in each white square, as OpenCV's CharucoBoard draws it, in
+// the same white margin on the same desk; drawn only where the build has OpenCV's aruco module.
+struct CharucoPattern {
+  int squares_across = 10;
+  int squares_down = 7;
+  double square_metres = 0.025;
+  double marker_metres = 0.018;
+  const char* dictionary = "4x4_50";
+};
+inline constexpr CharucoPattern kCharucoPattern{};
 
 class Scene final : public SceneGeometry {
  public:
@@ -127,7 +139,7 @@ class Scene final : public SceneGeometry {
 
 // Builds the scene; textures and object placement depend on `seed` only.
 std::shared_ptr<const Scene> BuildScene(SceneKind kind, std::uint64_t seed);
-// Whether this build can draw the marker scene (OpenCV's aruco module).
+// Whether this build can draw the marker and charuco scenes (OpenCV's aruco module).
 bool MarkerSceneAvailable();
 
 }  // namespace parasight::capture::synthetic

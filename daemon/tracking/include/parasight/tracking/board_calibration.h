@@ -22,25 +22,48 @@
 
 namespace parasight::tracking {
 
-// A printed chessboard: the number of inner corners along each side and the side of a square.
+// A printed calibration board: a chessboard, or a ChArUco board (a chessboard with an ArUco marker
+// in each white square, OpenCV's aruco module: every corner is known by the markers around it, so a
+// board partly out of view or partly covered still gives its visible corners). Sizes count inner
+// corners along each side; the square's side is in metres.
 struct ChessboardSpec {
+  enum class Kind { kChessboard, kCharuco };
+  Kind kind = Kind::kChessboard;
   int corners_across = 9;
   int corners_down = 6;
   double square_metres = 0.025;
+  double marker_metres = 0;           // ChArUco: each marker's side
+  std::string dictionary = "4x4_50";  // ChArUco: the markers' dictionary (marker.h's names)
 
   // "chessboard:COLSxROWS:SQUARE_MM", COLS and ROWS counting inner corners (OpenCV's pattern size),
-  // e.g. "chessboard:9x6:25" for OpenCV's sample board of 25 mm squares.
+  // e.g. "chessboard:9x6:25" for OpenCV's sample board of 25 mm squares; or
+  // "charuco:COLSxROWS:SQUARE_MM:MARKER_MM[:DICT]", COLS and ROWS counting squares (as ChArUco
+  // generators and OpenCV's CharucoBoard do), e.g. "charuco:10x7:25:18:4x4_50".
   static Expected<ChessboardSpec> Parse(const std::string& text);
   std::string ToString() const;
-  // The inner corners on the board's plane (z = 0), row-major, in metres.
+  int Corners() const { return corners_across * corners_down; }
+  // The inner corners on the board's plane (z = 0), row-major, in metres; corner id = row x
+  // corners_across + column (OpenCV's ChArUco corner ids).
   std::vector<cv::Point3f> ObjectPoints() const;
 };
 
 // The board's inner corners in an 8-bit grey image, row-major and refined to a tenth of a pixel, or
 // nothing when the whole board is not in view. Images at least 2 x `detect_below_width` wide are
-// searched at half size (the search is what costs; a board worth using is large).
+// searched at half size (the search is what costs; a board worth using is large). A ChArUco board
+// counts as whole when every corner was found.
 std::optional<std::vector<cv::Point2f>> FindChessboard(const cv::Mat& grey, const ChessboardSpec& board,
                                                        int detect_below_width = 320);
+
+// The corners of a board in view, each with its id (ChessboardSpec::ObjectPoints' index).
+struct BoardCorners {
+  std::vector<cv::Point2f> pixels;
+  std::vector<int> ids;
+};
+
+// A chessboard's corners when it is wholly in view; a ChArUco board's visible corners when at least
+// `min_charuco_corners` of them are found (kUnsupported without OpenCV's aruco module).
+Expected<std::optional<BoardCorners>> FindBoardCorners(const cv::Mat& grey, const ChessboardSpec& board,
+                                                       int detect_below_width = 320, int min_charuco_corners = 12);
 
 enum class CalibrationModel {
   kBrown5,     // k1 k2 p1 p2 k3: OpenCV's default, for most webcams and camcorders
@@ -75,7 +98,7 @@ struct BoardCalibratorOptions {
 
 // What happened to one frame.
 struct BoardViewDecision {
-  bool found = false;  // every inner corner was found
+  bool found = false;  // every inner corner (ChArUco: enough of them) was found
   bool kept = false;
   bool other_size = false;  // the frame's size is not the first frame's (it was not searched)
   std::string why;     // why a found board was not kept
@@ -117,22 +140,24 @@ class BoardCalibrator {
 
   const BoardCalibratorSummary& summary() const { return summary_; }
   const BoardCalibratorOptions& options() const { return options_; }
-  // The kept views' corners, in the order they were kept.
-  const std::vector<std::vector<cv::Point2f>>& views() const { return views_; }
+  // The kept views' corners with their ids, in the order they were kept.
+  const std::vector<BoardCorners>& views() const { return views_; }
 
  private:
   struct Descriptor {
     double x, y, size, skew;
   };
-  Descriptor Describe(const std::vector<cv::Point2f>& corners) const;
+  // Where the whole board lies in the image (a partly seen ChArUco board is completed through the
+  // homography of its visible corners); nothing when that cannot be told.
+  std::optional<Descriptor> Describe(const BoardCorners& corners) const;
   void UpdateCoverage(const std::vector<cv::Point2f>& corners);
 
   BoardCalibratorOptions options_;
   BoardCalibratorSummary summary_;
   cv::Size image_size_;
-  std::vector<std::vector<cv::Point2f>> views_;
+  std::vector<BoardCorners> views_;
   std::vector<Descriptor> descriptors_;
-  std::vector<cv::Point2f> previous_corners_;  // the previous frame's board, when it had one
+  BoardCorners previous_corners_;  // the previous frame's board, when it had one
   std::array<bool, 48> covered_{};
 };
 

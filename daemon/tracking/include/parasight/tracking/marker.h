@@ -17,6 +17,13 @@ namespace parasight::tracking {
 // Whether this build can find ArUco markers.
 bool ArucoAvailable();
 
+// OpenCV's id (cv::aruco::PREDEFINED_DICTIONARY_NAME) of a dictionary named as MarkerSpec names
+// them ("4x4_50", "DICT_4X4_50", "original"), and how many codes it has; -1 and 0 when unknown.
+int ArucoDictionaryId(const std::string& name);
+int ArucoDictionaryCodes(const std::string& name);
+// The name in MarkerSpec's form ("DICT_4X4_50" -> "4x4_50"); unchanged when unknown.
+std::string ArucoDictionaryName(const std::string& name);
+
 struct MarkerSpec {
   std::string dictionary = "4x4_50";  // OpenCV's predefined dictionaries: 4x4_50 ... 7x7_1000, original
   int id = 0;
