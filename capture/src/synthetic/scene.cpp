@@ -339,16 +339,14 @@ Mesh BuildTerrain(cv::RNG& rng) {
   return b.Take();
 }
 
-// A chessboard (kBoardPattern) on a cluttered desk: a hand-held webcam pointed at a printed board.
-Mesh BuildBoard(cv::RNG& rng, const BoardPattern& board) {
+// A print of half-size `half_x` x `half_y` metres (board or marker with their margin) lying on a
+// cluttered desk at the origin: texel (0, 0) at its -x, +y corner, u along +x and v along -y (rows
+// run down the image when the camera looks at it with +y up), the whole texture over the print.
+Mesh BuildDeskWithPrint(cv::RNG& rng, double half_x, double half_y) {
   MeshBuilder b(rng);
   using V = Eigen::Vector3d;
-  // The desk, 2 mm under the board so the two never fight over a pixel.
+  // The desk, 2 mm under the print so the two never fight over a pixel.
   b.AddQuad(V(-1.0, -0.8, -0.002), V(1.0, -0.8, -0.002), V(1.0, 0.8, -0.002), V(-1.0, 0.8, -0.002), kClutterTexture, 1500.0);
-  // The board: texel (0, 0) at its -x, +y corner, u along +x and v along -y (rows run down the
-  // image when the camera looks at it with +y up), the whole texture over board and margin.
-  const double half_x = 0.5 * (board.corners_across + 3) * board.square_metres;
-  const double half_y = 0.5 * (board.corners_down + 3) * board.square_metres;
   Eigen::Matrix<double, 2, 4> uv = Eigen::Matrix<double, 2, 4>::Zero();
   uv(0, 0) = kBoardTextureSize / (2.0 * half_x);
   uv(0, 3) = kBoardTextureSize / 2.0;
@@ -359,6 +357,12 @@ Mesh BuildBoard(cv::RNG& rng, const BoardPattern& board) {
   b.AddTriangle({a, c, d}, kBoardTexture, uv);
   b.AddTriangle({a, d, e}, kBoardTexture, uv);
   return b.Take();
+}
+
+// A chessboard (kBoardPattern) on a cluttered desk: a hand-held webcam pointed at a printed board.
+Mesh BuildBoard(cv::RNG& rng, const BoardPattern& board) {
+  return BuildDeskWithPrint(rng, 0.5 * (board.corners_across + 3) * board.square_metres,
+                            0.5 * (board.corners_down + 3) * board.square_metres);
 }
 
 // The marker in its white margin, filling the whole texture; its cells land on whole texels (a 4x4
@@ -403,20 +407,8 @@ cv::Mat CharucoTexture(const CharucoPattern& board) {
 
 // An ArUco marker (kMarkerPattern) on the board scene's cluttered desk.
 Mesh BuildMarker(cv::RNG& rng, const MarkerPattern& marker) {
-  MeshBuilder b(rng);
-  using V = Eigen::Vector3d;
-  b.AddQuad(V(-1.0, -0.8, -0.002), V(1.0, -0.8, -0.002), V(1.0, 0.8, -0.002), V(-1.0, 0.8, -0.002), kClutterTexture, 1500.0);
   const double half = 0.5 * marker.side_metres * 4.0 / 3.0;  // marker and margin
-  Eigen::Matrix<double, 2, 4> uv = Eigen::Matrix<double, 2, 4>::Zero();
-  uv(0, 0) = kBoardTextureSize / (2.0 * half);
-  uv(0, 3) = kBoardTextureSize / 2.0;
-  uv(1, 1) = -kBoardTextureSize / (2.0 * half);
-  uv(1, 3) = kBoardTextureSize / 2.0;
-  const int a = b.AddVertex(V(-half, half, 0)), c = b.AddVertex(V(half, half, 0));
-  const int d = b.AddVertex(V(half, -half, 0)), e = b.AddVertex(V(-half, -half, 0));
-  b.AddTriangle({a, c, d}, kBoardTexture, uv);
-  b.AddTriangle({a, d, e}, kBoardTexture, uv);
-  return b.Take();
+  return BuildDeskWithPrint(rng, half, half);
 }
 
 }  // namespace
