@@ -360,7 +360,7 @@ int ReconstructSource(const SourceArgs& args) {
   // cannot fix the scale leaves the map in its own units, written all the same, and fails the run.
   std::string scale_json = "null", scale_error;
   if (!args.scale_from.empty()) {
-    std::fprintf(stderr, "parasight reconstruct: looking for %s in the posed frames\n", args.scale_from.c_str());
+    std::fprintf(stderr, "parasight reconstruct: fixing the scale from %s\n", args.scale_from.c_str());
     Expected<ScaleFromResult> scaled = ScaleMapFrom(args.scale_from, args.source, &map);
     if (scaled.ok()) {
       char sj[400];
@@ -553,10 +553,12 @@ Runner RegisterReconstruct(CLI::App& app) {
   sub->add_flag("--no-live-triangulation", source_args->no_live_triangulation,
                "SOURCE with --free-running: the live pose uses only the map's points, not tracks it triangulates itself");
   sub->add_option("--scale-from", source_args->scale_from,
-                  "SOURCE replay or synthetic: the map in metres, from a chessboard or an ArUco marker seen in the sequence "
+                  "SOURCE: the map in metres, from a chessboard or an ArUco marker seen in the sequence (replay or synthetic) "
                   "(board:chessboard:COLSxROWS:SQUARE_MM, inner corners; or marker:DICT:ID:SIZE_MM, e.g. marker:4x4_50:7:100 "
-                  "for id 7 of DICT_4X4_50 printed 100 mm wide, black border included); its corners are triangulated with "
-                  "the map's poses; report.json says the unit and how it was fixed");
+                  "for id 7 of DICT_4X4_50 printed 100 mm wide, black border included), whose corners are triangulated with "
+                  "the map's poses; or height:LENGTH (e.g. height:1.2m; any source), the camera's height above the ground: "
+                  "the map's dominant plane with the cameras above it, over the cameras' median height above it; "
+                  "report.json says the unit and how it was fixed");
   sub->add_flag("--free-running", source_args->free_running,
                "SOURCE: do not make the tracker wait for the mapper on replays (as with a live camera: "
                "lower pose latency, results that depend on thread timing)");

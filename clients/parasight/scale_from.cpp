@@ -20,12 +20,25 @@ namespace {
 struct ScaleObject {
   std::optional<tracking::ChessboardSpec> board;
   std::optional<tracking::MarkerSpec> marker;
-  std::string ToString() const { return board ? board->ToString() : "marker:" + marker->ToString(); }
+  std::optional<double> camera_height_metres;
+  std::string ToString() const {
+    if (board) return board->ToString();
+    if (marker) return "marker:" + marker->ToString();
+    char text[64];
+    std::snprintf(text, sizeof text, "camera height %g m", *camera_height_metres);
+    return text;
+  }
 };
 
 Expected<ScaleObject> ParseScaleObject(const std::string& scale_from) {
-  const std::string board_prefix = "board:", marker_prefix = "marker:";
+  const std::string board_prefix = "board:", marker_prefix = "marker:", height_prefix = "height:";
   ScaleObject object;
+  if (scale_from.rfind(height_prefix, 0) == 0) {
+    Expected<double> height = tracking::ParseLengthMetres(scale_from.substr(height_prefix.size()));
+    if (!height.ok()) return InvalidArgument("--scale-from " + scale_from + ": " + height.status().message());
+    object.camera_height_metres = *height;
+    return object;
+  }
   if (scale_from.rfind(board_prefix, 0) == 0) {
     Expected<tracking::ChessboardSpec> board = tracking::ChessboardSpec::Parse(scale_from.substr(board_prefix.size()));
     if (!board.ok()) return board.status();
@@ -43,7 +56,8 @@ Expected<ScaleObject> ParseScaleObject(const std::string& scale_from) {
     return object;
   }
   return InvalidArgument("--scale-from '" + scale_from +
-                         "': expected board:chessboard:COLSxROWS:SQUARE_MM or marker:DICT:ID:SIZE_MM (e.g. marker:4x4_50:7:100)");
+                         "': expected board:chessboard:COLSxROWS:SQUARE_MM, marker:DICT:ID:SIZE_MM (e.g. marker:4x4_50:7:100) "
+                         "or height:LENGTH (the camera's height above the ground, e.g. height:1.2m)");
 }
 
 // The object's points in one frame (the board's inner corners, the marker's four corners), or
@@ -63,11 +77,39 @@ Expected<std::optional<std::vector<Eigen::Vector2d>>> FindObject(const cv::Mat& 
   return std::optional<std::vector<Eigen::Vector2d>>(std::move(points));
 }
 
+// The map's `segment` in metres: every position and translation times the scale, the unit and its
+// source set.
+ScaleFromResult ApplyScale(const reconstruction::MetricScale& scale, std::string source, std::uint32_t segment, bool several_segments,
+                           v1::MapSnapshot* map) {
+  const double s = scale.metres_per_unit;
+  for (v1::MapPoint& p : *map->mutable_points()) {
+    if (p.segment() != segment) continue;
+    p.mutable_position()->set_x(s * p.position().x());
+    p.mutable_position()->set_y(s * p.position().y());
+    p.mutable_position()->set_z(s * p.position().z());
+  }
+  for (v1::MapCamera& c : *map->mutable_cameras()) {
+    if (c.segment() != segment) continue;
+    v1::Vector3* t = c.mutable_cam_from_world()->mutable_translation();
+    t->set_x(s * t->x());
+    t->set_y(s * t->y());
+    t->set_z(s * t->z());
+  }
+  ScaleFromResult result;
+  result.scale = scale;
+  result.source = std::move(source);
+  if (several_segments) result.source += " (segment " + std::to_string(segment) + "; the others keep map units)";
+  map->set_unit(v1::MAP_UNIT_METRES);
+  map->set_scale_source(result.source);
+  return result;
+}
+
 }  // namespace
 
 Status CheckScaleFrom(const std::string& scale_from, const std::string& source_uri) {
   Expected<ScaleObject> object = ParseScaleObject(scale_from);
   if (!object.ok()) return object.status();
+  if (object->camera_height_metres) return Status::Ok();  // from the map alone: any source
   Expected<capture::SourceUri> uri = capture::SourceUri::Parse(source_uri);
   if (!uri.ok()) return uri.status();
   if (uri->scheme() != "replay" && uri->scheme() != "synthetic") {
@@ -90,6 +132,17 @@ Expected<ScaleFromResult> ScaleMapFrom(const std::string& scale_from, const std:
   std::map<std::uint64_t, Pose> posed;
   for (const v1::MapCamera& c : map->cameras()) {
     if (c.segment() == segment) posed[c.frame_id()] = io::FromMessage(c.cam_from_world());
+  }
+  if (object->camera_height_metres) {
+    std::vector<Eigen::Vector3d> points, centres;
+    for (const v1::MapPoint& p : map->points()) {
+      if (p.segment() == segment) points.emplace_back(p.position().x(), p.position().y(), p.position().z());
+    }
+    for (const auto& [frame, pose] : posed) centres.push_back(pose.Center());
+    Expected<reconstruction::MetricScale> scale = reconstruction::ScaleFromCameraHeight(points, centres, *object->camera_height_metres);
+    if (!scale.ok()) return scale.status();
+    return ApplyScale(*scale, object->ToString() + " over a plane of " + std::to_string(scale->corners_used) + " points",
+                      segment, cameras_per_segment.size() > 1, map);
   }
   // Candidates spread evenly over the posed frames (the search for a board costs tens of ms).
   std::unordered_set<std::uint64_t> candidates;
@@ -131,27 +184,8 @@ Expected<ScaleFromResult> ScaleMapFrom(const std::string& scale_from, const std:
   }();
   if (!scale.ok()) return scale.status();
 
-  const double s = scale->metres_per_unit;
-  for (v1::MapPoint& p : *map->mutable_points()) {
-    if (p.segment() != segment) continue;
-    p.mutable_position()->set_x(s * p.position().x());
-    p.mutable_position()->set_y(s * p.position().y());
-    p.mutable_position()->set_z(s * p.position().z());
-  }
-  for (v1::MapCamera& c : *map->mutable_cameras()) {
-    if (c.segment() != segment) continue;
-    v1::Vector3* t = c.mutable_cam_from_world()->mutable_translation();
-    t->set_x(s * t->x());
-    t->set_y(s * t->y());
-    t->set_z(s * t->z());
-  }
-  ScaleFromResult result;
-  result.scale = *scale;
- result.source = object->ToString() + " in " + std::to_string(scale->sightings) + " frames";
-  if (cameras_per_segment.size() > 1) result.source += " (segment " + std::to_string(segment) + "; the others keep map units)";
-  map->set_unit(v1::MAP_UNIT_METRES);
-  map->set_scale_source(result.source);
-  return result;
+  return ApplyScale(*scale, object->ToString() + " in " + std::to_string(scale->sightings) + " frames", segment,
+                    cameras_per_segment.size() > 1, map);
 }
 
 }  // namespace parasight::cli

@@ -104,6 +104,30 @@ def test_an_aruco_marker_in_the_sequence_puts_the_map_in_metres(parasight, tmp_p
     assert result.returncode == 2 and "unknown dictionary" in result.stderr
 
 
+def test_a_known_camera_height_above_the_ground_puts_the_map_in_metres(parasight, tmp_path):
+    # The synthetic board scene's camera over the desk: its median height is what a user would give.
+    truth = tmp_path / "truth"
+    assert run(parasight, "synth", "board", "--frames", "150", "--out", truth, timeout=300).returncode == 0
+    heights = sorted(float(line.split()[3]) for line in (truth / "groundtruth.tum").read_text().splitlines()
+                     if line and not line.startswith("#"))
+    height = heights[len(heights) // 2]
+    out = tmp_path / "height"
+    result = run(parasight, "reconstruct", "synthetic:board?frames=150&noise=0.5", "--scale-from", f"height:{height}m",
+                 "--out", out, timeout=600)
+    assert result.returncode == 0, result.stderr
+    report = json.loads((out / "report.json").read_text())
+    assert report["unit"] == "metres" and report["scale"]["from"].startswith("camera height")
+    assert abs(report["ground_truth"]["map_to_truth_scale"] - 1) < 0.01, report["ground_truth"]
+    # A scene with no ground in its map says so and keeps its own units.
+    out = tmp_path / "object"
+    result = run(parasight, "reconstruct", "synthetic:object?frames=60&noise=0.5", "--scale-from", "height:5m",
+                 "--out", out, timeout=600)
+    assert result.returncode == 1
+    assert "the ground must be in view" in json.loads((out / "report.json").read_text())["scale"]["error"]
+    assert run(parasight, "reconstruct", "synthetic:object?frames=5", "--scale-from", "height:tall",
+               "--out", tmp_path / "bad").returncode == 2
+
+
 def test_a_metric_scale_that_cannot_be_fixed_is_said_and_the_map_is_kept_in_its_own_units(parasight, tmp_path):
     result = run(parasight, "reconstruct", "v4l2:/dev/video0", "--scale-from", "board:chessboard:9x6:25",
                  "--out", tmp_path / "cam")

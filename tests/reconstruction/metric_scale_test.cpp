@@ -104,5 +104,33 @@ TEST(MetricScale, AMarkersFourCornersGiveTheMapsMetresWithinAPercent) {
   EXPECT_EQ(ScaleFromMarker(sightings, k, side).status().code(), StatusCode::kFailedPrecondition);
 }
 
+// A robot's camera 1 m above a floor (bobbing 5 cm), seeing the floor and clutter on it, in a map
+// of 0.37 units per metre: the floor is the plane with the cameras above it.
+TEST(MetricScale, AKnownCameraHeightOverTheDominantPlaneGivesTheMapsMetres) {
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<double> across(-3, 3), up(0.05, 1.5), bob(-0.05, 0.05);
+  std::normal_distribution<double> noise(0, 0.002);
+  const double map_per_metre = 0.37;
+  std::vector<Eigen::Vector3d> points, centres;
+  for (int i = 0; i < 400; ++i) points.push_back(map_per_metre * Eigen::Vector3d(across(rng), across(rng), noise(rng)));
+  for (int i = 0; i < 250; ++i) points.push_back(map_per_metre * Eigen::Vector3d(across(rng), across(rng), up(rng)));
+  for (int i = 0; i < 60; ++i) centres.push_back(map_per_metre * Eigen::Vector3d(0.05 * i, 0.5 * std::sin(0.1 * i), 1.0 + bob(rng)));
+  Expected<MetricScale> scale = ScaleFromCameraHeight(points, centres, 1.0);
+  ASSERT_TRUE(scale.ok()) << scale.status().ToString();
+  EXPECT_NEAR(scale->metres_per_unit, 1 / map_per_metre, 0.01 / map_per_metre);
+  EXPECT_GE(scale->corners_used, 390);
+  EXPECT_LT(scale->corners_used, 430);
+  EXPECT_EQ(scale->sightings, 60);
+  EXPECT_LT(scale->spread_percent, 5.0);
+  // Without a floor (points scattered through a volume) there is no plane to measure from.
+  std::vector<Eigen::Vector3d> cloud;
+  for (int i = 0; i < 400; ++i) cloud.emplace_back(across(rng), across(rng), across(rng));
+  Expected<MetricScale> none = ScaleFromCameraHeight(cloud, centres, 1.0);
+  ASSERT_FALSE(none.ok());
+  EXPECT_EQ(none.status().code(), StatusCode::kFailedPrecondition);
+  EXPECT_NE(none.status().message().find("the ground must be in view"), std::string::npos) << none.status().message();
+  EXPECT_EQ(ScaleFromCameraHeight(points, centres, -1.0).status().code(), StatusCode::kInvalidArgument);
+}
+
 }  // namespace
 }  // namespace parasight::reconstruction

@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <optional>
+#include <random>
 #include <string>
 
 #include <Eigen/SVD>
@@ -172,6 +173,113 @@ Expected<MetricScale> ScaleFromMarker(const std::vector<BoardSighting>& sighting
   // Its four sides; the diagonals are the same points again and would only weight them twice.
   const std::vector<KnownLength> sides = {{0, 1, side_metres}, {1, 2, side_metres}, {2, 3, side_metres}, {3, 0, side_metres}};
   return ScaleFromKnownLengths(sightings, intrinsics, 4, sides, 3, "marker", options);
+}
+
+bool CameraHeightOptions::IsValid(std::string* error) const {
+  auto fail = [&](const char* why) {
+    if (error) *error = why;
+    return false;
+  };
+  if (iterations < 1) return fail("camera height: iterations must be at least 1");
+  if (!(inlier_share_of_extent > 0 && inlier_share_of_extent < 1)) return fail("camera height: inlier_share_of_extent must be in (0, 1)");
+  if (!(min_inlier_share > 0 && min_inlier_share <= 1)) return fail("camera height: min_inlier_share must be in (0, 1]");
+  if (!(min_cameras_on_one_side > 0.5 && min_cameras_on_one_side <= 1)) {
+    return fail("camera height: min_cameras_on_one_side must be in (0.5, 1]");
+  }
+  return true;
+}
+
+Expected<MetricScale> ScaleFromCameraHeight(const std::vector<Eigen::Vector3d>& points, const std::vector<Eigen::Vector3d>& centres,
+                                            double height_metres, const CameraHeightOptions& options) {
+  if (std::string why; !options.IsValid(&why)) return InvalidArgument(why);
+  if (!(height_metres > 0)) return InvalidArgument("camera height: the height must be positive");
+  if (points.size() < 10 || centres.size() < 3) {
+    return Status(StatusCode::kFailedPrecondition, "camera height: the map needs at least 10 points and 3 cameras (it has " +
+                                                       std::to_string(points.size()) + " and " + std::to_string(centres.size()) + ")");
+  }
+  Eigen::Vector3d centroid = Eigen::Vector3d::Zero();
+  for (const Eigen::Vector3d& p : points) centroid += p;
+  centroid /= static_cast<double>(points.size());
+  std::vector<double> spread;
+  for (const Eigen::Vector3d& p : points) spread.push_back((p - centroid).norm());
+  const double threshold = options.inlier_share_of_extent * Median(spread);
+  // A plane n.x = d with every (or nearly every) camera on its positive side.
+  struct Plane {
+    Eigen::Vector3d normal;
+    double offset;
+  };
+  auto cameras_above = [&](Plane& plane) {
+    int above = 0;
+    for (const Eigen::Vector3d& c : centres) above += plane.normal.dot(c) - plane.offset > 0;
+    if (above < static_cast<int>(centres.size()) - above) {
+      plane.normal = -plane.normal;
+      plane.offset = -plane.offset;
+      above = static_cast<int>(centres.size()) - above;
+    }
+    return above;
+  };
+  auto inliers_of = [&](const Plane& plane) {
+    std::vector<std::size_t> in;
+    for (std::size_t i = 0; i < points.size(); ++i) {
+      if (std::abs(plane.normal.dot(points[i]) - plane.offset) <= threshold) in.push_back(i);
+    }
+    return in;
+  };
+  const std::size_t needed_cameras = static_cast<std::size_t>(std::ceil(options.min_cameras_on_one_side * static_cast<double>(centres.size())));
+  std::mt19937 rng(options.seed);
+  std::uniform_int_distribution<std::size_t> pick(0, points.size() - 1);
+  std::optional<Plane> best;
+  std::size_t best_count = 0;
+  for (int it = 0; it < options.iterations; ++it) {
+    const Eigen::Vector3d& a = points[pick(rng)];
+    const Eigen::Vector3d& b = points[pick(rng)];
+    const Eigen::Vector3d& c = points[pick(rng)];
+    const Eigen::Vector3d n = (b - a).cross(c - a);
+    if (!(n.norm() > 1e-12)) continue;
+    Plane plane{n.normalized(), n.normalized().dot(a)};
+    if (static_cast<std::size_t>(cameras_above(plane)) < needed_cameras) continue;
+    const std::size_t count = inliers_of(plane).size();
+    if (count > best_count) {
+      best_count = count;
+      best = plane;
+    }
+  }
+  if (!best || static_cast<double>(best_count) < options.min_inlier_share * static_cast<double>(points.size())) {
+    return Status(StatusCode::kFailedPrecondition,
+                  "camera height: no plane holds " + std::to_string(static_cast<int>(100 * options.min_inlier_share)) +
+                      " % of the map's points with the cameras above it (the best: " + std::to_string(best_count) + " of " +
+                      std::to_string(points.size()) + "); the ground must be in view");
+  }
+  // Least squares over the inliers (the smallest principal direction), then its inliers again.
+  for (int round = 0; round < 2; ++round) {
+    const std::vector<std::size_t> in = inliers_of(*best);
+    Eigen::Vector3d mean = Eigen::Vector3d::Zero();
+    for (std::size_t i : in) mean += points[i];
+    mean /= static_cast<double>(in.size());
+    Eigen::Matrix3d scatter = Eigen::Matrix3d::Zero();
+    for (std::size_t i : in) scatter += (points[i] - mean) * (points[i] - mean).transpose();
+    const Eigen::JacobiSVD<Eigen::Matrix3d> svd(scatter, Eigen::ComputeFullU);
+    Plane refined{svd.matrixU().col(2), svd.matrixU().col(2).dot(mean)};
+    cameras_above(refined);
+    best = refined;
+  }
+  const std::vector<std::size_t> in = inliers_of(*best);
+  std::vector<double> heights;
+  for (const Eigen::Vector3d& c : centres) {
+    const double h = best->normal.dot(c) - best->offset;
+    if (h > 0) heights.push_back(h);
+  }
+  if (heights.size() < 3) return Status(StatusCode::kFailedPrecondition, "camera height: fewer than 3 cameras above the plane");
+  const double median_height = Median(heights);
+  MetricScale out;
+  out.metres_per_unit = height_metres / median_height;
+  out.sightings = static_cast<int>(heights.size());
+  out.corners_used = static_cast<int>(in.size());
+  out.plane_inlier_share = static_cast<double>(in.size()) / static_cast<double>(points.size());
+  std::vector<double> deviations;
+  for (double h : heights) deviations.push_back(std::abs(h - median_height));
+  out.spread_percent = 100.0 * 1.4826 * Median(deviations) / median_height;
+  return out;
 }
 
 }  // namespace parasight::reconstruction

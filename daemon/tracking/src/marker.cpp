@@ -64,6 +64,19 @@ bool ArucoAvailable() {
 #endif
 }
 
+Expected<double> ParseLengthMetres(const std::string& text) {
+  double value = 0;
+  char unit[8] = {0};
+  int used = 0;
+  const int fields = std::sscanf(text.c_str(), "%lf%n%7s", &value, &used, unit);
+  const std::string u = fields == 2 ? unit : "mm";
+  const double metres_per = u == "mm" ? 1e-3 : u == "cm" ? 1e-2 : u == "m" ? 1.0 : 0.0;
+  if (fields < 1 || metres_per == 0.0 || !(value > 0) || (fields == 1 && static_cast<std::size_t>(used) != text.size())) {
+    return InvalidArgument("'" + text + "' is not a positive length (100, 100mm, 10cm or 0.1m)");
+  }
+  return value * metres_per;
+}
+
 Expected<MarkerSpec> MarkerSpec::Parse(const std::string& text) {
   const auto usage = [&](const std::string& why) {
     return InvalidArgument("marker '" + text + "': " + why + " (expected DICT:ID:SIZE_MM, e.g. 4x4_50:7:100)");
@@ -84,14 +97,9 @@ Expected<MarkerSpec> MarkerSpec::Parse(const std::string& text) {
       spec.id >= CodesIn(spec.dictionary)) {
     return usage("the id must be a whole number from 0 to " + std::to_string(CodesIn(spec.dictionary) - 1));
   }
-  const std::string size = text.substr(second + 1);
-  double value = 0;
-  char unit[8] = {0};
-  const int fields = std::sscanf(size.c_str(), "%lf%7s", &value, unit);
-  const std::string u = fields == 2 ? unit : "mm";
-  const double metres_per = u == "mm" ? 1e-3 : u == "cm" ? 1e-2 : u == "m" ? 1.0 : 0.0;
-  if (fields < 1 || metres_per == 0.0 || !(value > 0)) return usage("the size must be a positive length: 100, 100mm, 10cm or 0.1m");
-  spec.side_metres = value * metres_per;
+  Expected<double> side = ParseLengthMetres(text.substr(second + 1));
+  if (!side.ok()) return usage("the size must be a positive length: 100, 100mm, 10cm or 0.1m");
+  spec.side_metres = *side;
   if (spec.side_metres > 100.0) return usage("a marker over 100 m wide");
   return spec;
 }

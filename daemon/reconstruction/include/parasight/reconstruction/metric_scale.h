@@ -6,6 +6,8 @@
 // every pair of neighbouring corners keeps a misfound corner from moving it. An ArUco marker works
 // the same way with its four corners and sides.
 
+#include <cstdint>
+#include <string>
 #include <vector>
 
 #include <Eigen/Core>
@@ -49,12 +51,37 @@ struct MetricScale {
   int corners_used = 0;          // triangulated and kept
   double spread_percent = 0;     // robust spread (1.4826 MAD) of the per-square scales, % of the scale
   double ray_angle_degrees = 0;  // the median corner's widest ray angle
+  // ScaleFromCameraHeight: the share of the map's points on the plane found.
+  double plane_inlier_share = 0;
 };
 
 // Fails (kFailedPrecondition) with the reason when the sightings cannot fix a scale: too few, too
 // little parallax, corners behind a camera, or too few corners triangulated.
 Expected<MetricScale> ScaleFromBoard(const std::vector<BoardSighting>& sightings, const Intrinsics& intrinsics,
                                      const BoardGeometry& board, const MetricScaleOptions& options = {});
+
+// A camera carried at a known height above the ground (a robot, a car, a tripod): the map's
+// dominant plane (RANSAC over its points, then least squares over the inliers) with every camera on
+// one side of it, and the given height over the median of the cameras' map distances to it.
+struct CameraHeightOptions {
+  int iterations = 400;
+  // A point is on the plane within this share of the median distance of the points from their
+  // centroid (the map's own size: it has no unit).
+  double inlier_share_of_extent = 0.01;
+  // The plane must hold at least this share of the points, and this share of the cameras must be
+  // on one side of it.
+  double min_inlier_share = 0.2;
+  double min_cameras_on_one_side = 0.9;
+  std::uint32_t seed = 1;
+
+  bool IsValid(std::string* error) const;
+};
+
+// `sightings` reports the cameras used, `corners_used` the plane's points, `spread_percent` the
+// robust spread of the cameras' heights (a camera that bobs, or a tilted ground, shows here).
+// kFailedPrecondition with the reason when no plane holds enough points with the cameras above it.
+Expected<MetricScale> ScaleFromCameraHeight(const std::vector<Eigen::Vector3d>& points, const std::vector<Eigen::Vector3d>& camera_centres,
+                                            double height_metres, const CameraHeightOptions& options = {});
 
 // The same from an ArUco marker of `side_metres` (black border included): 3 of its 4 sides must be
 // measured.

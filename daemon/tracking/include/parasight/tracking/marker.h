@@ -24,6 +24,10 @@ int ArucoDictionaryCodes(const std::string& name);
 // The name in MarkerSpec's form ("DICT_4X4_50" -> "4x4_50"); unchanged when unknown.
 std::string ArucoDictionaryName(const std::string& name);
 
+// A printed or measured length: millimetres when bare ("100"), or with a unit ("100mm", "10cm",
+// "0.1m"), in metres; kInvalidArgument otherwise.
+Expected<double> ParseLengthMetres(const std::string& text);
+
 struct MarkerSpec {
   std::string dictionary = "4x4_50";  // OpenCV's predefined dictionaries: 4x4_50 ... 7x7_1000, original
   int id = 0;
