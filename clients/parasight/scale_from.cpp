@@ -101,6 +101,7 @@ ScaleFromResult ApplyScale(const reconstruction::MetricScale& scale, std::string
   if (several_segments) result.source += " (segment " + std::to_string(segment) + "; the others keep map units)";
   map->set_unit(v1::MAP_UNIT_METRES);
   map->set_scale_source(result.source);
+  map->set_scaled_segment(segment);
   return result;
 }
 

@@ -1,4 +1,4 @@
-// The OpenCV calibration YAML every lens model is read from and written to.
+// The OpenCV calibration YAML every lens model is read from and written to, and the map split by segment.
 
 #include "parasight/io/formats.h"
 
@@ -108,6 +108,24 @@ namespace {
 unsigned ModeOf(const std::string& path) {
   struct stat st {};
   return ::stat(path.c_str(), &st) == 0 ? static_cast<unsigned>(st.st_mode & 0777) : 0u;
+}
+
+TEST(MapFiles, ASegmentScaledToMetresKeepsItsUnitWhenTheMapIsSplitAndTheOthersKeepMapUnits) {
+  v1::MapSnapshot map;
+  map.set_version(3);
+  for (std::uint32_t segment : {0u, 1u, 1u}) map.add_cameras()->set_segment(segment);
+  map.add_points()->set_segment(1);
+  map.set_unit(v1::MAP_UNIT_METRES);
+  map.set_scale_source("marker:4x4_50:7:100mm in 9 frames (segment 1; the others keep map units)");
+  map.set_scaled_segment(1);
+  const std::map<std::uint32_t, v1::MapSnapshot> parts = SplitBySegment(map);
+  ASSERT_EQ(parts.size(), 2U);
+  EXPECT_EQ(parts.at(1).unit(), v1::MAP_UNIT_METRES);
+  EXPECT_EQ(parts.at(1).scale_source(), map.scale_source());
+  EXPECT_EQ(parts.at(1).points_size(), 1);
+  EXPECT_EQ(parts.at(0).unit(), v1::MAP_UNIT_ARBITRARY);
+  EXPECT_TRUE(parts.at(0).scale_source().empty());
+  EXPECT_EQ(parts.at(0).version(), 3U);
 }
 
 TEST(AtomicFile, OutputsFollowTheUmaskAndSessionFilesAreNotWorldReadable) {

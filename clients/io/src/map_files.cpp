@@ -203,7 +203,15 @@ std::map<std::uint32_t, v1::MapSnapshot> SplitBySegment(const v1::MapSnapshot& m
   for (const v1::MapPoint& p : map.points()) {
     if (auto it = segments.find(p.segment()); it != segments.end()) *it->second.add_points() = p;
   }
-  for (auto& [segment, part] : segments) part.set_version(map.version());
+  for (auto& [segment, part] : segments) {
+    part.set_version(map.version());
+    // The metric scale holds in the segment it was fixed in; the others are in map units.
+    if (map.unit() == v1::MAP_UNIT_METRES && segment == map.scaled_segment()) {
+      part.set_unit(v1::MAP_UNIT_METRES);
+      part.set_scale_source(map.scale_source());
+      part.set_scaled_segment(segment);
+    }
+  }
   return segments;
 }
 
