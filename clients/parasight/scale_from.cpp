@@ -2,9 +2,9 @@
 
 #include <algorithm>
 #include <array>
-#include <optional>
 #include <cstdio>
 #include <map>
+#include <optional>
 #include <unordered_set>
 
 #include "parasight/capture/open_source.h"
@@ -16,7 +16,7 @@
 namespace parasight::cli {
 namespace {
 
-// What --scale-from names: a chessboard or an ArUco marker.
+// What --scale-from names: a chessboard, an ArUco marker or the camera's height above the ground.
 struct ScaleObject {
   std::optional<tracking::ChessboardSpec> board;
   std::optional<tracking::MarkerSpec> marker;
@@ -48,10 +48,7 @@ Expected<ScaleObject> ParseScaleObject(const std::string& scale_from) {
   if (scale_from.rfind(marker_prefix, 0) == 0) {
     Expected<tracking::MarkerSpec> marker = tracking::MarkerSpec::Parse(scale_from.substr(marker_prefix.size()));
     if (!marker.ok()) return marker.status();
-    if (!tracking::ArucoAvailable()) {
-      return Status(StatusCode::kUnsupported, "--scale-from marker: this build has no ArUco support (OpenCV's aruco module, "
-                                              "Debian's libopencv-contrib-dev, was missing when it was built)");
-    }
+    if (!tracking::ArucoAvailable()) return tracking::ArucoMissing("--scale-from marker:");
     object.marker = *marker;
     return object;
   }

@@ -85,7 +85,7 @@ def test_an_aruco_marker_in_the_sequence_puts_the_map_in_metres(parasight, tmp_p
     out = tmp_path / "marker"
     result = run(parasight, "reconstruct", "synthetic:marker?frames=150&noise=0.5", "--scale-from",
                  "marker:4x4_50:7:100", "--out", out, timeout=600)
-    if "no ArUco support" in result.stderr:
+    if "needs ArUco support" in result.stderr:
         pytest.skip("this build has no OpenCV aruco module")
     assert result.returncode == 0, result.stderr
     report = json.loads((out / "report.json").read_text())

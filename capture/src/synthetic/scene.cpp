@@ -365,6 +365,14 @@ Mesh BuildBoard(cv::RNG& rng, const BoardPattern& board) {
                             0.5 * (board.corners_down + 3) * board.square_metres);
 }
 
+#ifdef PARASIGHT_HAVE_ARUCO
+// OpenCV's dictionary of a pattern's markers (the scenes use DICT_4X4_50 only).
+cv::Ptr<cv::aruco::Dictionary> PatternDictionary(const char* name) {
+  CV_Assert(std::string(name) == "4x4_50");
+  return cv::aruco::getPredefinedDictionary(cv::aruco::DICT_4X4_50);
+}
+#endif
+
 // The marker in its white margin, filling the whole texture; its cells land on whole texels (a 4x4
 // marker is 6 cells with its border, drawn 768 texels wide in the 1024 of marker and margin).
 cv::Mat MarkerTexture(const MarkerPattern& marker) {
@@ -372,9 +380,7 @@ cv::Mat MarkerTexture(const MarkerPattern& marker) {
   cv::Mat tex(n, n, CV_8U, cv::Scalar(235));
 #ifdef PARASIGHT_HAVE_ARUCO
   cv::Mat bits;
-  const int dictionary = std::string(marker.dictionary) == "4x4_50" ? cv::aruco::DICT_4X4_50 : -1;
-  CV_Assert(dictionary >= 0);
-  cv::aruco::getPredefinedDictionary(dictionary)->drawMarker(marker.id, inner, bits, 1);
+  PatternDictionary(marker.dictionary)->drawMarker(marker.id, inner, bits, 1);
   cv::Mat grey;
   bits.convertTo(grey, CV_8U, (235.0 - 20.0) / 255.0, 20.0);
   grey.copyTo(tex(cv::Rect((n - inner) / 2, (n - inner) / 2, inner, inner)));
@@ -393,7 +399,7 @@ cv::Mat CharucoTexture(const CharucoPattern& board) {
   const int per_square = 64;
   const cv::Ptr<cv::aruco::CharucoBoard> charuco = cv::aruco::CharucoBoard::create(
       board.squares_across, board.squares_down, static_cast<float>(board.square_metres), static_cast<float>(board.marker_metres),
-      cv::aruco::getPredefinedDictionary(cv::aruco::DICT_4X4_50));
+      PatternDictionary(board.dictionary));
   cv::Mat drawn;
   charuco->draw(cv::Size((board.squares_across + 2) * per_square, (board.squares_down + 2) * per_square), drawn, per_square, 1);
   cv::Mat grey;

@@ -61,21 +61,6 @@ std::optional<Triangulated> TriangulateCorner(const std::vector<BoardSighting>& 
   return out;
 }
 
-}  // namespace
-
-bool MetricScaleOptions::IsValid(std::string* error) const {
-  auto fail = [&](const char* why) {
-    if (error) *error = why;
-    return false;
-  };
-  if (min_sightings < 2) return fail("metric scale: min_sightings must be at least 2");
-  if (!(min_ray_angle_degrees > 0 && min_ray_angle_degrees < 90)) return fail("metric scale: min_ray_angle_degrees must be in (0, 90)");
-  if (!(max_reprojection_px > 0)) return fail("metric scale: max_reprojection_px must be positive");
-  return true;
-}
-
-namespace {
-
 // Two of the object's points and their printed distance.
 struct KnownLength {
   std::size_t a, b;
@@ -146,6 +131,17 @@ Expected<MetricScale> ScaleFromKnownLengths(const std::vector<BoardSighting>& si
 }
 
 }  // namespace
+
+bool MetricScaleOptions::IsValid(std::string* error) const {
+  auto fail = [&](const char* why) {
+    if (error) *error = why;
+    return false;
+  };
+  if (min_sightings < 2) return fail("metric scale: min_sightings must be at least 2");
+  if (!(min_ray_angle_degrees > 0 && min_ray_angle_degrees < 90)) return fail("metric scale: min_ray_angle_degrees must be in (0, 90)");
+  if (!(max_reprojection_px > 0)) return fail("metric scale: max_reprojection_px must be positive");
+  return true;
+}
 
 Expected<MetricScale> ScaleFromBoard(const std::vector<BoardSighting>& sightings, const Intrinsics& intrinsics,
                                      const BoardGeometry& board, const MetricScaleOptions& options) {
@@ -218,10 +214,11 @@ Expected<MetricScale> ScaleFromCameraHeight(const std::vector<Eigen::Vector3d>& 
     }
     return above;
   };
+  auto on_plane = [&](const Plane& plane, const Eigen::Vector3d& p) { return std::abs(plane.normal.dot(p) - plane.offset) <= threshold; };
   auto inliers_of = [&](const Plane& plane) {
     std::vector<std::size_t> in;
     for (std::size_t i = 0; i < points.size(); ++i) {
-      if (std::abs(plane.normal.dot(points[i]) - plane.offset) <= threshold) in.push_back(i);
+      if (on_plane(plane, points[i])) in.push_back(i);
     }
     return in;
   };
@@ -238,7 +235,8 @@ Expected<MetricScale> ScaleFromCameraHeight(const std::vector<Eigen::Vector3d>& 
     if (!(n.norm() > 1e-12)) continue;
     Plane plane{n.normalized(), n.normalized().dot(a)};
     if (static_cast<std::size_t>(cameras_above(plane)) < needed_cameras) continue;
-    const std::size_t count = inliers_of(plane).size();
+    const auto count = static_cast<std::size_t>(
+        std::count_if(points.begin(), points.end(), [&](const Eigen::Vector3d& p) { return on_plane(plane, p); }));
     if (count > best_count) {
       best_count = count;
       best = plane;

@@ -98,10 +98,6 @@ Expected<Solve> RunSolve(CalibrationModel model, const std::vector<std::vector<c
   return s;
 }
 
-}  // namespace
-
-namespace {
-
 Expected<ChessboardSpec> ParseCharuco(const std::string& text) {
   ChessboardSpec spec;
   spec.kind = ChessboardSpec::Kind::kCharuco;
@@ -313,8 +309,7 @@ Expected<std::optional<BoardCorners>> FindBoardCorners(const cv::Mat& grey, cons
 #else
   (void)detect_below_width;
   (void)min_charuco_corners;
-  return Status(StatusCode::kUnsupported, "ChArUco boards need OpenCV's aruco module, which this build was made without "
-                                          "(Debian: libopencv-contrib-dev)");
+  return ArucoMissing("a ChArUco board");
 #endif
 }
 

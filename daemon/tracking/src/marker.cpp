@@ -32,11 +32,6 @@ cv::Ptr<cv::aruco::Dictionary> DictionaryOf(const MarkerSpec& marker) {
 }
 #endif
 
-[[maybe_unused]] Status NoAruco() {
-  return Status(StatusCode::kUnsupported, "this build of parasight has no ArUco support (OpenCV's aruco module, Debian's "
-                                            "libopencv-contrib-dev, was not found when it was built)");
-}
-
 }  // namespace
 
 std::string ArucoDictionaryName(const std::string& name) {
@@ -62,6 +57,11 @@ bool ArucoAvailable() {
 #else
   return false;
 #endif
+}
+
+Status ArucoMissing(const std::string& what) {
+  return Status(StatusCode::kUnsupported, what + " needs ArUco support: OpenCV's aruco module (Debian's libopencv-contrib-dev) "
+                                                 "was not found when this build of parasight was made");
 }
 
 Expected<double> ParseLengthMetres(const std::string& text) {
@@ -130,20 +130,7 @@ Expected<std::optional<std::array<cv::Point2f, 4>>> FindMarker(const cv::Mat& gr
 #else
   (void)grey;
   (void)marker;
-  return NoAruco();
-#endif
-}
-
-Expected<cv::Mat> DrawMarker(const MarkerSpec& marker, int side_pixels) {
-#ifdef PARASIGHT_HAVE_ARUCO
-  if (Dictionaries().count(marker.dictionary) == 0) return InvalidArgument("DrawMarker: unknown dictionary " + marker.dictionary);
-  cv::Mat image;
-  DictionaryOf(marker)->drawMarker(marker.id, side_pixels, image, 1);
-  return image;
-#else
-  (void)marker;
-  (void)side_pixels;
-  return NoAruco();
+  return ArucoMissing("finding an ArUco marker");
 #endif
 }
 

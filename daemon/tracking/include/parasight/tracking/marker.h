@@ -16,6 +16,8 @@ namespace parasight::tracking {
 
 // Whether this build can find ArUco markers.
 bool ArucoAvailable();
+// kUnsupported saying that `what` needs OpenCV's aruco module, which this build lacks.
+Status ArucoMissing(const std::string& what);
 
 // OpenCV's id (cv::aruco::PREDEFINED_DICTIONARY_NAME) of a dictionary named as MarkerSpec names
 // them ("4x4_50", "DICT_4X4_50", "original"), and how many codes it has; -1 and 0 when unknown.
@@ -42,9 +44,5 @@ struct MarkerSpec {
 // The marker's four corners in an 8-bit grey image (clockwise from its top-left, as printed),
 // refined to subpixel, or nothing when it is not in view whole. kUnsupported without aruco.
 Expected<std::optional<std::array<cv::Point2f, 4>>> FindMarker(const cv::Mat& grey, const MarkerSpec& marker);
-
-// The marker's canonical image (black border included), `side_pixels` square, for renderers and
-// printing. kUnsupported without aruco.
-Expected<cv::Mat> DrawMarker(const MarkerSpec& marker, int side_pixels);
 
 }  // namespace parasight::tracking
