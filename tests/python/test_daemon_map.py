@@ -27,6 +27,13 @@ def session_version(root):
     return json.loads((session / "session.json").read_text())["map_version"]
 
 
+def map_version(root):
+    session = session_of(root)
+    if session is None or not (session / "map.pb").exists():
+        return 0
+    return read_map(session).version
+
+
 def read_map(session):
     snapshot = parasight_pb2.MapSnapshot()
     snapshot.ParseFromString((session / "map.pb").read_bytes())
@@ -72,14 +79,16 @@ def test_kill_9_leaves_a_complete_map_of_the_last_finished_block(parasightd, par
     daemon = start(parasightd, "--source", f"{ROOM}&frames=0&rate=realtime", "--listen", f"unix:{sock}",
                    "--session-dir", sessions)
     try:
-        wait_until(lambda: session_version(sessions) >= 3, 90, "three map versions are written")
+        wait_until(lambda: map_version(sessions) >= 3, 90, "three map versions are written")
     finally:
         daemon.send_signal(signal.SIGKILL)
         daemon.wait(timeout=30)
     session = session_of(sessions)
     state = json.loads((session / "session.json").read_text())
     snapshot = read_map(session)
-    assert snapshot.version >= state["map_version"] >= 3, "map.pb is written last: never older than session.json"
+    # Each version's session.json is replaced just before its map.pb: a kill between the two leaves
+    # session.json one version ahead, never behind.
+    assert state["map_version"] >= snapshot.version >= 3, "map.pb is written last: never newer than session.json"
     assert len(snapshot.cameras) > 10 and len(snapshot.points) > 100
     out = tmp_path / "export"
     exported = subprocess.run([str(parasight), "export", "--session", str(session), "--out", str(out)],
