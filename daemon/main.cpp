@@ -18,6 +18,7 @@
 #include <CLI/CLI.hpp>
 #include <yaml-cpp/yaml.h>
 
+#include "parasight/common/allocation.h"
 #include "parasight/capture/open_source.h"
 #include "parasight/io/atomic_file.h"
 #include "parasight/io/formats.h"
@@ -290,6 +291,7 @@ Status SessionSettings(const Config& config, daemon::SessionsOptions* out) {
 }  // namespace
 
 int main(int argc, char** argv) {
+  parasight::RecycleLargeAllocations();
   CLI::App app{
       "parasightd: reads a camera, tracks features and streams tracks, poses and the map to clients\n"
       "over the parasight.v1 protocol (proto/parasight.proto) on Unix and TCP sockets.\n"

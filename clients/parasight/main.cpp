@@ -8,9 +8,11 @@
 #include <CLI/CLI.hpp>
 
 #include "commands.h"
+#include "parasight/common/allocation.h"
 #include "parasight_version.h"
 
 int main(int argc, char** argv) {
+  parasight::RecycleLargeAllocations();
   CLI::App app{
       "parasight: live 3D reconstruction from a camera, by windowed confidence-weighted\n"
       "paraperspective factorization. Run 'parasight SUBCOMMAND --help' for each subcommand.\n"

@@ -72,7 +72,8 @@ Runner RegisterTrack(CLI::App& app) {
       "Track features through a source (Poelman's confidence-weighted hierarchical tracker) and\n"
       "write them in the layout of ../shared/data/dinosaur/tracks.txt: one line per track, one\n"
       "'x y' pair per frame, 'nan nan' where the feature was not seen. New features are detected\n"
-      "whenever fewer than --min-features are alive. Ends with a one-line summary.");
+      "whenever fewer than --min-features are alive. Ends with a one-line summary: tracks, their\n"
+      "length, and the tracker's time per frame with each stage's share.");
   sub->add_option("source", args->uri, "source URI, e.g. replay:../shared/data/hotel or synthetic:object")->required();
   sub->add_option("--out,-o", args->out, "tracks file to write")->required();
   sub->add_option("--confidence", args->confidence, "also write each measurement's confidence, same layout (one value per frame)");
@@ -140,6 +141,7 @@ Runner RegisterTrack(CLI::App& app) {
     int alive_min = 1 << 30;
     int width = 0, height = 0;
     double tracking_ms = 0;
+    tracking::TrackerTimings stage_ms;  // summed over the frames
     while (args->count == 0 || delivered < args->count) {
       Expected<capture::Frame> frame = (*source)->Next(std::chrono::milliseconds(5000));
       if (!frame.ok()) {
@@ -166,6 +168,13 @@ Runner RegisterTrack(CLI::App& app) {
       }
       const tracking::TrackedFrame tracked = tracker.Track(frame->grey, frame->id, frame->device_time);
       tracking_ms += tracked.timings.total_ms;
+      stage_ms.pyramid_ms += tracked.timings.pyramid_ms;
+      stage_ms.initialisation_ms += tracked.timings.initialisation_ms;
+      stage_ms.refinement_ms += tracked.timings.refinement_ms;
+      stage_ms.forward_backward_ms += tracked.timings.forward_backward_ms;
+      stage_ms.alignment_ms += tracked.timings.alignment_ms;
+      stage_ms.refind_ms += tracked.timings.refind_ms;
+      stage_ms.detection_ms += tracked.timings.detection_ms;
       // One column per frame id: a frame the source skipped stays a column (of nan), so column i
       // is still image i.
       if (!first_id) first_id = frame->id.value();
@@ -198,9 +207,13 @@ Runner RegisterTrack(CLI::App& app) {
     double length_sum = 0;
     for (const auto& [id, seen] : tracks) length_sum += static_cast<double>(seen.size());
     std::printf("frames %d, tracks %zu, alive per frame mean %.1f min %d, mean track length %.2f frames, "
-                "tracker %.2f ms/frame%s\n",
+                "tracker %.2f ms/frame (pyramid %.2f, initial motion %.2f, refinement %.2f, forward-backward %.2f, "
+                "alignment %.2f, re-finding %.2f, detection %.2f)%s\n",
                 frames, tracks.size(), alive_sum / delivered, alive_min,
                 tracks.empty() ? 0.0 : length_sum / static_cast<double>(tracks.size()), tracking_ms / delivered,
+                stage_ms.pyramid_ms / delivered, stage_ms.initialisation_ms / delivered, stage_ms.refinement_ms / delivered,
+                stage_ms.forward_backward_ms / delivered, stage_ms.alignment_ms / delivered, stage_ms.refind_ms / delivered,
+                stage_ms.detection_ms / delivered,
                 undecodable > 0 ? (", " + std::to_string(undecodable) + " undecodable (skipped, nan columns)").c_str() : "");
     return kExitOk;
   };

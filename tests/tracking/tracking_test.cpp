@@ -725,29 +725,34 @@ TEST(Tracker, ResultsDoNotDependOnTheNumberOfThreads) {
   }
 }
 
-TEST(Tracker, ALostFeatureResumesItsIdWhereTheCallerPredictsIt) {
+// Tracks the synthetic object for 7 frames, covers the middle of frame 6 with a flat card, proposes
+// the features lost under it where the ground truth puts them in frame 7 (1.8 px off) and tracks
+// frame 7: the frame, and each proposed feature's true position there.
+struct CardRefind {
+  TrackedFrame back;
+  std::map<std::uint64_t, Eigen::Vector2d> expected;
+};
+CardRefind RefindAfterACard(const TrackerOptions& options) {
+  CardRefind out;
   Expected<std::unique_ptr<capture::FrameSource>> source = capture::OpenSource("synthetic:object?frames=12&noise=0.5");
-  ASSERT_TRUE(source.ok());
-  ASSERT_TRUE((*source)->Start().ok());
+  EXPECT_TRUE(source.ok());
+  if (!source.ok() || !(*source)->Start().ok()) return out;
   std::vector<capture::Frame> frames;
   while (true) {
     Expected<capture::Frame> f = (*source)->Next(std::chrono::milliseconds(5000));
     if (!f.ok()) break;
     frames.push_back(std::move(*f));
   }
-  Tracker tracker;
+  Tracker tracker(options);
   TrackedFrame first = tracker.Track(frames[0].grey);
   for (int i = 1; i < 6; ++i) first = tracker.Track(frames[static_cast<std::size_t>(i)].grey);
-  // Cover the middle of frame 6 with a flat grey card: the features under it are lost.
   cv::Mat occluded = frames[6].grey.clone();
   const cv::Rect card(220, 140, 200, 200);
   occluded(card).setTo(cv::Scalar(128));
   const TrackedFrame hidden = tracker.Track(occluded);
-  ASSERT_GT(hidden.lost.size(), 10u);
-  // Ground truth predicts where the lost features are in frame 7.
+  EXPECT_GT(hidden.lost.size(), 10u);
   const capture::GroundTruth& gt5 = *frames[5].ground_truth;
   const capture::GroundTruth& gt7 = *frames[7].ground_truth;
-  std::map<std::uint64_t, Eigen::Vector2d> expected;
   for (const LostFeature& l : hidden.lost) {
     for (const Observation& o : first.observations) {
       if (o.id != l.id || !card.contains(cv::Point(static_cast<int>(o.x), static_cast<int>(o.y)))) continue;
@@ -757,18 +762,51 @@ TEST(Tracker, ALostFeatureResumesItsIdWhereTheCallerPredictsIt) {
       if (!p) continue;
       // Predictions are never exact: offset them by a pixel and a half.
       EXPECT_TRUE(tracker.ProposeRefind(l.id, *p + Eigen::Vector2d(1.5, -1.0)));
-      expected[l.id.value()] = *p;
+      out.expected[l.id.value()] = *p;
     }
   }
-  ASSERT_GT(expected.size(), 10u);
   EXPECT_FALSE(tracker.ProposeRefind(FeatureId(999999), {10, 10}));  // never existed
-  const TrackedFrame back = tracker.Track(frames[7].grey);
-  EXPECT_GE(back.resumed.size(), expected.size() * 8 / 10);
-  for (const Observation& o : back.observations) {
-    auto it = expected.find(o.id.value());
-    if (it == expected.end()) continue;
+  out.back = tracker.Track(frames[7].grey);
+  return out;
+}
+
+TEST(Tracker, ALostFeatureResumesItsIdWhereTheCallerPredictsIt) {
+  const CardRefind r = RefindAfterACard(TrackerOptions());
+  ASSERT_GT(r.expected.size(), 10u);
+  EXPECT_GE(r.back.resumed.size(), r.expected.size() * 8 / 10);
+  for (const Observation& o : r.back.observations) {
+    auto it = r.expected.find(o.id.value());
+    if (it == r.expected.end()) continue;
     EXPECT_LT(std::hypot(o.x - it->second.x(), o.y - it->second.y()), 0.6) << o.id.value();
   }
+}
+
+TEST(Tracker, AProposalWhoseBestIntegerSeedMatchesWorseThanTheSeedLimitIsNotRefined) {
+  // The same re-finding with the seed's limit below what any window reaches at an integer
+  // offset: nothing resumes (so the limit is applied), where the default resumes most.
+  TrackerOptions strict;
+  strict.refind_seed_max_residue_factor = 0.001;
+  const CardRefind r = RefindAfterACard(strict);
+  ASSERT_GT(r.expected.size(), 10u);
+  EXPECT_TRUE(r.back.resumed.empty()) << r.back.resumed.size() << " resumed";
+  TrackerOptions negative;
+  negative.refind_seed_max_residue_factor = -1;
+  std::string why;
+  EXPECT_FALSE(negative.IsValid(&why));
+  EXPECT_NE(why.find("seed"), std::string::npos) << why;
+}
+
+TEST(LucasKanade, TheBestIntegerOffsetReportsItsResidue) {
+  const cv::Mat a = AsFloat(Texture(160, 120, 4));
+  const cv::Mat b = AsFloat(Shifted(Texture(160, 120, 4), 3.4, -2.2, 0.85, 20));
+  PatchTemplate patch;
+  ASSERT_TRUE(patch.Extract(a, 80, 60, 13));
+  double ssd = -1;
+  const std::optional<Eigen::Vector2d> seed = BestIntegerOffset(patch, b, 80, 60, 6, &ssd);
+  ASSERT_TRUE(seed);
+  const double direct = PatchResidue(patch, b, seed->x(), seed->y());
+  EXPECT_NEAR(ssd, direct, 1e-3 * direct + 1e-3);
+  EXPECT_GT(ssd, 0);  // 0.4 px off the shift: no exact match at an integer offset
 }
 
 TEST(Tracker, TheHotelSequenceKeeps250FeaturesInEveryFrame) {

@@ -283,7 +283,7 @@ LucasKanadeResult TrackPatch(const PatchTemplate& patch, const cv::Mat& image, d
 }
 
 std::optional<Eigen::Vector2d> BestIntegerOffset(const PatchTemplate& patch, const cv::Mat& image, double x, double y,
-                                                 int radius) {
+                                                 int radius, double* ssd) {
   const int window = patch.window();
   const int half = window / 2;
   const int side = window + 2 * radius;
@@ -308,6 +308,7 @@ std::optional<Eigen::Vector2d> BestIntegerOffset(const PatchTemplate& patch, con
         }
       }
     }
+    if (ssd != nullptr) *ssd = best;
     return where;
   }
   const float* t = patch.values();
@@ -347,6 +348,8 @@ std::optional<Eigen::Vector2d> BestIntegerOffset(const PatchTemplate& patch, con
       }
     }
   }
+  // The expanded sum can round a hair below zero for a perfect match.
+  if (ssd != nullptr) *ssd = std::max(best, 0.0);
   return where;
 }
 

@@ -69,6 +69,7 @@ bool TrackerOptions::IsValid(std::string* error) const {
   if (refind_search_radius < 0 || !(refind_max_offset > 0) || refind_memory_frames < 0) {
     return fail("re-finding: search radius and memory must be >= 0, the offset positive");
   }
+  if (!(refind_seed_max_residue_factor >= 0)) return fail("re-finding: the seed's residue factor must be >= 0 (0: refine every proposal)");
   if (!(detector.min_distance > 0) || detector.grid < 0) return fail("detector: min_distance must be positive, grid >= 0");
   return true;
 }
@@ -421,20 +422,41 @@ TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time)
     for (const Feature& f : survivors) positions.emplace_back(f.x, f.y);
     return positions;
   };
-  for (const auto& [id, predicted] : proposals_) {
+  // Each proposal is searched and refined on its own (in parallel), then accepted in order, so
+  // that one re-found earlier in the list claims its place before a later one that clashes.
+  struct Refound {
+    bool ok = false;
+    LucasKanadeResult result;
+    double min_eigenvalue = 0;
+  };
+  std::vector<Refound> refound(proposals_.size());
+  const double seed_max_ssd = options_.refind_seed_max_residue_factor > 0
+                                  ? std::pow(options_.refind_seed_max_residue_factor * options_.refind_max_residue_rms, 2) * area
+                                  : std::numeric_limits<double>::infinity();
+  ForEachIndex(proposals_.size(), [&](std::size_t i) {
+    const auto& [id, predicted] = proposals_[i];
     auto it = memory_.find(id.value());
-    if (it == memory_.end()) continue;
+    if (it == memory_.end()) return;
+    double seed_ssd = 0;
     const std::optional<Eigen::Vector2d> seed =
-        BestIntegerOffset(it->second.patch, image, predicted.x(), predicted.y(), options_.refind_search_radius);
-    if (!seed) continue;
+        BestIntegerOffset(it->second.patch, image, predicted.x(), predicted.y(), options_.refind_search_radius, &seed_ssd);
+    if (!seed || seed_ssd > seed_max_ssd) return;
     const LucasKanadeResult r = TrackPatch(it->second.patch, image, seed->x(), seed->y(), options_.lk);
-    if (!r.ok || !InsideImage(image, r.x, r.y, window)) continue;
-    if (std::sqrt(r.residue / area) > options_.refind_max_residue_rms) continue;
-    if (std::hypot(r.x - predicted.x(), r.y - predicted.y()) > options_.refind_max_offset) continue;
+    if (!r.ok || !InsideImage(image, r.x, r.y, window)) return;
+    if (std::sqrt(r.residue / area) > options_.refind_max_residue_rms) return;
+    if (std::hypot(r.x - predicted.x(), r.y - predicted.y()) > options_.refind_max_offset) return;
     StructureTensor tensor;
     if (!TensorAt(image, r.x, r.y, window, &tensor) || tensor.MinEigenvalue() / area < options_.min_eigenvalue_per_pixel) {
-      continue;
+      return;
     }
+    refound[i] = {true, r, tensor.MinEigenvalue()};
+  });
+  for (std::size_t i = 0; i < proposals_.size(); ++i) {
+    if (!refound[i].ok) continue;
+    const FeatureId id = proposals_[i].first;
+    auto it = memory_.find(id.value());
+    if (it == memory_.end()) continue;  // proposed twice and already re-found
+    const LucasKanadeResult& r = refound[i].result;
     bool clash = false;
     for (const Feature& f : survivors) {
       if (std::hypot(f.x - r.x, f.y - r.y) < std::max(options_.merge_distance, options_.detector.MinDistanceFor(image.cols) / 2)) {
@@ -450,7 +472,8 @@ TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time)
     resumed.born_frame = it->second.born_frame;
     RenewReference(&resumed, image);
     survivors.push_back(std::move(resumed));
-    Observation o{id, r.x, r.y, Confidence(tensor.MinEigenvalue(), r.residue), r.residue, tensor.MinEigenvalue()};
+    const double min_eigenvalue = refound[i].min_eigenvalue;
+    Observation o{id, r.x, r.y, Confidence(min_eigenvalue, r.residue), r.residue, min_eigenvalue};
     observations.push_back(o);
     out.resumed.push_back(id);
     memory_.erase(it);

@@ -95,9 +95,10 @@ double PatchResidue(const PatchTemplate& patch, const cv::Mat& image, double x, 
 
 // The integer offset around (x, y), within +-radius pixels, where the template's sum of squared
 // differences (after gain and bias) is smallest: a seed for Lucas-Kanade or the affine alignment
-// when a prediction can be a few pixels off. Empty when every window leaves the image.
+// when a prediction can be a few pixels off. Empty when every window leaves the image. `ssd`,
+// when given, receives that smallest sum.
 std::optional<Eigen::Vector2d> BestIntegerOffset(const PatchTemplate& patch, const cv::Mat& image, double x, double y,
-                                                 int radius);
+                                                 int radius, double* ssd = nullptr);
 
 // The structure tensor of the image window centred at (x, y); false outside the image.
 bool TensorAt(const cv::Mat& image, double x, double y, int window, StructureTensor* tensor);

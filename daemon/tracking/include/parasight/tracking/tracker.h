@@ -93,6 +93,11 @@ struct TrackerOptions {
   // prediction: the pose that predicted it is good to a pixel or two.
   double refind_max_residue_rms = 12.0;  // grey levels, after gain and bias (tracking allows 40)
   double refind_max_offset = 3.0;        // pixels from the predicted position
+  // A proposal whose best integer offset already differs from the template by more than this
+  // many times refind_max_residue_rms is not refined: a sub-pixel step lowers the residue of a
+  // true match from at most about twice the threshold, and two thirds of the proposals on a
+  // hand-held sequence (TUM fr1_rpy, a hundred or more a frame) fail on their residue. 0: refine every one.
+  double refind_seed_max_residue_factor = 2.0;
 
   // False, with the reason in *error, for settings the tracker cannot run with (an even or tiny
   // window, no pyramid, fewer features wanted than kept, non-positive thresholds). The Tracker
