@@ -135,15 +135,9 @@ TrackLog RunOurs(const Sequence& s, const tracking::TrackerOptions& base) {
   long aligned = 0, renewed = 0;
   for (const capture::Frame& f : s.frames) {
     const tracking::TrackedFrame tracked = tracker.Track(f.grey, f.id, f.device_time);
-    sum.pyramid_ms += tracked.timings.pyramid_ms;
-    sum.initialisation_ms += tracked.timings.initialisation_ms;
-    sum.refinement_ms += tracked.timings.refinement_ms;
-    sum.forward_backward_ms += tracked.timings.forward_backward_ms;
-    sum.detection_ms += tracked.timings.detection_ms;
-    sum.alignment_ms += tracked.timings.alignment_ms;
+    sum += tracked.timings;
     aligned += tracked.aligned;
     renewed += tracked.renewed;
-    sum.total_ms += tracked.timings.total_ms;
     for (const tracking::LostFeature& l : tracked.lost) {
       ++reasons[tracking::LossReasonName(l.reason)];
       reason_of[l.id.value()] = tracking::LossReasonName(l.reason);

@@ -140,7 +140,6 @@ Runner RegisterTrack(CLI::App& app) {
     double alive_sum = 0;
     int alive_min = 1 << 30;
     int width = 0, height = 0;
-    double tracking_ms = 0;
     tracking::TrackerTimings stage_ms;  // summed over the frames
     while (args->count == 0 || delivered < args->count) {
       Expected<capture::Frame> frame = (*source)->Next(std::chrono::milliseconds(5000));
@@ -167,14 +166,7 @@ Runner RegisterTrack(CLI::App& app) {
         ++undecodable;
       }
       const tracking::TrackedFrame tracked = tracker.Track(frame->grey, frame->id, frame->device_time);
-      tracking_ms += tracked.timings.total_ms;
-      stage_ms.pyramid_ms += tracked.timings.pyramid_ms;
-      stage_ms.initialisation_ms += tracked.timings.initialisation_ms;
-      stage_ms.refinement_ms += tracked.timings.refinement_ms;
-      stage_ms.forward_backward_ms += tracked.timings.forward_backward_ms;
-      stage_ms.alignment_ms += tracked.timings.alignment_ms;
-      stage_ms.refind_ms += tracked.timings.refind_ms;
-      stage_ms.detection_ms += tracked.timings.detection_ms;
+      stage_ms += tracked.timings;
       // One column per frame id: a frame the source skipped stays a column (of nan), so column i
       // is still image i.
       if (!first_id) first_id = frame->id.value();
@@ -210,7 +202,7 @@ Runner RegisterTrack(CLI::App& app) {
                 "tracker %.2f ms/frame (pyramid %.2f, initial motion %.2f, refinement %.2f, forward-backward %.2f, "
                 "alignment %.2f, re-finding %.2f, detection %.2f)%s\n",
                 frames, tracks.size(), alive_sum / delivered, alive_min,
-                tracks.empty() ? 0.0 : length_sum / static_cast<double>(tracks.size()), tracking_ms / delivered,
+                tracks.empty() ? 0.0 : length_sum / static_cast<double>(tracks.size()), stage_ms.total_ms / delivered,
                 stage_ms.pyramid_ms / delivered, stage_ms.initialisation_ms / delivered, stage_ms.refinement_ms / delivered,
                 stage_ms.forward_backward_ms / delivered, stage_ms.alignment_ms / delivered, stage_ms.refind_ms / delivered,
                 stage_ms.detection_ms / delivered,

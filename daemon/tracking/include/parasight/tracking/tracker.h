@@ -121,6 +121,19 @@ struct LostFeature {
 struct TrackerTimings {
   double pyramid_ms = 0, initialisation_ms = 0, refinement_ms = 0, forward_backward_ms = 0,
          alignment_ms = 0, refind_ms = 0, detection_ms = 0, total_ms = 0;
+
+  // Stage by stage, for sums over frames.
+  TrackerTimings& operator+=(const TrackerTimings& o) {
+    pyramid_ms += o.pyramid_ms;
+    initialisation_ms += o.initialisation_ms;
+    refinement_ms += o.refinement_ms;
+    forward_backward_ms += o.forward_backward_ms;
+    alignment_ms += o.alignment_ms;
+    refind_ms += o.refind_ms;
+    detection_ms += o.detection_ms;
+    total_ms += o.total_ms;
+    return *this;
+  }
 };
 
 struct TrackedFrame {
