@@ -9,18 +9,12 @@
 #include <malloc.h>
 #endif
 
-#if defined(__SANITIZE_ADDRESS__)
-#define PARASIGHT_SANITIZED_ALLOCATOR 1
-#elif defined(__has_feature)
-#if __has_feature(address_sanitizer)
-#define PARASIGHT_SANITIZED_ALLOCATOR 1
-#endif
-#endif
+#include "support/sanitizers.h"
 
 namespace parasight {
 namespace {
 
-#if defined(__GLIBC__) && !defined(PARASIGHT_SANITIZED_ALLOCATOR)
+#if defined(__GLIBC__) && !PARASIGHT_ASAN
 // Bytes held in mmapped blocks after allocating (and touching) `bytes`, minus before.
 long MappedGrowth(std::size_t bytes, void** block) {
   const long before = static_cast<long>(mallinfo2().hblkhd);
@@ -31,7 +25,7 @@ long MappedGrowth(std::size_t bytes, void** block) {
 #endif
 
 TEST(Allocation, BuffersOfAFewMegabytesComeFromTheHeapOnceLargeAllocationsAreRecycled) {
-#if !defined(__GLIBC__) || defined(PARASIGHT_SANITIZED_ALLOCATOR)
+#if !defined(__GLIBC__) || PARASIGHT_ASAN
   GTEST_SKIP() << "glibc's own allocator only (a sanitizer replaces it)";
 #else
   constexpr std::size_t kMiB = 1024 * 1024;

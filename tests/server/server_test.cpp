@@ -20,15 +20,7 @@
 #include "parasight/proto/framing.h"
 #include "parasight/server/server.h"
 
-// GCC says __SANITIZE_ADDRESS__, clang answers __has_feature(address_sanitizer).
-#if defined(__has_feature)
-#if __has_feature(address_sanitizer)
-#define PARASIGHT_CLANG_ASAN 1
-#endif
-#endif
-#ifndef PARASIGHT_CLANG_ASAN
-#define PARASIGHT_CLANG_ASAN 0
-#endif
+#include "support/sanitizers.h"
 
 namespace parasight::server {
 namespace {
@@ -257,7 +249,7 @@ TEST(Server, AClientThatNeverReadsNeitherBlocksPublishingNorGrowsWithoutBound) {
   const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   // A publisher blocked by the stuck client would never finish; 5 s is ample for 20000 frames at
   // full speed, and AddressSanitizer makes every allocation several times dearer (5.2 s seen).
-#if defined(__SANITIZE_ADDRESS__) || PARASIGHT_CLANG_ASAN
+#if PARASIGHT_ASAN
   EXPECT_LT(seconds, 20.0);
 #else
   EXPECT_LT(seconds, 5.0);

@@ -2,8 +2,8 @@
 // Large buffers recycled instead of mapped afresh: a frame's pyramid, score images and sample
 // grids are a few megabytes each, allocated and freed every frame. glibc serves such blocks
 // with mmap and returns them with munmap, so every frame faults in and zeroes its pages again;
-// on TUM fr1_rpy (640x480) that was a quarter of the tracker's time (13.6 -> 10.7 ms a frame) and
-// two thirds of its feature detection. Keeping them on the heap reuses the same pages; the heap
+// on TUM fr1_rpy (640x480) those faults cost about a fifth of the tracker's time and half of its
+// feature detection. Keeping them on the heap reuses the same pages; the heap
 // then holds on to its peak (tens of megabytes), which a camera service keeps anyway.
 
 #if defined(__GLIBC__)
