@@ -211,7 +211,26 @@ def run_live(parasight, folder, calib, out, busy):
     if result.returncode != 0 or not (out / "report.json").exists():
         return None
     report = json.loads((out / "report.json").read_text())
-    return report["live_pose"], report["frames"]
+    return report["live_pose"], report["frames"], live_rotation_errors(out / "live.csv", tum_truth(folder.parent))
+
+
+def live_rotation_errors(csv_path, truth, fps=30.0):
+    """The live poses of live.csv (POSE_TRACKING and POSE_ROTATION_ONLY, in the first posed frame's map
+    segment) scored against the ground truth: rotation errors relative to that first frame, degrees.
+    A folder replay's device time is index / fps."""
+    estimated, first_segment = {}, None
+    for row in csv_path.read_text().splitlines()[1:]:
+        v = row.split(",")
+        if v[2] not in ("POSE_TRACKING", "POSE_ROTATION_ONLY") or not v[6]:
+            continue
+        if first_segment is None:
+            first_segment = v[5]
+        if v[5] != first_segment:
+            continue
+        qx, qy, qz, qw = (float(x) for x in v[9:13])
+        estimated[round(float(v[1]) * fps)] = (quat_to_matrix(qw, qx, qy, qz), np.array([float(x) for x in v[6:9]]))
+    s = score(estimated, truth)
+    return s["rotation_mean_deg"], s["rotation_max_deg"]
 
 
 def colmap_available(who):
@@ -339,8 +358,9 @@ def main():
         tum = data / "tum_fr1_rpy"
         total = len(list((tum / "rgb").glob("*.png")))
         live_table = ["| TUM fr1_rpy at 30 fps, --free-running | runs | frames received | POSE_TRACKING | "
-                      "POSE_TRACKING or POSE_ROTATION_ONLY | lost | initialising | latency p50 | latency p99 |",
-                      "|---|---|---|---|---|---|---|---|---|"]
+                      "POSE_TRACKING or POSE_ROTATION_ONLY | lost | initialising | latency p50 | latency p99 | "
+                      "live rotation error mean | max |",
+                      "|---|---|---|---|---|---|---|---|---|---|---|"]
 
         def spread(values, fmt="{:.0f}", suffix=""):
             """median (min-max) of one figure over the runs."""
@@ -359,15 +379,17 @@ def main():
                 runs.append(got)
             if not runs:
                 continue
-            lives = [live for live, _ in runs]
+            lives = [live for live, _, _ in runs]
             tracking = [live["tracking"] for live in lives]
             held = [live["tracking"] + live.get("rotation_only", 0) for live in lives]
             percent = lambda values: f" ({100 * sorted(values)[len(values) // 2] / total:.0f} %)"
-            row = (f"| {label} | {len(runs)} | {spread([frames for _, frames in runs])} of {total} | "
+            row = (f"| {label} | {len(runs)} | {spread([frames for _, frames, _ in runs])} of {total} | "
                    f"{spread(tracking)}{percent(tracking)} | {spread(held)}{percent(held)} | "
                    f"{spread([live['lost'] for live in lives])} | {spread([live['initialising'] for live in lives])} | "
                    f"{spread([live['latency_p50_ms'] for live in lives], suffix=' ms')} | "
-                   f"{spread([live['latency_p99_ms'] for live in lives], suffix=' ms')} |")
+                   f"{spread([live['latency_p99_ms'] for live in lives], suffix=' ms')} | "
+                   f"{spread([err[0] for _, _, err in runs], fmt='{:.1f}', suffix='°')} | "
+                   f"{spread([err[1] for _, _, err in runs], fmt='{:.1f}', suffix='°')} |")
             print(row, flush=True)
             live_table.append(row)
     if args.markdown:
@@ -392,7 +414,9 @@ def main():
             live_text = ("\n## Live\n\nThe same 300 TUM frames played at their 30 fps (`?rate=realtime`) with `--free-running` and "
                          "the published calibration: the tracker does not wait for the mapper, frames the pipeline cannot take "
                          "in time are dropped, and each frame's live pose is what a webcam user would see. Latency is from a "
-                         "frame's arrival to its pose. Live runs depend on thread timing and differ from run to run: each "
+                         "frame's arrival to its pose. The live rotation error is that of the poses a viewer showed (`live.csv`: "
+                         "tracking and rotation-only, in the first frame's map segment), relative to the first posed frame, "
+                         "against the motion-capture ground truth. Live runs depend on thread timing and differ from run to run: each "
                          "condition is run several times and each figure given as the median over the runs (lowest-highest); "
                          "the percentages are of the 300 frames.\n\n" +
                          "\n".join(live_table) + "\n")

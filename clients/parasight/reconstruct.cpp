@@ -228,6 +228,30 @@ std::string EvaluateSynthetic(const std::string& uri, const v1::MapSnapshot& map
   return b;
 }
 
+// Every tracked frame's live pose as the pipeline published it (what a viewer showed at the time),
+// one row per frame: its status, latency and, once it has one, the pose (camera-to-world, as in
+// poses.tum). The final map's poses are in poses.tum.
+std::string LivePosesCsv(const std::vector<v1::FramePose>& poses) {
+  std::string csv = "frame_id,device_time_s,status,latency_ms,inliers,segment,tx,ty,tz,qx,qy,qz,qw\n";
+  char line[384];
+  for (const v1::FramePose& p : poses) {
+    std::snprintf(line, sizeof line, "%llu,%.6f,%s,%.3f,%u,%u", static_cast<unsigned long long>(p.frame_id()),
+                  static_cast<double>(p.device_time_ns()) * 1e-9, v1::PoseStatus_Name(p.status()).c_str(), p.latency_ms(), p.inliers(),
+                  p.segment());
+    csv += line;
+    if (p.has_cam_from_world()) {
+      const Pose world_from_cam = io::FromMessage(p.cam_from_world()).Inverse();
+      const Eigen::Quaterniond& q = world_from_cam.rotation();
+      const Eigen::Vector3d& t = world_from_cam.translation();
+      std::snprintf(line, sizeof line, ",%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g\n", t.x(), t.y(), t.z(), q.x(), q.y(), q.z(), q.w());
+    } else {
+      std::snprintf(line, sizeof line, ",,,,,,,\n");
+    }
+    csv += line;
+  }
+  return csv;
+}
+
 struct SourceArgs {
   std::string source, calib, out, scale_from;
   int window = 0, overlap = 0;
@@ -440,6 +464,7 @@ int ReconstructSource(const SourceArgs& args) {
          << ", \"reobserve\": " << Json(run->stats.reobserve_seconds)
          << ", \"to_last_pose\": " << Json(run->seconds_to_last_pose) << ", \"total\": " << Json(run->seconds) << "},\n  \"ground_truth\": " << EvaluateSynthetic(args.source, map, live_tracking) << "\n}\n";
   files.push_back({"report.json", report.str()});
+  files.push_back({"live.csv", LivePosesCsv(run->poses)});
   if (Status s = io::WriteNamedFiles(args.out, files); !s.ok()) {
     std::fprintf(stderr, "parasight reconstruct: %s\n", s.ToString().c_str());
     return kExitFailure;
@@ -479,8 +504,10 @@ Runner RegisterReconstruct(CLI::App& app) {
       "reconstruct",
       "Recover camera motion and scene shape from tracks: overlapping windows factorized by\n"
       "confidence-weighted paraperspective factorization, pasted together, refined with Ceres.\n"
-      "Writes DIR/poses.tum (time tx ty tz qx qy qz qw, camera-to-world; time = frame index),\n"
-      "DIR/points.ply, DIR/colmap/{cameras,images,points3D}.txt and DIR/report.json.\n"
+      "Writes DIR/poses.tum (time tx ty tz qx qy qz qw, camera-to-world; time = the frame's\n"
+      "device time in seconds, index / fps for a folder of images), DIR/points.ply,\n"
+      "DIR/colmap/{cameras,images,points3D}.txt, DIR/report.json and, from a SOURCE,\n"
+      "DIR/live.csv (every frame's live pose as it was published: status, latency, pose).\n"
       "Without --calib the focal length is searched for and refined (webcams are uncalibrated);\n"
       "with it the calibration is held fixed (--refine-intrinsics releases it).\n"
       "From a SOURCE (a replay, a camera, the synthetic camera) it runs parasightd's pipeline:\n"

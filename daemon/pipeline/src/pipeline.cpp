@@ -1,8 +1,14 @@
 #include "parasight/pipeline/pipeline.h"
 
+#include <pthread.h>
+#include <sys/resource.h>
+#include <unistd.h>
+
 #include <algorithm>
+#include <cerrno>
 #include <chrono>
 #include <cmath>
+#include <cstring>
 #include <deque>
 #include <set>
 #include <unordered_map>
@@ -54,6 +60,9 @@ Pose NewestCameraOf(const MapSnapshot& map) {
   return map.cameras.rbegin()->second.cam_from_world;
 }
 
+// Names `top -H` and /proc/PID/task/*/comm show (at most 15 characters).
+void NameThisThread(const char* name) { pthread_setname_np(pthread_self(), name); }
+
 // Frames of tracks kept for CarryFromNewestCamera: 5 s at 30 fps.
 constexpr std::size_t kRecentTrackFrames = 150;
 
@@ -91,6 +100,13 @@ std::uint32_t ColourAt(const capture::Frame& frame, double x, double y) {
 }
 
 }  // namespace
+
+reconstruction::RotationOnlyOptions PipelineOptions::DefaultLiveTurnOptions() {
+  reconstruction::RotationOnlyOptions o;
+  o.inlier_px = 4.0;
+  o.min_inlier_share = 0.5;
+  return o;
+}
 
 reconstruction::MapperOptions PipelineOptions::DefaultMapperOptions() {
   reconstruction::MapperOptions o;
@@ -242,7 +258,7 @@ Pipeline::Pipeline(std::unique_ptr<capture::FrameSource> source, PipelineOptions
     : source_(std::move(source)),
       options_(std::move(options)),
       publisher_(publisher),
-      frames_(options_.frame_queue),
+      frames_(source_->Info().live ? options_.live_frame_queue : options_.frame_queue),
       mapper_frames_(1u << 16),
       map_(std::make_shared<MapSnapshot>()) {
   info_ = source_->Info();
@@ -259,7 +275,9 @@ bool PipelineOptions::IsValid(std::string* error) const {
   if (!keyframes.IsValid(&why) || !tracker.IsValid(&why) || (reconstruct && !mapper.IsValid(&why)) || !resection.IsValid(&why)) {
     return fail(why);
   }
-  if (frame_queue < 1) return fail("frame_queue must be at least 1");
+  if (frame_queue < 1 || live_frame_queue < 1) return fail("frame_queue and live_frame_queue must be at least 1");
+  if (live_mapper_niceness < 0 || live_mapper_niceness > 19) return fail("live_mapper_niceness must be 0-19 (it only lowers the mapper's priority)");
+  if (!live_turn.IsValid()) return fail("live_turn: min_inliers >= 2, inlier_px > 0, min_inlier_share in [0, 1], rounds >= 1");
   if (keyframe_interval < 0) return fail("keyframe_interval must be >= 0 (0: by image motion)");
   if (max_pending_windows < 1) return fail("max_pending_windows must be at least 1");
   if (live_points_below < 0 || lockstep_lag_keyframes < 0) return fail("live_points_below and lockstep_lag_keyframes must be >= 0");
@@ -297,9 +315,20 @@ Status Pipeline::Start() {
   }
   if (Status s = source_->Start(); !s.ok()) return s;
   stop_ = false;
-  capture_thread_ = std::thread([this] { CaptureLoop(); });
-  tracking_thread_ = std::thread([this] { TrackingLoop(); });
-  if (options_.reconstruct) recon_thread_ = std::thread([this] { ReconstructionLoop(); });
+  capture_thread_ = std::thread([this] {
+    NameThisThread(kCaptureThreadName);
+    CaptureLoop();
+  });
+  tracking_thread_ = std::thread([this] {
+    NameThisThread(kTrackingThreadName);
+    TrackingLoop();
+  });
+  if (options_.reconstruct) {
+    recon_thread_ = std::thread([this] {
+      NameThisThread(kMapperThreadName);
+      ReconstructionLoop();
+    });
+  }
   return Status::Ok();
 }
 
@@ -436,6 +465,7 @@ void Pipeline::TrackingLoop() {
   // Only when the tracker runs ahead of the mapper (a live source, a replay not in lockstep or
   // with a lag).
   const bool live_triangulation = options_.live_triangulation && !(lockstep && options_.lockstep_lag_keyframes <= 0);
+  const reconstruction::RotationOnlyOptions& turn_test = lockstep ? options_.mapper.rotation_only : options_.live_turn;
   Intrinsics intrinsics;           // as used for the live pose (the map's once there is one)
   reconstruction::KeyframeSelectorOptions keyframe_options = options_.keyframes;
   keyframe_options.fixed_interval = options_.keyframe_interval;
@@ -532,7 +562,7 @@ void Pipeline::TrackingLoop() {
         // so that a frame or two that could not be turned does not end it while their tracks live.
         if (options_.live_rotation_only && last_good && !posed_observations.empty()) {
           if (std::optional<Pose> turned =
-                  reconstruction::PoseByTurn(*last_good, posed_observations, mapped.observations, intrinsics, options_.mapper.rotation_only)) {
+                  reconstruction::PoseByTurn(*last_good, posed_observations, mapped.observations, intrinsics, turn_test)) {
             status = v1::POSE_ROTATION_ONLY;
             last_motion.reset();
             last_good = *turned;
@@ -542,7 +572,7 @@ void Pipeline::TrackingLoop() {
         if (status == v1::POSE_LOST && options_.live_rotation_only && map->version != carried_from_version) {
           // Lost, and a newer map: carried from its newest camera through the turns of the frames since.
           carried_from_version = map->version;
-          if (std::optional<Pose> carried = CarryFromNewestCamera(*map, recent_tracks, mapped.observations, intrinsics, options_.mapper.rotation_only)) {
+          if (std::optional<Pose> carried = CarryFromNewestCamera(*map, recent_tracks, mapped.observations, intrinsics, turn_test)) {
             status = v1::POSE_ROTATION_ONLY;
             last_motion.reset();
             last_good = *carried;
@@ -653,6 +683,15 @@ void Pipeline::TrackingLoop() {
 }
 
 void Pipeline::ReconstructionLoop() {
+  if (info_.live && options_.live_mapper_niceness != 0) {
+    // Linux applies a thread id's niceness to that thread alone. Failing leaves the mapper as it is.
+    if (setpriority(PRIO_PROCESS, static_cast<id_t>(gettid()), getpriority(PRIO_PROCESS, 0) + options_.live_mapper_niceness) != 0) {
+      v1::Event event;
+      event.set_wall_time_ns(WallClockNanoseconds());
+      event.set_warning(std::string("could not lower the mapper thread's priority: ") + std::strerror(errno));
+      publisher_->Event(event);
+    }
+  }
   std::optional<Intrinsics> start;
   bool search = false;
   {

@@ -50,9 +50,22 @@ class Publisher {
   virtual void Preview(v1::Preview /*preview*/) {}
 };
 
+// The pipeline's threads by name, as `top -H` shows them.
+inline constexpr const char* kCaptureThreadName = "ps-capture";
+inline constexpr const char* kTrackingThreadName = "ps-tracking";
+inline constexpr const char* kMapperThreadName = "ps-mapper";
+
 struct PipelineOptions {
   tracking::TrackerOptions tracker;
-  std::size_t frame_queue = 4;  // frames between capture and tracking
+  std::size_t frame_queue = 4;  // frames between capture and tracking (replays: lossless, they wait)
+  // A live source: frames waiting for the tracker. One keeps only the newest: when tracking a frame
+  // takes longer than the frame interval, a queue of n frames adds n intervals to every pose's
+  // latency, and a frame that waited that long is worth less than the one that replaced it.
+  std::size_t live_frame_queue = 1;
+  // A live source: the mapper's thread runs at this niceness (setpriority; 0 = as the process),
+  // so the tracking thread takes a core whenever a frame is there and the live pose never waits
+  // for a block. Replays keep the mapper at the process's niceness (the tracker waits for it).
+  int live_mapper_niceness = 10;
   std::chrono::milliseconds stats_interval{1000};
   bool reconstruct = true;      // false: tracks only, every pose POSE_INITIALISING
   reconstruction::MapperOptions mapper = DefaultMapperOptions();
@@ -92,6 +105,12 @@ struct PipelineOptions {
   // A frame the live pose cannot resect gets the turn its tracks show from the frame before
   // (POSE_ROTATION_ONLY) when the frame before was posed, instead of repeating the last pose.
   bool live_rotation_only = true;
+  // The turn test of those frames when the tracker runs ahead of the mapper (live sources, replays
+  // without lockstep; a lockstep replay uses the mapper's). Looser than the mapper's: while the map
+  // lags, the turns carry the live pose from frame to frame, and between consecutive hand-held
+  // frames the parallax of near points and the rolling shutter leave residuals of a few pixels on a
+  // turn that is still right to a fraction of a degree; one refused frame ends the carry.
+  reconstruction::RotationOnlyOptions live_turn = DefaultLiveTurnOptions();
   // Replays (not live sources): the live pose and the re-finding of each frame see the map as it
   // was once the mapper had taken every keyframe but the newest `lockstep_lag_keyframes` sent
   // before that frame; the tracker waits for that map when it is not there yet. The map each frame
@@ -129,6 +148,7 @@ struct PipelineOptions {
   capture::PreviewOptions preview;
 
   static reconstruction::MapperOptions DefaultMapperOptions();
+  static reconstruction::RotationOnlyOptions DefaultLiveTurnOptions();
 
   // False (and `error` says which, when given) for settings a pipeline cannot run with: the
   // tracker's, the keyframe selector's, the mapper's (when it reconstructs) and its own. Start()
