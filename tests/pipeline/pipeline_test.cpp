@@ -21,6 +21,7 @@
 
 #include "parasight/capture/frame_source.h"
 #include "parasight/pipeline/pipeline.h"
+#include "parasight/reconstruction/resection.h"
 #include "parasight/reconstruction/rotation_only.h"
 
 namespace parasight::pipeline {
@@ -181,6 +182,27 @@ TEST(Pipeline, TheLiveTurnAcceptsAHandHeldTurnWhoseNearPointsLeaveAFewPixelsOfPa
   const reconstruction::RotationOnlySummary live = reconstruction::EstimateRotationOnly(first, second, kFocal, PipelineOptions().live_turn);
   ASSERT_TRUE(live.found);
   EXPECT_LT(Eigen::AngleAxisd(live.second_from_first.transpose() * turn).angle() * 180 / 3.14159265358979, 0.1);
+}
+
+TEST(Pipeline, TheLivePoseIsNotTrackedFromThreeMapPoints) {
+  // Three map points seen by a camera far from where the pose starts: the through-the-lens solver
+  // with its focal length free fits any three exactly (the paper's interactive use), which for a
+  // live camera would be a confident wrong pose. The live pose keeps the map's focal length and
+  // calls such a frame lost (the turn of its tracks then poses it, when they show one).
+  const Intrinsics k = Intrinsics::FromFieldOfView(640, 480, 60.0);
+  const Pose truth(Eigen::AngleAxisd(0.5, Eigen::Vector3d::UnitY()).toRotationMatrix(), Eigen::Vector3d(0.3, -0.1, 0.2));
+  reconstruction::ResectionProblem problem;
+  for (const Eigen::Vector3d& camera_point : {Eigen::Vector3d(-0.4, -0.2, 3.0), Eigen::Vector3d(0.5, 0.1, 2.5), Eigen::Vector3d(0.0, 0.4, 4.0)}) {
+    problem.points.push_back(truth.Inverse() * camera_point);
+    problem.pixels.push_back(k.Project(camera_point));
+  }
+  const Pose start(Eigen::AngleAxisd(0.8, Eigen::Vector3d::UnitY()).toRotationMatrix(), Eigen::Vector3d::Zero());
+  Expected<reconstruction::ResectionSummary> paper = reconstruction::Resect(problem, k, start, reconstruction::ResectionOptions{});
+  ASSERT_TRUE(paper.ok());
+  EXPECT_EQ(paper->status, reconstruction::ResectionStatus::kTracking) << "the contrast: three points do fit with a free focal length";
+  Expected<reconstruction::ResectionSummary> live = reconstruction::Resect(problem, k, start, PipelineOptions().resection);
+  ASSERT_TRUE(live.ok());
+  EXPECT_EQ(live->status, reconstruction::ResectionStatus::kLost);
 }
 
 TEST(Pipeline, RefusesALiveMapperNicenessOutsideTheRangeThatOnlyLowersItsPriority) {

@@ -108,6 +108,12 @@ reconstruction::RotationOnlyOptions PipelineOptions::DefaultLiveTurnOptions() {
   return o;
 }
 
+reconstruction::ResectionOptions PipelineOptions::DefaultLiveResectionOptions() {
+  reconstruction::ResectionOptions o;
+  o.fix_focal_from_points = 0;
+  return o;
+}
+
 reconstruction::MapperOptions PipelineOptions::DefaultMapperOptions() {
   reconstruction::MapperOptions o;
   // Live windows: long enough that a handheld camera turns enough inside one for the metric

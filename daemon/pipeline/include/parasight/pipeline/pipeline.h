@@ -79,7 +79,10 @@ struct PipelineOptions {
   // another mode: binned, cropped); true scales it to the source's size instead when the aspect
   // ratios agree within 0.5 % (the same sensor read out at another resolution).
   bool scale_calibration = false;
-  reconstruction::ResectionOptions resection;
+  // The live pose's resection. Its focal length is the map's, never solved from the frame: the
+  // through-the-lens solver frees it below four points, where three points are then always fitted
+  // exactly, and a pose "tracked" from three points can be tens of degrees off.
+  reconstruction::ResectionOptions resection = DefaultLiveResectionOptions();
   // Which tracked frames go to the mapper (keyframes; reconstruction/keyframes.h): by image motion
   // and track survival, so that a turntable, a slow pan and a fast hand-held turn all get keyframes
   // as often as their motion needs. The other frames get their pose from the live resection only.
@@ -149,6 +152,7 @@ struct PipelineOptions {
 
   static reconstruction::MapperOptions DefaultMapperOptions();
   static reconstruction::RotationOnlyOptions DefaultLiveTurnOptions();
+  static reconstruction::ResectionOptions DefaultLiveResectionOptions();
 
   // False (and `error` says which, when given) for settings a pipeline cannot run with: the
   // tracker's, the keyframe selector's, the mapper's (when it reconstructs) and its own. Start()
