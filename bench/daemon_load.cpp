@@ -18,6 +18,7 @@
 #include <thread>
 #include <vector>
 
+#include "parasight/common/allocation.h"
 #include "parasight/capture/open_source.h"
 #include "parasight/capture/recording.h"
 #include "parasight/pipeline/pipeline.h"
@@ -130,6 +131,7 @@ Result Run(const std::string& recording, int subscribers) {
 }  // namespace
 
 int main(int argc, char** argv) {
+  parasight::RecycleLargeAllocations();  // as parasight and parasightd do: the timings are theirs
   int frames = 300, rounds = 3, subscribers = 64;
   for (int i = 1; i + 1 < argc; i += 2) {
     if (std::strcmp(argv[i], "--frames") == 0) frames = std::atoi(argv[i + 1]);

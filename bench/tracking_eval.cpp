@@ -19,6 +19,7 @@
 #include <sstream>
 #include <string>
 
+#include "parasight/common/allocation.h"
 #include "parasight/capture/open_source.h"
 #include "support/test_data.h"
 #include "tracking_support.h"
@@ -697,6 +698,7 @@ void Speed(int frames) {
 }  // namespace
 
 int main(int argc, char** argv) {
+  parasight::RecycleLargeAllocations();  // as parasight and parasightd do: the timings are theirs
   bool quick = false;
   std::string only;
   int frames = 150;
