@@ -9,6 +9,7 @@
 #include <map>
 #include <optional>
 #include <set>
+#include <tuple>
 
 #include <opencv2/core/utility.hpp>
 #include <opencv2/imgproc.hpp>
@@ -824,6 +825,46 @@ TEST(Tracker, TheHotelSequenceKeeps250FeaturesInEveryFrame) {
     ++frames;
   }
   EXPECT_EQ(frames, 51);
+}
+
+}  // namespace
+}  // namespace parasight::tracking
+
+namespace parasight::tracking {
+namespace {
+
+// Every observation of a frame as (id, x, y), to compare two trackers' outputs exactly.
+std::vector<std::tuple<std::uint64_t, double, double>> ObservationsOf(const TrackedFrame& frame) {
+  std::vector<std::tuple<std::uint64_t, double, double>> out;
+  for (const Observation& o : frame.observations) out.emplace_back(o.id.value(), o.x, o.y);
+  return out;
+}
+
+TEST(Tracker, TrackingThenDetectingInTwoStepsGivesExactlyWhatTrackGives) {
+  // The live pose runs between the two steps; the tracks must not depend on whether it did. A frame
+  // whose detection the caller skipped gets its new features when the next frame is tracked.
+  Expected<std::unique_ptr<capture::FrameSource>> source = capture::OpenSource("synthetic:room?frames=30&noise=0.5");
+  ASSERT_TRUE(source.ok());
+  ASSERT_TRUE((*source)->Start().ok());
+  Tracker whole, in_steps, skipping;
+  int born = 0;
+  for (int i = 0; i < 30; ++i) {
+    Expected<capture::Frame> frame = (*source)->Next(std::chrono::seconds(5));
+    ASSERT_TRUE(frame.ok());
+    const TrackedFrame a = whole.Track(frame->grey, frame->id);
+    TrackedFrame b = in_steps.TrackWithoutDetecting(frame->grey, frame->id);
+    in_steps.DetectNewFeatures(&b);
+    TrackedFrame c = skipping.TrackWithoutDetecting(frame->grey, frame->id);
+    if (i % 2 == 0) skipping.DetectNewFeatures(&c);
+    ASSERT_EQ(ObservationsOf(a), ObservationsOf(b)) << "frame " << i;
+    EXPECT_EQ(a.born, b.born);
+    EXPECT_EQ(a.lost.size(), b.lost.size());
+    if (i % 2 == 0) {
+      EXPECT_EQ(ObservationsOf(a), ObservationsOf(c)) << "frame " << i;
+    }
+    born += static_cast<int>(a.born.size());
+  }
+  EXPECT_GT(born, 250) << "the first frame's features at least";
 }
 
 }  // namespace

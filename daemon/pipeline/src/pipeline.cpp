@@ -502,28 +502,19 @@ void Pipeline::TrackingLoop() {
       intrinsics_cv_.notify_all();
     }
     size = std::make_pair(frame->grey.cols, frame->grey.rows);
-    const tracking::TrackedFrame tracked = tracker.Track(frame->grey, frame->id, frame->device_time);
-    MaybePublishPreview(*frame);
-
-    v1::TrackBatch batch;
-    batch.set_frame_id(frame->id.value());
-    batch.set_device_time_ns(frame->device_time.nanoseconds());
-    batch.mutable_points()->Reserve(tracked.alive());
+    // New features are detected after the live pose is out: they have no map points yet, and the
+    // detection is a few milliseconds of the frame's latency.
+    tracking::TrackedFrame tracked = tracker.TrackWithoutDetecting(frame->grey, frame->id, frame->device_time);
     reconstruction::MapperFrame mapped;
     mapped.frame_id = frame->id.value();
     mapped.time_ns = frame->device_time.nanoseconds();
-    mapped.observations.reserve(tracked.observations.size());
-    for (const tracking::Observation& o : tracked.observations) {
-      v1::TrackedPoint* p = batch.add_points();
-      p->set_feature_id(o.id.value());
-      p->set_x(static_cast<float>(o.x));
-      p->set_y(static_cast<float>(o.y));
-      p->set_confidence(static_cast<float>(o.confidence));
-      mapped.observations.push_back({o.id.value(), Eigen::Vector2d(o.x, o.y), o.confidence, ColourAt(*frame, o.x, o.y)});
-    }
-    for (FeatureId id : tracked.born) batch.add_born(id.value());
-    for (const tracking::LostFeature& l : tracked.lost) batch.add_lost(l.id.value());
-    for (FeatureId id : tracked.resumed) batch.add_resumed(id.value());
+    auto add_observations = [&](std::size_t from) {
+      for (std::size_t i = from; i < tracked.observations.size(); ++i) {
+        const tracking::Observation& o = tracked.observations[i];
+        mapped.observations.push_back({o.id.value(), Eigen::Vector2d(o.x, o.y), o.confidence, ColourAt(*frame, o.x, o.y)});
+      }
+    };
+    add_observations(0);
 
     // The live pose: resection against the newest map, from the previous pose.
     v1::FramePose pose;
@@ -531,6 +522,7 @@ void Pipeline::TrackingLoop() {
     pose.set_device_time_ns(frame->device_time.nanoseconds());
     const std::shared_ptr<const MapSnapshot> map = !options_.reconstruct ? nullptr : lockstep ? LockstepMap() : CurrentMap();
     v1::PoseStatus status = v1::POSE_INITIALISING;
+    bool posed_from_map = false;  // resected against the map (its tracks then triangulate live points)
     std::uint64_t refinds = 0;
     if (map && !map->empty()) {
       intrinsics = map->intrinsics;
@@ -557,7 +549,7 @@ void Pipeline::TrackingLoop() {
         if (last_good && last_good_frame + 1 == mapped.frame_id) last_motion = live->cam_from_world * last_good->Inverse();
         last_good = live->cam_from_world;
         last_good_frame = mapped.frame_id;
-        if (live_triangulation) live_points.AddPosedFrame(*last_good, mapped.observations, *map);
+        posed_from_map = true;
         pose.set_inliers(static_cast<std::uint32_t>(live->inliers));
       } else {
         status = v1::POSE_LOST;
@@ -608,6 +600,11 @@ void Pipeline::TrackingLoop() {
     const double latency_ms =
         std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - frame->received).count();
     pose.set_latency_ms(latency_ms);
+    const std::size_t tracked_before_detection = tracked.observations.size();
+    tracker.DetectNewFeatures(&tracked);
+    add_observations(tracked_before_detection);
+    if (posed_from_map && live_triangulation) live_points.AddPosedFrame(*last_good, mapped.observations, *map);
+    MaybePublishPreview(*frame);
     // The tracker follows its tracks from the previous frame it was given, whatever frames a live
     // source dropped in between: the newest posed frame's tracks and pose are where the next turn starts.
     if (status == v1::POSE_TRACKING || status == v1::POSE_ROTATION_ONLY) posed_observations = mapped.observations;
@@ -615,6 +612,20 @@ void Pipeline::TrackingLoop() {
       recent_tracks.emplace_back(mapped.frame_id, mapped.observations);
       while (recent_tracks.size() > kRecentTrackFrames) recent_tracks.pop_front();
     }
+    v1::TrackBatch batch;
+    batch.set_frame_id(frame->id.value());
+    batch.set_device_time_ns(frame->device_time.nanoseconds());
+    batch.mutable_points()->Reserve(tracked.alive());
+    for (const tracking::Observation& o : tracked.observations) {
+      v1::TrackedPoint* p = batch.add_points();
+      p->set_feature_id(o.id.value());
+      p->set_x(static_cast<float>(o.x));
+      p->set_y(static_cast<float>(o.y));
+      p->set_confidence(static_cast<float>(o.confidence));
+    }
+    for (FeatureId id : tracked.born) batch.add_born(id.value());
+    for (const tracking::LostFeature& l : tracked.lost) batch.add_lost(l.id.value());
+    for (FeatureId id : tracked.resumed) batch.add_resumed(id.value());
     publisher_->Tracks(std::move(batch));
     publisher_->Pose(std::move(pose));
     const bool keyframe = options_.reconstruct && keyframes.Consider(mapped.observations).keyframe;

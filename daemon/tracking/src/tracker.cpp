@@ -87,6 +87,7 @@ void Tracker::Reset() {
   memory_.clear();
   proposals_.clear();
   inside_losses_.clear();
+  detect_in_ = cv::Mat();
 }
 
 bool Tracker::ProposeRefind(FeatureId id, const Eigen::Vector2d& predicted) {
@@ -153,7 +154,14 @@ void Tracker::Remember(const Feature& feature, const cv::Mat& previous_level0) {
 }
 
 TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time) {
+  TrackedFrame out = TrackWithoutDetecting(grey, frame, time);
+  DetectNewFeatures(&out);
+  return out;
+}
+
+TrackedFrame Tracker::TrackWithoutDetecting(const cv::Mat& grey, FrameId frame, DeviceTime time) {
   CV_Assert(grey.type() == CV_8UC1);
+  if (!detect_in_.empty()) DetectNewFeatures(nullptr);  // the previous frame's detection was skipped
   const auto start = Clock::now();
   TrackedFrame out;
   out.frame = frame;
@@ -416,12 +424,6 @@ TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time)
 
   // 5. Re-finding lost features where the caller predicts them.
   stage = Clock::now();
-  auto occupied_positions = [&] {
-    std::vector<Eigen::Vector2d> positions;
-    positions.reserve(survivors.size());
-    for (const Feature& f : survivors) positions.emplace_back(f.x, f.y);
-    return positions;
-  };
   // Each proposal is searched and refined on its own (in parallel), then accepted in order, so
   // that one re-found earlier in the list claims its place before a later one that clashes.
   struct Refound {
@@ -481,8 +483,45 @@ TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time)
   proposals_.clear();
   out.timings.refind_ms = MillisecondsSince(stage);
 
+
+  // Forget templates too old to be re-found.
+  for (auto it = memory_.begin(); it != memory_.end();) {
+    if (frame_index_ - it->second.lost_frame > options_.refind_memory_frames) {
+      it = memory_.erase(it);
+    } else {
+      ++it;
+    }
+  }
+  features_ = std::move(survivors);
+  out.observations = std::move(observations);
+  previous_ = std::move(current);
+  ++frame_index_;
+  detect_in_ = grey;
+  out.timings.total_ms = MillisecondsSince(start);
+  return out;
+}
+
+void Tracker::DetectNewFeatures(TrackedFrame* frame) {
+  if (detect_in_.empty()) return;
+  const cv::Mat grey = detect_in_;
+  detect_in_ = cv::Mat();
+  TrackedFrame ignored;  // a frame whose caller skipped its detection: features are still added
+  TrackedFrame& out = frame != nullptr ? *frame : ignored;
+  const auto start = Clock::now();
+  const int window = options_.window;
+  const double area = static_cast<double>(window) * window;
+  const cv::Mat& image = previous_.level(0);  // the frame just tracked
+  const std::int64_t frame_index = frame_index_ - 1;
+  std::vector<Feature>& survivors = features_;
+  std::vector<Observation>& observations = out.observations;
+  auto occupied_positions = [&] {
+    std::vector<Eigen::Vector2d> positions;
+    positions.reserve(survivors.size());
+    for (const Feature& f : survivors) positions.emplace_back(f.x, f.y);
+    return positions;
+  };
   // 6. Replenish below min_features, up to max_features.
-  stage = Clock::now();
+  const auto stage = Clock::now();
   if (static_cast<int>(survivors.size()) < options_.min_features) {
     // The expected time in view only matters as far as tracks last before something other than
     // the image edge ends them (on a turntable self-occlusion ends them within a few frames
@@ -503,7 +542,7 @@ TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time)
       born.id = id;
       born.x = d.x;
       born.y = d.y;
-      born.born_frame = frame_index_;
+      born.born_frame = frame_index;
       RenewReference(&born, image);
       survivors.push_back(std::move(born));
       // A new feature is where it was defined; its confidence uses the residue typical of this
@@ -514,21 +553,7 @@ TrackedFrame Tracker::Track(const cv::Mat& grey, FrameId frame, DeviceTime time)
     }
   }
   out.timings.detection_ms = MillisecondsSince(stage);
-
-  // Forget templates too old to be re-found.
-  for (auto it = memory_.begin(); it != memory_.end();) {
-    if (frame_index_ - it->second.lost_frame > options_.refind_memory_frames) {
-      it = memory_.erase(it);
-    } else {
-      ++it;
-    }
-  }
-  features_ = std::move(survivors);
-  out.observations = std::move(observations);
-  previous_ = std::move(current);
-  ++frame_index_;
-  out.timings.total_ms = MillisecondsSince(start);
-  return out;
+  out.timings.total_ms += MillisecondsSince(start);
 }
 
 }  // namespace parasight::tracking

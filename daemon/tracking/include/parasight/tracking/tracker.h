@@ -160,6 +160,14 @@ class Tracker {
   // Tracks into `grey` (CV_8UC1; every frame the same size).
   TrackedFrame Track(const cv::Mat& grey, FrameId frame = FrameId(), DeviceTime time = DeviceTime());
 
+  // Track() in two steps, for a caller that needs the frame's tracked features before new ones are
+  // detected (the live pose: new features have no map points, so their detection can wait until
+  // the pose is out). TrackWithoutDetecting() does all but the detection; DetectNewFeatures() then
+  // adds the new features to the frame it returned, before the next frame is tracked. The two give
+  // exactly what Track() gives.
+  TrackedFrame TrackWithoutDetecting(const cv::Mat& grey, FrameId frame = FrameId(), DeviceTime time = DeviceTime());
+  void DetectNewFeatures(TrackedFrame* frame);
+
   // Re-finding (thesis 5.1.1): where a lost feature is predicted to be in the next frame passed to
   // Track(). The tracker searches there with the feature's stored template; when it matches, the
   // feature resumes its old id. Returns false for ids it has no template for (never seen, alive, or
@@ -210,6 +218,7 @@ class Tracker {
   std::vector<std::pair<FeatureId, Eigen::Vector2d>> proposals_;
   std::uint64_t next_id_ = 0;
   std::int64_t frame_index_ = 0;
+  cv::Mat detect_in_;  // the frame TrackWithoutDetecting() last took, until DetectNewFeatures()
   // Per frame of the last options_.loss_hazard_frames: features lost inside the image, features tracked.
   std::deque<std::pair<int, int>> inside_losses_;
   double typical_residue_ = 0;  // median residue of the last frame's tracks (births' confidence)
