@@ -33,7 +33,6 @@ namespace {
 class BurstCamera final : public capture::FrameSource {
  public:
   BurstCamera(int frames, bool keep_open) : frames_(frames), keep_open_(keep_open) {
-    std::mt19937 random(7);
     image_ = cv::Mat(480, 640, CV_8UC1);
     cv::randu(image_, 0, 255);
     cv::GaussianBlur(image_, image_, cv::Size(0, 0), 2.0);  // corners a tracker can follow

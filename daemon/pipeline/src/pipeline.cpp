@@ -283,7 +283,7 @@ bool PipelineOptions::IsValid(std::string* error) const {
   }
   if (frame_queue < 1 || live_frame_queue < 1) return fail("frame_queue and live_frame_queue must be at least 1");
   if (live_mapper_niceness < 0 || live_mapper_niceness > 19) return fail("live_mapper_niceness must be 0-19 (it only lowers the mapper's priority)");
-  if (!live_turn.IsValid()) return fail("live_turn: min_inliers >= 2, inlier_px > 0, min_inlier_share in [0, 1], rounds >= 1");
+  if (!live_turn.IsValid(&why)) return fail("live_turn: " + why);
   if (keyframe_interval < 0) return fail("keyframe_interval must be >= 0 (0: by image motion)");
   if (max_pending_windows < 1) return fail("max_pending_windows must be at least 1");
   if (live_points_below < 0 || lockstep_lag_keyframes < 0) return fail("live_points_below and lockstep_lag_keyframes must be >= 0");

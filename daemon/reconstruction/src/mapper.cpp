@@ -68,7 +68,7 @@ bool MapperOptions::IsValid(std::string* error) const {
     return fail("local_blocks, local_iterations, anchor_frames and old_views_per_free_point must be >= 0");
   }
   if (!(old_view_max_px > 0)) return fail("old_view_max_px must be positive");
-  if (!rotation_only.IsValid()) return fail("rotation_only: min_inliers >= 2, inlier_px > 0, min_inlier_share in [0, 1], rounds >= 1");
+  if (std::string why; !rotation_only.IsValid(&why)) return fail("rotation_only: " + why);
   if (release_focal_after_blocks < 0 || final_iterations < 0 || final_threads < 0) {
     return fail("release_focal_after_blocks, final_iterations and final_threads must be >= 0");
   }

@@ -483,7 +483,6 @@ TrackedFrame Tracker::TrackWithoutDetecting(const cv::Mat& grey, FrameId frame, 
   proposals_.clear();
   out.timings.refind_ms = MillisecondsSince(stage);
 
-
   // Forget templates too old to be re-found.
   for (auto it = memory_.begin(); it != memory_.end();) {
     if (frame_index_ - it->second.lost_frame > options_.refind_memory_frames) {
@@ -507,7 +506,6 @@ void Tracker::DetectNewFeatures(TrackedFrame* frame) {
   detect_in_ = cv::Mat();
   TrackedFrame ignored;  // a frame whose caller skipped its detection: features are still added
   TrackedFrame& out = frame != nullptr ? *frame : ignored;
-  const auto start = Clock::now();
   const int window = options_.window;
   const double area = static_cast<double>(window) * window;
   const cv::Mat& image = previous_.level(0);  // the frame just tracked
@@ -553,7 +551,7 @@ void Tracker::DetectNewFeatures(TrackedFrame* frame) {
     }
   }
   out.timings.detection_ms = MillisecondsSince(stage);
-  out.timings.total_ms += MillisecondsSince(start);
+  out.timings.total_ms += out.timings.detection_ms;
 }
 
 }  // namespace parasight::tracking

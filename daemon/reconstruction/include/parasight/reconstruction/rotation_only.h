@@ -4,6 +4,7 @@
 // tracked map points) from the frame before it: on hand-held footage such frames turn far more than
 // they translate, and the map's next points then come from these poses.
 
+#include <string>
 #include <vector>
 
 #include <Eigen/Core>
@@ -16,7 +17,12 @@ struct RotationOnlyOptions {
   double min_inlier_share = 0.6;  // ... and at least this share of the shared tracks agree
   int rounds = 6;                 // reweighting rounds (errors clipped at 2.5 medians)
 
-  bool IsValid() const { return min_inliers >= 2 && inlier_px > 0 && min_inlier_share >= 0 && min_inlier_share <= 1 && rounds >= 1; }
+  // False (and `error` says what is allowed, when given) for settings no fit can run with.
+  bool IsValid(std::string* error = nullptr) const {
+    const bool valid = min_inliers >= 2 && inlier_px > 0 && min_inlier_share >= 0 && min_inlier_share <= 1 && rounds >= 1;
+    if (!valid && error) *error = "min_inliers >= 2, inlier_px > 0, min_inlier_share in [0, 1], rounds >= 1";
+    return valid;
+  }
 };
 
 struct RotationOnlySummary {
