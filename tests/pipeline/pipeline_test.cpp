@@ -216,5 +216,15 @@ TEST(Pipeline, RefusesALiveMapperNicenessOutsideTheRangeThatOnlyLowersItsPriorit
   EXPECT_FALSE(options.IsValid(&why));
 }
 
+TEST(Pipeline, RefusesANegativeLiveRefindBudget) {
+  PipelineOptions options;
+  std::string why;
+  EXPECT_TRUE(options.IsValid(&why)) << why;
+  EXPECT_GT(options.live_refind_max_proposals, 0);
+  options.live_refind_max_proposals = -1;
+  EXPECT_FALSE(options.IsValid(&why));
+  EXPECT_NE(why.find("live_refind_max_proposals"), std::string::npos) << why;
+}
+
 }  // namespace
 }  // namespace parasight::pipeline

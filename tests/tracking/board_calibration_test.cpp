@@ -2,7 +2,11 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
+#include <vector>
+
+#include <opencv2/calib3d.hpp>
 
 #include "parasight/capture/synthetic/synthetic_camera.h"
 #include "parasight/tracking/board_calibration.h"
@@ -69,6 +73,92 @@ TEST(BoardCalibration, RecoversTheSyntheticLensWithinHalfAPercentAndItsReportedU
     }
   }
   EXPECT_LT(worst, 0.5);
+}
+
+TEST(BoardCalibration, OpenCVsFisheyeJacobianUnderTheDeviationsAgreesWithFiniteDifferences) {
+  // The fisheye deviations are built on cv::fisheye::projectPoints's Jacobian (columns 0-7: fx fy
+  // cx cy k1..k4; 8-13 the view's rotation and translation): central differences of the projection
+  // itself, on a board seen obliquely.
+  std::vector<cv::Point3d> board;
+  for (int r = 0; r < 6; ++r) {
+    for (int c = 0; c < 9; ++c) board.emplace_back(0.025 * c - 0.1, 0.025 * r - 0.06, 0.0);
+  }
+  const cv::Mat rvec = (cv::Mat_<double>(3, 1) << 0.3, -0.4, 0.1), tvec = (cv::Mat_<double>(3, 1) << 0.02, -0.01, 0.35);
+  const std::vector<double> base = {400, 402, 321, 239, 0.05, -0.02, 0.004, -0.001};
+  auto project = [&](const std::vector<double>& p, cv::Mat* jacobian) {
+    const cv::Mat camera = (cv::Mat_<double>(3, 3) << p[0], 0, p[2], 0, p[1], p[3], 0, 0, 1);
+    const cv::Mat distortion = (cv::Mat_<double>(4, 1) << p[4], p[5], p[6], p[7]);
+    std::vector<cv::Point2d> image;  // double: differences of floats would be noise
+    if (jacobian) {
+      cv::fisheye::projectPoints(board, image, rvec, tvec, camera, distortion, 0.0, *jacobian);
+    } else {
+      cv::fisheye::projectPoints(board, image, rvec, tvec, camera, distortion);
+    }
+    return image;
+  };
+  cv::Mat jacobian;
+  project(base, &jacobian);
+  ASSERT_EQ(jacobian.rows, 2 * static_cast<int>(board.size()));
+  ASSERT_EQ(jacobian.cols, 15);
+  for (int k = 0; k < 8; ++k) {
+    const double h = k < 4 ? 1e-3 : 1e-6;
+    std::vector<double> plus = base, minus = base;
+    plus[static_cast<std::size_t>(k)] += h;
+    minus[static_cast<std::size_t>(k)] -= h;
+    const std::vector<cv::Point2d> a = project(plus, nullptr), b = project(minus, nullptr);
+    double largest = 0, worst = 0;
+    for (std::size_t i = 0; i < board.size(); ++i) {
+      const double dx = (a[i].x - b[i].x) / (2 * h), dy = (a[i].y - b[i].y) / (2 * h);
+      const double jx = jacobian.at<double>(static_cast<int>(2 * i), k), jy = jacobian.at<double>(static_cast<int>(2 * i + 1), k);
+      largest = std::max({largest, std::abs(jx), std::abs(jy)});
+      worst = std::max({worst, std::abs(dx - jx), std::abs(dy - jy)});
+    }
+    EXPECT_LT(worst, 1e-4 * largest + 1e-6) << "parameter " << k;
+  }
+}
+
+TEST(BoardCalibration, RecoversASyntheticFisheyeLensWithinHalfAPercentAndReportsEachParametersUncertainty) {
+  SyntheticCameraOptions o = BoardCamera();
+  o.distortion = DistortionModel::kFisheye;
+  o.horizontal_fov_degrees = 70;
+  o.k1 = 0.05, o.k2 = -0.01, o.p1 = 0, o.p2 = 0, o.k3 = 0.002, o.k4 = 0;
+  SyntheticCamera camera(o);
+  BoardCalibratorOptions options = NineBySix();
+  options.model = CalibrationModel::kFisheye;
+  options.max_corner_motion_px = 1000;  // every third frame, as above
+  BoardCalibrator calibrator(options);
+  for (int i = 0; i < 600; i += 3) calibrator.Consider(camera.Render(i).grey);
+  Expected<CalibrationResult> result = calibrator.Calibrate();
+  ASSERT_TRUE(result.ok()) << result.status().ToString();
+  std::printf("%s", result->Describe().c_str());
+  const Intrinsics& truth = camera.intrinsics();
+  const Intrinsics& k = result->intrinsics;
+  EXPECT_EQ(k.model, DistortionModel::kFisheye);
+  EXPECT_LT(result->rms_px, 0.3);
+  ASSERT_EQ(result->parameter_names.size(), 8u);
+  ASSERT_EQ(result->standard_deviations.size(), 8u);
+  const std::vector<double> true_values = {truth.fx, truth.fy, truth.cx, truth.cy, truth.k1, truth.k2, truth.k3, truth.k4};
+  for (std::size_t i = 0; i < 8; ++i) {
+    EXPECT_TRUE(std::isfinite(result->standard_deviations[i]) && result->standard_deviations[i] > 0) << result->parameter_names[i];
+    std::printf("  %s off the truth by %.1f of its standard deviations\n", result->parameter_names[i].c_str(),
+                std::abs(result->parameters[i] - true_values[i]) / result->standard_deviations[i]);
+  }
+  for (std::size_t i = 0; i < 4; ++i) {
+    EXPECT_NEAR(result->parameters[i], true_values[i], 0.005 * true_values[i]) << result->parameter_names[i];
+    EXPECT_NEAR(result->parameters[i], true_values[i], 3 * result->standard_deviations[i]) << result->parameter_names[i];
+  }
+  // The four coefficients trade off against one another, and each is 2.4-3.2 of its deviations off
+  // here (the corner finder's error on a curved board is not independent noise, which the
+  // deviations assume); the lens they make together puts a ray within a pixel of the truth.
+  double worst = 0;
+  for (int y = 60; y < truth.height - 60; y += 20) {
+    for (int x = 80; x < truth.width - 80; x += 20) {
+      const std::optional<Eigen::Vector3d> ray = truth.Unproject({x, y});
+      ASSERT_TRUE(ray.has_value());
+      worst = std::max(worst, (k.Project(*ray) - Eigen::Vector2d(x, y)).norm());
+    }
+  }
+  EXPECT_LT(worst, 1.0);
 }
 
 TEST(BoardCalibration, TooFewViewsIsAClearErrorNotACalibration) {

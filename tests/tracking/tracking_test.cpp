@@ -797,6 +797,76 @@ TEST(Tracker, AProposalWhoseBestIntegerSeedMatchesWorseThanTheSeedLimitIsNotRefi
   EXPECT_NE(why.find("seed"), std::string::npos) << why;
 }
 
+// The synthetic object tracked for 4 frames; a card hides its left part from frame 4 on and a
+// second card its right part in frame 6 as well; in frame 7 both are gone and every feature lost
+// under either card is proposed where the ground truth puts it. Which ids resumed, and which were
+// lost under each card.
+struct TwoCardRefind {
+  std::set<std::uint64_t> lost_early, lost_late, resumed;
+};
+TwoCardRefind RefindAfterTwoCards(const TrackerOptions& options) {
+  TwoCardRefind out;
+  Expected<std::unique_ptr<capture::FrameSource>> source = capture::OpenSource("synthetic:object?frames=12&noise=0.5");
+  EXPECT_TRUE(source.ok());
+  if (!source.ok() || !(*source)->Start().ok()) return out;
+  std::vector<capture::Frame> frames;
+  while (true) {
+    Expected<capture::Frame> f = (*source)->Next(std::chrono::milliseconds(5000));
+    if (!f.ok()) break;
+    frames.push_back(std::move(*f));
+  }
+  Tracker tracker(options);
+  TrackedFrame before = tracker.Track(frames[0].grey);
+  for (int i = 1; i < 4; ++i) before = tracker.Track(frames[static_cast<std::size_t>(i)].grey);
+  const cv::Rect left(180, 140, 130, 200), right(330, 140, 130, 200);
+  auto covered = [&](int i, bool both) {
+    cv::Mat grey = frames[static_cast<std::size_t>(i)].grey.clone();
+    grey(left).setTo(cv::Scalar(128));
+    if (both) grey(right).setTo(cv::Scalar(128));
+    return grey;
+  };
+  std::vector<LostFeature> lost;
+  for (int i = 4; i < 7; ++i) {
+    const TrackedFrame t = tracker.Track(covered(i, i == 6));
+    for (const LostFeature& l : t.lost) (i < 6 ? out.lost_early : out.lost_late).insert(l.id.value());
+  }
+  const capture::GroundTruth& gt3 = *frames[3].ground_truth;
+  const capture::GroundTruth& gt7 = *frames[7].ground_truth;
+  for (const Observation& o : before.observations) {
+    if (!out.lost_early.count(o.id.value()) && !out.lost_late.count(o.id.value())) continue;
+    const std::optional<Eigen::Vector3d> point = gt3.LiftByRay({o.x, o.y});
+    if (!point) continue;
+    if (const std::optional<Eigen::Vector2d> p = gt7.Project(*point)) tracker.ProposeRefind(o.id, *p);
+  }
+  for (FeatureId id : tracker.Track(frames[7].grey).resumed) out.resumed.insert(id.value());
+  return out;
+}
+
+TEST(Tracker, WithARefindBudgetTheMostRecentlyLostFeaturesAreSearchedFirst) {
+  const TwoCardRefind all = RefindAfterTwoCards(TrackerOptions());
+  std::size_t early_back = 0, late_back = 0;
+  for (std::uint64_t id : all.resumed) (all.lost_early.count(id) ? early_back : late_back) += 1;
+  std::printf("lost under the first card %zu, the second %zu; without a budget %zu and %zu come back\n", all.lost_early.size(),
+              all.lost_late.size(), early_back, late_back);
+  ASSERT_GT(early_back, 5u);
+  ASSERT_GT(late_back, 5u);
+  // A budget of as many proposals as the second card hid: only features it hid come back.
+  TrackerOptions budget;
+  budget.refind_max_proposals = static_cast<int>(all.lost_late.size());
+  const TwoCardRefind limited = RefindAfterTwoCards(budget);
+  std::size_t late_limited = 0;
+  for (std::uint64_t id : limited.resumed) {
+    EXPECT_TRUE(limited.lost_late.count(id)) << id << " was lost under the first card";
+    late_limited += limited.lost_late.count(id);
+  }
+  EXPECT_GE(late_limited, late_back * 9 / 10);
+  TrackerOptions negative;
+  negative.refind_max_proposals = -1;
+  std::string why;
+  EXPECT_FALSE(negative.IsValid(&why));
+  EXPECT_NE(why.find("refind_max_proposals"), std::string::npos) << why;
+}
+
 TEST(LucasKanade, TheBestIntegerOffsetReportsItsResidue) {
   const cv::Mat a = AsFloat(Texture(160, 120, 4));
   const cv::Mat b = AsFloat(Shifted(Texture(160, 120, 4), 3.4, -2.2, 0.85, 20));

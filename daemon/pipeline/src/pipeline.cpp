@@ -283,6 +283,7 @@ bool PipelineOptions::IsValid(std::string* error) const {
   }
   if (frame_queue < 1 || live_frame_queue < 1) return fail("frame_queue and live_frame_queue must be at least 1");
   if (live_mapper_niceness < 0 || live_mapper_niceness > 19) return fail("live_mapper_niceness must be 0-19 (it only lowers the mapper's priority)");
+  if (live_refind_max_proposals < 0) return fail("live_refind_max_proposals must be >= 0 (0: no limit)");
   if (!live_turn.IsValid(&why)) return fail("live_turn: " + why);
   if (keyframe_interval < 0) return fail("keyframe_interval must be >= 0 (0: by image motion)");
   if (max_pending_windows < 1) return fail("max_pending_windows must be at least 1");
@@ -449,7 +450,9 @@ void Pipeline::MaybePublishPreview(const capture::Frame& frame) {
 }
 
 void Pipeline::TrackingLoop() {
-  tracking::Tracker tracker(options_.tracker);
+  tracking::TrackerOptions tracker_options = options_.tracker;
+  if (info_.live) tracker_options.refind_max_proposals = options_.live_refind_max_proposals;
+  tracking::Tracker tracker(tracker_options);
   auto window_start = std::chrono::steady_clock::now();
   std::uint64_t window_frames = 0;
   std::optional<std::pair<int, int>> size;
@@ -600,6 +603,8 @@ void Pipeline::TrackingLoop() {
     const double latency_ms =
         std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - frame->received).count();
     pose.set_latency_ms(latency_ms);
+    // Out before the new features are detected and the preview encoded: neither changes it.
+    publisher_->Pose(std::move(pose));
     const std::size_t tracked_before_detection = tracked.observations.size();
     tracker.DetectNewFeatures(&tracked);
     add_observations(tracked_before_detection);
@@ -627,7 +632,6 @@ void Pipeline::TrackingLoop() {
     for (const tracking::LostFeature& l : tracked.lost) batch.add_lost(l.id.value());
     for (FeatureId id : tracked.resumed) batch.add_resumed(id.value());
     publisher_->Tracks(std::move(batch));
-    publisher_->Pose(std::move(pose));
     const bool keyframe = options_.reconstruct && keyframes.Consider(mapped.observations).keyframe;
     if (keyframe) {
       if (lockstep) {

@@ -66,6 +66,44 @@ std::vector<double> ViewErrors(const std::vector<std::vector<cv::Point3f>>& obje
   return errors;
 }
 
+// One standard deviation of each of fx fy cx cy k1..k4 after a fisheye solve, which OpenCV does
+// not give: the Gauss-Newton normal matrix of every corner's reprojection at the solution
+// (cv::fisheye::projectPoints's Jacobian), each view's pose eliminated by its Schur complement,
+// inverted and scaled by the residual variance over the degrees of freedom left, as
+// cv::calibrateCamera computes its own.
+cv::Mat FisheyeDeviations(const std::vector<std::vector<cv::Point3f>>& objects,
+                          const std::vector<std::vector<cv::Point2f>>& images, const std::vector<cv::Mat>& rvecs,
+                          const std::vector<cv::Mat>& tvecs, const cv::Mat& camera, const cv::Mat& distortion) {
+  constexpr int kIntrinsics = 8;  // fx fy cx cy k1 k2 k3 k4 (skew fixed)
+  constexpr int kPose = 6;        // the view's rotation vector and translation
+  cv::Mat reduced = cv::Mat::zeros(kIntrinsics, kIntrinsics, CV_64F);
+  double squared_error = 0;
+  std::size_t residuals = 0;
+  for (std::size_t v = 0; v < objects.size(); ++v) {
+    std::vector<cv::Point2f> projected;
+    cv::Mat jacobian;  // 2n x 15: focal 2, centre 2, k 4, rotation 3, translation 3, skew 1
+    cv::fisheye::projectPoints(objects[v], projected, rvecs[v], tvecs[v], camera, distortion, 0.0, jacobian);
+    const cv::Mat intrinsic = jacobian.colRange(0, kIntrinsics);
+    const cv::Mat pose = jacobian.colRange(kIntrinsics, kIntrinsics + kPose);
+    const cv::Mat cross = intrinsic.t() * pose;
+    cv::Mat pose_inverse;
+    if (cv::invert(pose.t() * pose, pose_inverse, cv::DECOMP_CHOLESKY) == 0) return cv::Mat();
+    reduced += intrinsic.t() * intrinsic - cross * pose_inverse * cross.t();
+    for (std::size_t i = 0; i < projected.size(); ++i) {
+      const cv::Point2f d = projected[i] - images[v][i];
+      squared_error += static_cast<double>(d.x) * d.x + static_cast<double>(d.y) * d.y;
+    }
+    residuals += 2 * projected.size();
+  }
+  const std::size_t parameters = kIntrinsics + kPose * objects.size();
+  cv::Mat covariance;
+  if (residuals <= parameters || cv::invert(reduced, covariance, cv::DECOMP_CHOLESKY) == 0) return cv::Mat();
+  const double variance = squared_error / static_cast<double>(residuals - parameters);
+  cv::Mat deviations(kIntrinsics, 1, CV_64F);
+  for (int i = 0; i < kIntrinsics; ++i) deviations.at<double>(i) = std::sqrt(std::max(0.0, covariance.at<double>(i, i) * variance));
+  return deviations;
+}
+
 struct Solve {
   double rms = 0;
   cv::Mat camera, distortion, deviations;
@@ -95,6 +133,7 @@ Expected<Solve> RunSolve(CalibrationModel model, const std::vector<std::vector<c
   }
   if (!std::isfinite(s.rms)) return Status(StatusCode::kNumerical, "the calibration solve did not converge");
   s.view_rms = ViewErrors(objects, images, rvecs, tvecs, s.camera, s.distortion, model == CalibrationModel::kFisheye);
+  if (model == CalibrationModel::kFisheye) s.deviations = FisheyeDeviations(objects, images, rvecs, tvecs, s.camera, s.distortion);
   return s;
 }
 
@@ -474,6 +513,8 @@ Expected<CalibrationResult> BoardCalibrator::Calibrate() const {
     k.model = DistortionModel::kFisheye;
     k.k1 = coefficient(0), k.k2 = coefficient(1), k.k3 = coefficient(2), k.k4 = coefficient(3);
     for (const char* name : {"k1", "k2", "k3", "k4"}) result.parameter_names.emplace_back(name);
+    // fx fy cx cy k1..k4, in the order of parameter_names; none when the normal matrix is singular.
+    for (int i = 0; i < solve->deviations.rows; ++i) result.standard_deviations.push_back(solve->deviations.at<double>(i));
   } else {
     k.model = DistortionModel::kBrown;
     k.k1 = coefficient(0), k.k2 = coefficient(1), k.p1 = coefficient(2), k.p2 = coefficient(3), k.k3 = coefficient(4);

@@ -70,6 +70,7 @@ bool TrackerOptions::IsValid(std::string* error) const {
     return fail("re-finding: search radius and memory must be >= 0, the offset positive");
   }
   if (!(refind_seed_max_residue_factor >= 0)) return fail("re-finding: the seed's residue factor must be >= 0 (0: refine every proposal)");
+  if (refind_max_proposals < 0) return fail("re-finding: refind_max_proposals must be >= 0 (0: no limit)");
   if (!(detector.min_distance > 0) || detector.grid < 0) return fail("detector: min_distance must be positive, grid >= 0");
   return true;
 }
@@ -94,6 +95,30 @@ bool Tracker::ProposeRefind(FeatureId id, const Eigen::Vector2d& predicted) {
   if (memory_.count(id.value()) == 0) return false;
   proposals_.emplace_back(id, predicted);
   return true;
+}
+
+void Tracker::LimitRefindProposals() {
+  const int budget = options_.refind_max_proposals;
+  if (budget <= 0 || static_cast<int>(proposals_.size()) <= budget) return;
+  // The frame each proposal's feature was lost in (unknown ids: never searched anyway).
+  std::vector<std::pair<std::int64_t, std::size_t>> by_recency;
+  by_recency.reserve(proposals_.size());
+  for (std::size_t i = 0; i < proposals_.size(); ++i) {
+    auto it = memory_.find(proposals_[i].first.value());
+    by_recency.emplace_back(it == memory_.end() ? std::numeric_limits<std::int64_t>::min() : it->second.lost_frame, i);
+  }
+  // Most recently lost first; ties in the caller's order. The kept ones keep the caller's order,
+  // which decides who claims a place first.
+  std::nth_element(by_recency.begin(), by_recency.begin() + budget, by_recency.end(), [](const auto& a, const auto& b) {
+    return a.first != b.first ? a.first > b.first : a.second < b.second;
+  });
+  std::vector<bool> keep(proposals_.size(), false);
+  for (int k = 0; k < budget; ++k) keep[by_recency[static_cast<std::size_t>(k)].second] = true;
+  std::size_t kept = 0;
+  for (std::size_t i = 0; i < proposals_.size(); ++i) {
+    if (keep[i]) proposals_[kept++] = proposals_[i];
+  }
+  proposals_.resize(kept);
 }
 
 std::vector<FeatureId> Tracker::RefindableIds() const {
@@ -435,6 +460,7 @@ TrackedFrame Tracker::TrackWithoutDetecting(const cv::Mat& grey, FrameId frame, 
   const double seed_max_ssd = options_.refind_seed_max_residue_factor > 0
                                   ? std::pow(options_.refind_seed_max_residue_factor * options_.refind_max_residue_rms, 2) * area
                                   : std::numeric_limits<double>::infinity();
+  LimitRefindProposals();
   ForEachIndex(proposals_.size(), [&](std::size_t i) {
     const auto& [id, predicted] = proposals_[i];
     auto it = memory_.find(id.value());

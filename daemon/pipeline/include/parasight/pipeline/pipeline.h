@@ -66,6 +66,11 @@ struct PipelineOptions {
   // so the tracking thread takes a core whenever a frame is there and the live pose never waits
   // for a block. Replays keep the mapper at the process's niceness (the tracker waits for it).
   int live_mapper_niceness = 10;
+  // A live source: the tracker searches at most this many re-finding proposals a frame, the most
+  // recently lost first (tracker.refind_max_proposals; replays search every one). A hand-held
+  // camera turning in place can have several hundred lost features with map points in view, and
+  // each costs about 20 microseconds.
+  int live_refind_max_proposals = 100;
   std::chrono::milliseconds stats_interval{1000};
   bool reconstruct = true;      // false: tracks only, every pose POSE_INITIALISING
   reconstruction::MapperOptions mapper = DefaultMapperOptions();

@@ -121,8 +121,9 @@ struct CalibrationResult {
   int views_used = 0;
   int views_dropped = 0;                // as outliers after the first solve
   std::vector<double> view_rms_px;      // per view used
-  // One standard deviation of each estimated parameter (OpenCV's, from the solve's Jacobian and
-  // residual), named as in `parameter_names`; empty for the fisheye model (OpenCV does not give one).
+  // One standard deviation of each estimated parameter, named as in `parameter_names`: from the
+  // solve's Jacobian and residual (OpenCV's for the pinhole models; computed the same way for the
+  // fisheye model, where OpenCV gives none).
   std::vector<std::string> parameter_names;
   std::vector<double> parameters;
   std::vector<double> standard_deviations;

@@ -98,6 +98,11 @@ struct TrackerOptions {
   // true match from at most about twice the threshold, and two thirds of the proposals on a
   // hand-held sequence (TUM fr1_rpy, a hundred or more a frame) fail on their residue. 0: refine every one.
   double refind_seed_max_residue_factor = 2.0;
+  // At most this many proposals are searched in a frame, the most recently lost features first
+  // (0: every one). A feature lost a frame ago comes back about 60 times as often as one lost
+  // two seconds ago and each search costs the same, so a budget bounds the frame's time where
+  // that matters (a live source) and keeps most of the features that come back.
+  int refind_max_proposals = 0;
 
   // False, with the reason in *error, for settings the tracker cannot run with (an even or tiny
   // window, no pyramid, fewer features wanted than kept, non-positive thresholds). The Tracker
@@ -216,6 +221,8 @@ class Tracker {
   std::vector<Feature> features_;
   std::unordered_map<FeatureId::Value, Memory> memory_;
   std::vector<std::pair<FeatureId, Eigen::Vector2d>> proposals_;
+  // Keeps the refind_max_proposals most recently lost of proposals_.
+  void LimitRefindProposals();
   std::uint64_t next_id_ = 0;
   std::int64_t frame_index_ = 0;
   cv::Mat detect_in_;  // the frame TrackWithoutDetecting() last took, until DetectNewFeatures()
