@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <vector>
 
 #include <opencv2/calib3d.hpp>
@@ -36,6 +37,20 @@ BoardCalibratorOptions NineBySix() {
   return o;
 }
 
+// The farthest a recovered lens puts the true ray of a pixel from that pixel, over a grid inside the
+// image's border (where the board's views were); infinity when the truth has no ray there.
+double WorstRayErrorPx(const Intrinsics& truth, const Intrinsics& recovered) {
+  double worst = 0;
+  for (int y = 60; y < truth.height - 60; y += 20) {
+    for (int x = 80; x < truth.width - 80; x += 20) {
+      const std::optional<Eigen::Vector3d> ray = truth.Unproject({x, y});
+      if (!ray) return std::numeric_limits<double>::infinity();
+      worst = std::max(worst, (recovered.Project(*ray) - Eigen::Vector2d(x, y)).norm());
+    }
+  }
+  return worst;
+}
+
 TEST(BoardCalibration, RecoversTheSyntheticLensWithinHalfAPercentAndItsReportedUncertainty) {
   SyntheticCamera camera(BoardCamera());
   BoardCalibratorOptions options = NineBySix();
@@ -63,16 +78,8 @@ TEST(BoardCalibration, RecoversTheSyntheticLensWithinHalfAPercentAndItsReportedU
     EXPECT_NEAR(result->parameters[i], true_lens[i - 4], 3 * result->standard_deviations[i]) << result->parameter_names[i];
     EXPECT_GT(result->standard_deviations[i], 0.0);
   }
-  // Where the views were, the recovered lens puts a ray within a tenth of a pixel of the truth.
-  double worst = 0;
-  for (int y = 60; y < truth.height - 60; y += 20) {
-    for (int x = 80; x < truth.width - 80; x += 20) {
-      const std::optional<Eigen::Vector3d> ray = truth.Unproject({x, y});
-      ASSERT_TRUE(ray.has_value());
-      worst = std::max(worst, (k.Project(*ray) - Eigen::Vector2d(x, y)).norm());
-    }
-  }
-  EXPECT_LT(worst, 0.5);
+  // Where the views were, the recovered lens puts a ray within half a pixel of the truth.
+  EXPECT_LT(WorstRayErrorPx(truth, k), 0.5);
 }
 
 TEST(BoardCalibration, OpenCVsFisheyeJacobianUnderTheDeviationsAgreesWithFiniteDifferences) {
@@ -150,15 +157,7 @@ TEST(BoardCalibration, RecoversASyntheticFisheyeLensWithinHalfAPercentAndReports
   // The four coefficients trade off against one another, and each is 2.4-3.2 of its deviations off
   // here (the corner finder's error on a curved board is not independent noise, which the
   // deviations assume); the lens they make together puts a ray within a pixel of the truth.
-  double worst = 0;
-  for (int y = 60; y < truth.height - 60; y += 20) {
-    for (int x = 80; x < truth.width - 80; x += 20) {
-      const std::optional<Eigen::Vector3d> ray = truth.Unproject({x, y});
-      ASSERT_TRUE(ray.has_value());
-      worst = std::max(worst, (k.Project(*ray) - Eigen::Vector2d(x, y)).norm());
-    }
-  }
-  EXPECT_LT(worst, 1.0);
+  EXPECT_LT(WorstRayErrorPx(truth, k), 1.0);
 }
 
 TEST(BoardCalibration, TooFewViewsIsAClearErrorNotACalibration) {

@@ -726,6 +726,21 @@ TEST(Tracker, ResultsDoNotDependOnTheNumberOfThreads) {
   }
 }
 
+// The first 12 frames of the synthetic object, with their ground truth.
+std::vector<capture::Frame> SyntheticObjectFrames() {
+  std::vector<capture::Frame> frames;
+  Expected<std::unique_ptr<capture::FrameSource>> source = capture::OpenSource("synthetic:object?frames=12&noise=0.5");
+  EXPECT_TRUE(source.ok());
+  if (!source.ok() || !(*source)->Start().ok()) return frames;
+  while (true) {
+    Expected<capture::Frame> f = (*source)->Next(std::chrono::milliseconds(5000));
+    if (!f.ok()) break;
+    frames.push_back(std::move(*f));
+  }
+  EXPECT_EQ(frames.size(), 12u);
+  return frames;
+}
+
 // Tracks the synthetic object for 7 frames, covers the middle of frame 6 with a flat card, proposes
 // the features lost under it where the ground truth puts them in frame 7 (1.8 px off) and tracks
 // frame 7: the frame, and each proposed feature's true position there.
@@ -735,15 +750,8 @@ struct CardRefind {
 };
 CardRefind RefindAfterACard(const TrackerOptions& options) {
   CardRefind out;
-  Expected<std::unique_ptr<capture::FrameSource>> source = capture::OpenSource("synthetic:object?frames=12&noise=0.5");
-  EXPECT_TRUE(source.ok());
-  if (!source.ok() || !(*source)->Start().ok()) return out;
-  std::vector<capture::Frame> frames;
-  while (true) {
-    Expected<capture::Frame> f = (*source)->Next(std::chrono::milliseconds(5000));
-    if (!f.ok()) break;
-    frames.push_back(std::move(*f));
-  }
+  const std::vector<capture::Frame> frames = SyntheticObjectFrames();
+  if (frames.size() < 8) return out;
   Tracker tracker(options);
   TrackedFrame first = tracker.Track(frames[0].grey);
   for (int i = 1; i < 6; ++i) first = tracker.Track(frames[static_cast<std::size_t>(i)].grey);
@@ -806,15 +814,8 @@ struct TwoCardRefind {
 };
 TwoCardRefind RefindAfterTwoCards(const TrackerOptions& options) {
   TwoCardRefind out;
-  Expected<std::unique_ptr<capture::FrameSource>> source = capture::OpenSource("synthetic:object?frames=12&noise=0.5");
-  EXPECT_TRUE(source.ok());
-  if (!source.ok() || !(*source)->Start().ok()) return out;
-  std::vector<capture::Frame> frames;
-  while (true) {
-    Expected<capture::Frame> f = (*source)->Next(std::chrono::milliseconds(5000));
-    if (!f.ok()) break;
-    frames.push_back(std::move(*f));
-  }
+  const std::vector<capture::Frame> frames = SyntheticObjectFrames();
+  if (frames.size() < 8) return out;
   Tracker tracker(options);
   TrackedFrame before = tracker.Track(frames[0].grey);
   for (int i = 1; i < 4; ++i) before = tracker.Track(frames[static_cast<std::size_t>(i)].grey);
