@@ -216,6 +216,26 @@ TEST(Pipeline, RefusesALiveMapperNicenessOutsideTheRangeThatOnlyLowersItsPriorit
   EXPECT_FALSE(options.IsValid(&why));
 }
 
+TEST(Pipeline, RefusesABadSettingOfWhatItHoldsWithTheSettingsName) {
+  std::string why;
+  PipelineOptions reobserver;
+  reobserver.reobserver.max_distortion = 0.5;
+  EXPECT_FALSE(reobserver.IsValid(&why));
+  EXPECT_NE(why.find("max_distortion"), std::string::npos) << why;
+  PipelineOptions loops;
+  loops.loop_finder.max_distance_ratio = 0;
+  EXPECT_FALSE(loops.IsValid(&why));
+  EXPECT_NE(why.find("max_distance_ratio"), std::string::npos) << why;
+  PipelineOptions live_points;
+  live_points.live_points.max_rms_px = 0;
+  EXPECT_FALSE(live_points.IsValid(&why));
+  EXPECT_NE(why.find("max_rms_px"), std::string::npos) << why;
+  PipelineOptions detector;
+  detector.tracker.detector.relative_threshold = 1.5;
+  EXPECT_FALSE(detector.IsValid(&why));
+  EXPECT_NE(why.find("relative_threshold"), std::string::npos) << why;
+}
+
 TEST(Pipeline, RefusesANegativeLiveRefindBudget) {
   PipelineOptions options;
   std::string why;

@@ -10,6 +10,7 @@
 #include <Eigen/Geometry>
 
 #include "low_fill_sequence.h"
+#include "parasight/reconstruction/live_points.h"
 #include "parasight/reconstruction/mapper.h"
 #include "parasight/reconstruction/similarity.h"
 
@@ -79,6 +80,15 @@ TEST(Mapper, TheDefaultsAreValidAndSettingsTheMapperCannotWorkWithAreRefusedWith
   refused(WindowedOptions(), [](WindowedOptions& o) { o.focal_search_factors = {1.0, -2.0}; }, "focal_search_factors");
   refused(RefinerOptions(), [](RefinerOptions& o) { o.pre_release_function_tolerance = 2; }, "pre_release_function_tolerance");
   refused(ResectionOptions(), [](ResectionOptions& o) { o.inlier_px = 0; }, "inlier_px");
+  // The structs they hold, each through its holder.
+  refused(MapperOptions(), [](MapperOptions& o) { o.loops.max_correction_deg = 0; }, "max_correction_deg");
+  refused(MapperOptions(), [](MapperOptions& o) { o.loops.resection.min_inlier_fraction = 2; }, "min_inlier_fraction");
+  refused(MapperOptions(), [](MapperOptions& o) { o.loops.resection.resection.inlier_px = -1; }, "inlier_px");
+  refused(MapperOptions(), [](MapperOptions& o) { o.windows.merging.search_radius_px = 0; }, "track merging");
+  refused(MapperOptions(), [](MapperOptions& o) { o.windows.rotation_focal.sharpness = 1; }, "sharpness");
+  refused(MapperOptions(), [](MapperOptions& o) { o.windows.rotation_focal.max_factor = 0.1; }, "min_factor < max_factor");
+  EXPECT_TRUE(LivePointsOptions().IsValid(&why)) << why;
+  refused(LivePointsOptions(), [](LivePointsOptions& o) { o.min_views = 1; }, "min_views");
 }
 
 TEST(Mapper, BuildsTheMapBlockByBlockAsFramesArriveAndMatchesTheTruth) {

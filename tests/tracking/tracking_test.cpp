@@ -9,6 +9,7 @@
 #include <map>
 #include <optional>
 #include <set>
+#include <string>
 #include <tuple>
 
 #include <opencv2/core/utility.hpp>
@@ -866,6 +867,34 @@ TEST(Tracker, WithARefindBudgetTheMostRecentlyLostFeaturesAreSearchedFirst) {
   std::string why;
   EXPECT_FALSE(negative.IsValid(&why));
   EXPECT_NE(why.find("refind_max_proposals"), std::string::npos) << why;
+}
+
+// Each settings struct of the tracking layer: its defaults pass, one setting out of range fails with
+// a reason naming that setting, and the struct that holds it (TrackerOptions) fails with the same.
+template <typename Options, typename Break>
+void ExpectRefusedNaming(const char* what, Break&& break_it, const std::string& name) {
+  Options options;
+  std::string why;
+  EXPECT_TRUE(options.IsValid(&why)) << what << ": " << why;
+  break_it(options);
+  EXPECT_FALSE(options.IsValid(&why)) << what;
+  EXPECT_NE(why.find(name), std::string::npos) << what << ": " << why;
+}
+
+TEST(TrackingOptions, EachSettingOutOfRangeIsRefusedWithItsName) {
+  ExpectRefusedNaming<LucasKanadeOptions>("lk", [](auto& o) { o.max_iterations = 0; }, "max_iterations");
+  ExpectRefusedNaming<AffineAlignmentOptions>("affine", [](auto& o) { o.epsilon = 0; }, "epsilon");
+  ExpectRefusedNaming<HierarchicalFlowOptions>("flow", [](auto& o) { o.k = 1.5; }, "k must");
+  ExpectRefusedNaming<HierarchicalFlowOptions>("flow lk", [](auto& o) { o.lk.epsilon = -1; }, "epsilon");
+  ExpectRefusedNaming<FeatureDetectorOptions>("detector", [](auto& o) { o.window = 12; }, "window");
+  ExpectRefusedNaming<FeatureDetectorOptions>("detector share", [](auto& o) { o.cell_share = 0.5; }, "cell_share");
+  ExpectRefusedNaming<ReobserverOptions>("reobserver", [](auto& o) { o.max_distortion = 0.9; }, "max_distortion");
+  ExpectRefusedNaming<LoopFinderOptions>("loops", [](auto& o) { o.max_hamming_distance = 300; }, "max_hamming_distance");
+  ExpectRefusedNaming<LoopFinderOptions>("loops inliers", [](auto& o) { o.min_inliers = 3; }, "min_inliers");
+  // The tracker checks what it holds.
+  ExpectRefusedNaming<TrackerOptions>("tracker detector", [](auto& o) { o.detector.min_gradient = -1; }, "min_gradient");
+  ExpectRefusedNaming<TrackerOptions>("tracker flow", [](auto& o) { o.flow.grid_spacing = 0; }, "grid_spacing");
+  ExpectRefusedNaming<TrackerOptions>("tracker affine", [](auto& o) { o.affine.max_iterations = 0; }, "affine alignment");
 }
 
 TEST(LucasKanade, TheBestIntegerOffsetReportsItsResidue) {

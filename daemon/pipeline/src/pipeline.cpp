@@ -278,7 +278,8 @@ bool PipelineOptions::IsValid(std::string* error) const {
     return false;
   };
   std::string why;
-  if (!keyframes.IsValid(&why) || !tracker.IsValid(&why) || (reconstruct && !mapper.IsValid(&why)) || !resection.IsValid(&why)) {
+  if (!keyframes.IsValid(&why) || !tracker.IsValid(&why) || (reconstruct && !mapper.IsValid(&why)) || !resection.IsValid(&why) ||
+      !reobserver.IsValid(&why) || !loop_finder.IsValid(&why)) {
     return fail(why);
   }
   if (frame_queue < 1 || live_frame_queue < 1) return fail("frame_queue and live_frame_queue must be at least 1");
@@ -288,9 +289,7 @@ bool PipelineOptions::IsValid(std::string* error) const {
   if (keyframe_interval < 0) return fail("keyframe_interval must be >= 0 (0: by image motion)");
   if (max_pending_windows < 1) return fail("max_pending_windows must be at least 1");
   if (live_points_below < 0 || lockstep_lag_keyframes < 0) return fail("live_points_below and lockstep_lag_keyframes must be >= 0");
-  if (live_points.history_frames < 2 || live_points.min_views < 2 || live_points.max_points == 0) {
-    return fail("live_points: history_frames and min_views at least 2, max_points at least 1");
-  }
+  if (!live_points.IsValid(&why)) return fail(why);
   if (reobserve_rounds < 0 || reobserve_min_gap_keyframes < 0 || reobserve_iterations < 0 || !(reobserve_max_angle_deg > 0)) {
     return fail("reobserve: rounds, gap and iterations >= 0, max angle positive");
   }

@@ -87,4 +87,10 @@ void LivePoints::Clear() {
   order_.clear();
 }
 
+bool LivePointsOptions::IsValid(std::string* error) const {
+  if (history_frames >= 2 && min_views >= 2 && max_points >= 1 && min_parallax_deg >= 0 && max_rms_px > 0) return true;
+  if (error) *error = "live points: history_frames and min_views at least 2, max_points at least 1, min_parallax_deg >= 0, max_rms_px positive";
+  return false;
+}
+
 }  // namespace parasight::reconstruction

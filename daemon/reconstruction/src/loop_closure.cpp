@@ -265,4 +265,30 @@ void Mapper::JoinTracks(const std::vector<std::pair<std::uint64_t, std::uint64_t
   for (const auto& [track, unused] : parent) aliases_[track] = find(track);
 }
 
+bool RobustResectionOptions::IsValid(std::string* error) const {
+  auto fail = [&](const std::string& why) {
+    if (error) *error = "robust resection: " + why;
+    return false;
+  };
+  if (min_inliers < 4 || sample_rounds < 1) return fail("min_inliers must be at least 4 and sample_rounds at least 1");
+  if (!(sample_inlier_px > 0) || !(inlier_px > 0) || !(max_rms_px > 0)) return fail("sample_inlier_px, inlier_px and max_rms_px must be positive");
+  if (!(min_inlier_fraction >= 0 && min_inlier_fraction <= 1)) return fail("min_inlier_fraction must be in [0, 1]");
+  std::string why;
+  if (!resection.IsValid(&why)) return fail(why);
+  return true;
+}
+
+bool LoopClosureOptions::IsValid(std::string* error) const {
+  if (!(max_correction_deg > 0 && max_correction_deg <= 180)) {
+    if (error) *error = "loops: max_correction_deg must be in (0, 180]";
+    return false;
+  }
+  std::string why;
+  if (!resection.IsValid(&why)) {
+    if (error) *error = "loops: " + why;
+    return false;
+  }
+  return true;
+}
+
 }  // namespace parasight::reconstruction

@@ -78,7 +78,7 @@ bool MapperOptions::IsValid(std::string* error) const {
   }
   if (!(max_paste_residual > 0)) return fail("max_paste_residual must be positive");
   if (std::string why; !resection.IsValid(&why)) return fail(why);
-  if (!(loops.max_correction_deg > 0)) return fail("loops.max_correction_deg must be positive");
+  if (std::string why; !loops.IsValid(&why)) return fail(why);
   if (relink_below < 0 || relink_keyframes < 1 || relink_new_keyframes < 1 || relink_min_links < 3) {
     return fail("relink_below >= 0 (0: off), relink_keyframes and relink_new_keyframes >= 1, relink_min_links >= 3");
   }

@@ -103,4 +103,17 @@ RotationFocalSummary EstimateFocalFromRotation(const MeasurementBlock& pixels, d
   return summary;
 }
 
+bool RotationFocalOptions::IsValid(std::string* error) const {
+  auto fail = [&](const std::string& why) {
+    if (error) *error = "rotation_focal: " + why;
+    return false;
+  };
+  if (!(min_factor > 0 && min_factor < max_factor) || candidates < 2) {
+    return fail("the range must be 0 < min_factor < max_factor with at least 2 candidates");
+  }
+  if (min_shared_tracks < 3 || pair_gap < 1) return fail("min_shared_tracks must be at least 3 and pair_gap at least 1");
+  if (!(sharpness > 1) || !(max_misfit_px > 0)) return fail("sharpness must be above 1 and max_misfit_px positive");
+  return true;
+}
+
 }  // namespace parasight::reconstruction

@@ -112,4 +112,10 @@ std::vector<std::pair<int, int>> MergeRevisitedPoints(BundleProblem* problem, co
   return merged;
 }
 
+bool TrackMergingOptions::IsValid(std::string* error) const {
+  if (min_gap_cameras >= 1 && search_radius_px > 0 && max_error_px > 0 && min_observations >= 1) return true;
+  if (error) *error = "track merging: min_gap_cameras and min_observations at least 1, search_radius_px and max_error_px positive";
+  return false;
+}
+
 }  // namespace parasight::reconstruction

@@ -84,9 +84,7 @@ bool WindowedOptions::IsValid(std::string* error) const {
   for (double f : focal_search_factors) {
     if (!(f > 0)) return fail("focal_search_factors must be positive");
   }
-  if (!(rotation_focal.min_factor > 0 && rotation_focal.min_factor < rotation_focal.max_factor) || rotation_focal.candidates < 2) {
-    return fail("rotation_focal: the range must be 0 < min_factor < max_factor with at least 2 candidates");
-  }
+  if (std::string why; !rotation_focal.IsValid(&why) || !merging.IsValid(&why)) return fail(why);
   if (std::string why; !factorizer.IsValid(&why)) return fail(why);
   if (std::string why; !projective.IsValid(&why)) return fail(why);
   return refiner.IsValid(error);

@@ -159,4 +159,10 @@ AffineAlignmentResult ReferenceWindow::Align(const cv::Mat& image, const AffineW
   return result;
 }
 
+bool AffineAlignmentOptions::IsValid(std::string* error) const {
+  if (max_iterations >= 1 && epsilon > 0) return true;
+  if (error) *error = "affine alignment: max_iterations must be at least 1 and epsilon positive (" + std::to_string(max_iterations) + ", " + std::to_string(epsilon) + ")";
+  return false;
+}
+
 }  // namespace parasight::tracking

@@ -180,4 +180,23 @@ std::vector<DetectedFeature> DetectFeatures(const cv::Mat& grey, const std::vect
   return out;
 }
 
+bool FeatureDetectorOptions::IsValid(std::string* error) const {
+  auto fail = [&](const std::string& why) {
+    if (error) *error = "detector: " + why;
+    return false;
+  };
+  if (window < 3 || window % 2 == 0) return fail("window must be odd and at least 3, not " + std::to_string(window));
+  if (score_window < 0 || (score_window > 0 && score_window % 2 == 0)) return fail("score_window must be 0 or odd, not " + std::to_string(score_window));
+  if (!(min_distance > 0)) return fail("min_distance must be positive");
+  if (min_distance_full_width < 0) return fail("min_distance_full_width must be >= 0 (0: never scaled)");
+  if (!(relative_threshold >= 0 && relative_threshold < 1)) return fail("relative_threshold must be in [0, 1)");
+  if (!(min_gradient >= 0)) return fail("min_gradient must be >= 0");
+  if (grid < 0 || !(cell_share >= 1)) return fail("grid must be >= 0 (0: off) and cell_share at least 1");
+  if (!(lifetime_horizon >= 0) || !(loss_hazard >= 0) || !(edge_margin_without_motion >= 0)) {
+    return fail("lifetime_horizon, loss_hazard and edge_margin_without_motion must be >= 0 (0: off)");
+  }
+  if (border < 0) return fail("border must be >= 0");
+  return true;
+}
+
 }  // namespace parasight::tracking

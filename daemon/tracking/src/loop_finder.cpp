@@ -159,4 +159,21 @@ std::vector<LoopLink> LoopFinder::LinkTo(std::uint64_t new_frame_id, const std::
   return links;
 }
 
+bool LoopFinderOptions::IsValid(std::string* error) const {
+  auto fail = [&](const std::string& why) {
+    if (error) *error = "loop finder: " + why;
+    return false;
+  };
+  if (min_gap_keyframes < 1 || candidates_per_keyframe < 1) return fail("min_gap_keyframes and candidates_per_keyframe must be at least 1");
+  if (!(max_axis_angle_deg > 0 && max_axis_angle_deg <= 180)) return fail("max_axis_angle_deg must be in (0, 180]");
+  if (!(max_shared_fraction >= 0 && max_shared_fraction <= 1)) return fail("max_shared_fraction must be in [0, 1]");
+  if (max_hamming_distance < 0 || max_hamming_distance > 256) return fail("max_hamming_distance must be 0-256 (of 256 bits)");
+  if (!(max_distance_ratio > 0 && max_distance_ratio <= 1)) return fail("max_distance_ratio must be in (0, 1]");
+  if (!(ransac_px > 0) || ransac_iterations < 1 || min_inliers < 8) {
+    return fail("ransac_px must be positive, ransac_iterations at least 1, min_inliers at least 8 (a fundamental matrix)");
+  }
+  if (border_px < 0 || max_keyframes < 0) return fail("border_px and max_keyframes must be >= 0");
+  return true;
+}
+
 }  // namespace parasight::tracking

@@ -353,4 +353,10 @@ std::optional<Eigen::Vector2d> BestIntegerOffset(const PatchTemplate& patch, con
   return where;
 }
 
+bool LucasKanadeOptions::IsValid(std::string* error) const {
+  if (max_iterations >= 1 && epsilon > 0) return true;
+  if (error) *error = "Lucas-Kanade: max_iterations must be at least 1 and epsilon positive (" + std::to_string(max_iterations) + ", " + std::to_string(epsilon) + ")";
+  return false;
+}
+
 }  // namespace parasight::tracking

@@ -92,4 +92,19 @@ std::vector<Reobservation> Reobserver::Find(const std::vector<Prediction>& predi
   return out;
 }
 
+bool ReobserverOptions::IsValid(std::string* error) const {
+  auto fail = [&](const std::string& why) {
+    if (error) *error = "re-observation: " + why;
+    return false;
+  };
+  if (window < 3 || window % 2 == 0) return fail("window must be odd and at least 3, not " + std::to_string(window));
+  if (max_keyframes < 0 || search_radius < 0) return fail("max_keyframes and search_radius must be >= 0");
+  if (!(max_offset > 0) || !(max_residue_rms > 0)) return fail("max_offset and max_residue_rms must be positive");
+  if (!(max_distortion >= 1)) return fail("max_distortion must be at least 1 (the largest stretch of the warp)");
+  if (!(min_eigenvalue_per_pixel >= 0)) return fail("min_eigenvalue_per_pixel must be >= 0");
+  std::string why;
+  if (!affine.IsValid(&why)) return fail(why);
+  return true;
+}
+
 }  // namespace parasight::tracking

@@ -131,4 +131,18 @@ FlowEstimate PyramidalFlow(const ImagePyramid& from, const ImagePyramid& to, dou
   return {u * scale, v * scale, confidence};
 }
 
+bool HierarchicalFlowOptions::IsValid(std::string* error) const {
+  auto fail = [&](const std::string& why) {
+    if (error) *error = "sparse flow: " + why;
+    return false;
+  };
+  if (window < 3 || window % 2 == 0) return fail("window must be odd and at least 3, not " + std::to_string(window));
+  if (grid_spacing < 1) return fail("grid_spacing must be at least 1, not " + std::to_string(grid_spacing));
+  if (!(k >= 0 && k <= 1)) return fail("k must be in [0, 1], not " + std::to_string(k));
+  if (finest_level < 0) return fail("finest_level must be >= 0, not " + std::to_string(finest_level));
+  std::string why;
+  if (!lk.IsValid(&why)) return fail(why);
+  return true;
+}
+
 }  // namespace parasight::tracking

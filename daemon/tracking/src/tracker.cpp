@@ -71,7 +71,8 @@ bool TrackerOptions::IsValid(std::string* error) const {
   }
   if (!(refind_seed_max_residue_factor >= 0)) return fail("re-finding: the seed's residue factor must be >= 0 (0: refine every proposal)");
   if (refind_max_proposals < 0) return fail("re-finding: refind_max_proposals must be >= 0 (0: no limit)");
-  if (!(detector.min_distance > 0) || detector.grid < 0) return fail("detector: min_distance must be positive, grid >= 0");
+  std::string why;
+  if (!detector.IsValid(&why) || !flow.IsValid(&why) || !lk.IsValid(&why) || !affine.IsValid(&why)) return fail(why);
   return true;
 }
 

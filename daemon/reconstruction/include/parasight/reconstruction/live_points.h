@@ -6,6 +6,7 @@
 // live pose has seen from enough of its own recent poses, with enough parallax, are triangulated
 // here and resected against alongside the map's points, until the map has them.
 
+#include <string>
 #include <cstdint>
 #include <deque>
 #include <unordered_map>
@@ -24,6 +25,9 @@ struct LivePointsOptions {
   double min_parallax_deg = 2.0;   // between its first and last rays
   double max_rms_px = 1.5;         // of the triangulated point over its views
   std::size_t max_points = 3000;   // the oldest go first beyond this
+
+  // False, with the reason in *error, for settings that cannot run.
+  bool IsValid(std::string* error = nullptr) const;
 };
 
 struct LivePointsSummary {

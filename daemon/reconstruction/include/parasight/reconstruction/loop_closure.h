@@ -11,6 +11,7 @@
 // its robust loss. The linked tracks are then joined into one point each, the old track's id kept,
 // and the refinement closes what remains.
 
+#include <string>
 #include <cstdint>
 #include <functional>
 #include <map>
@@ -43,6 +44,9 @@ struct RobustResectionOptions {
   double min_inlier_fraction = 0.25;
   double max_rms_px = 2.5;
   ResectionOptions resection;  // max_iterations at least 30 and min_points = min_inliers are imposed
+
+  // False, with the reason in *error, for settings that cannot run.
+  bool IsValid(std::string* error = nullptr) const;
 };
 
 struct RobustResection {
@@ -59,6 +63,9 @@ struct LoopClosureOptions {
   bool enabled = true;
   RobustResectionOptions resection;  // of a newer keyframe against the old points its links name
   double max_correction_deg = 25.0;  // a larger one is taken for a wrong loop
+
+  // False, with the reason in *error, for settings that cannot run.
+  bool IsValid(std::string* error = nullptr) const;
 };
 
 struct LoopClosureSummary {

@@ -26,6 +26,9 @@ struct RotationFocalOptions {
   int pair_gap = 3;
   double sharpness = 1.3;
   double max_misfit_px = 6.0;  // a larger misfit at the minimum: the motion is not a rotation
+
+  // False, with the reason in *error, for settings that cannot run.
+  bool IsValid(std::string* error = nullptr) const;
 };
 
 struct RotationFocalSummary {

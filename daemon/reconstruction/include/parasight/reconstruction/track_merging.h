@@ -8,6 +8,7 @@
 // `max_error_px` of its observation, no camera sees both, and each is the other's best candidate.
 // The absorbed point's observations move to the kept one; the caller refines again.
 
+#include <string>
 #include <utility>
 #include <vector>
 
@@ -20,6 +21,9 @@ struct TrackMergingOptions {
   double search_radius_px = 2.0;  // a projection this close to another track's observation is a candidate
   double max_error_px = 3.0;      // the verification, in every observation of both tracks
   int min_observations = 2;       // tracks with fewer are not merged
+
+  // False, with the reason in *error, for settings that cannot run.
+  bool IsValid(std::string* error = nullptr) const;
 };
 
 // Whether `index` (of a camera or keyframe in sequence order) is at least `min_gap` from every one

@@ -9,6 +9,7 @@
 // Inverse compositional (Baker and Matthews 2004): the steepest-descent images and the 6 x 6
 // Hessian come from the reference's own gradients and are computed once per reference.
 
+#include <string>
 #include <memory>
 
 #include <Eigen/Core>
@@ -24,6 +25,9 @@ struct AffineAlignmentOptions {
   double epsilon = 0.05;    // stop when no window corner moves more than this many pixels (0.01: more
                             // iterations, no better on the synthetic scenes)
   bool normalise_brightness = true;  // gain and bias as in LucasKanadeOptions
+
+  // False, with the reason in *error, for settings that cannot run.
+  bool IsValid(std::string* error = nullptr) const;
 };
 
 // x = centre + a * u for the window pixel at offset u from the reference's centre.

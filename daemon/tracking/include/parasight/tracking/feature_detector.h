@@ -4,6 +4,7 @@
 // neighbourhoods of live features blocked out; flat regions rejected by a threshold relative to the
 // best window in the image.
 
+#include <string>
 #include <vector>
 
 #include <Eigen/Core>
@@ -57,6 +58,9 @@ struct FeatureDetectorOptions {
   double edge_margin_without_motion = 100;
   int border = 2;             // pixels kept free at the image edges (windows may cross the border:
                               // features entering the view are caught early, as they live longest)
+
+  // False, with the reason in *error, for settings that cannot run.
+  bool IsValid(std::string* error = nullptr) const;
 };
 
 struct DetectedFeature {

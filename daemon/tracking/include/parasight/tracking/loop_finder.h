@@ -12,6 +12,7 @@
 // Threading: AddKeyframe from one thread (the tracker's), Find from another after the last
 // AddKeyframe (the pipeline calls it once tracking has ended).
 
+#include <string>
 #include <cstdint>
 #include <map>
 #include <unordered_set>
@@ -41,6 +42,9 @@ struct LoopFinderOptions {
   // Keyframes described (about 10 KB each); later ones are not, so a long live session's memory and
   // the search at its end stay bounded.
   int max_keyframes = 2000;
+
+  // False, with the reason in *error, for settings that cannot run.
+  bool IsValid(std::string* error = nullptr) const;
 };
 
 // Features with ORB descriptors (one row each) at their tracked positions.

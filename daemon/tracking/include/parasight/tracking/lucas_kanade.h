@@ -7,6 +7,7 @@
 // (the "inverse compositional" form): for a pure translation both converge to the same minimum of
 // E = sum (I(x + h) - F(x))^2, and G is then computed once per window instead of once per iteration.
 
+#include <string>
 #include <cmath>
 #include <cstdint>
 #include <optional>
@@ -75,6 +76,9 @@ struct LucasKanadeOptions {
   // and handheld sequences change brightness as surfaces turn to the light; without this a bias
   // pulls the estimate along the template's mean gradient and inflates the residue E.
   bool normalise_brightness = true;
+
+  // False, with the reason in *error, for settings that cannot run.
+  bool IsValid(std::string* error = nullptr) const;
 };
 
 struct LucasKanadeResult {

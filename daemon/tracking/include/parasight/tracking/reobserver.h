@@ -12,6 +12,7 @@
 // one thread at a time (the pipeline adds while tracking and finds after the replay); Find runs
 // its matches on OpenCV's thread pool.
 
+#include <string>
 #include <cstdint>
 #include <memory>
 #include <unordered_map>
@@ -35,6 +36,9 @@ struct ReobserverOptions {
   double max_distortion = 1.5;    // largest stretch of the affine warp (or 1 / the smallest)
   double min_eigenvalue_per_pixel = 0.5;
   AffineAlignmentOptions affine;
+
+  // False, with the reason in *error, for settings that cannot run.
+  bool IsValid(std::string* error = nullptr) const;
 };
 
 struct KeyframePoint {

@@ -13,6 +13,7 @@
 // (and, recursively, the coarser cells they depend on) are computed, so the cost follows the number
 // of features, not the image size; the result is the same as evaluating the whole grid.
 
+#include <string>
 #include <vector>
 
 #include "parasight/tracking/image_pyramid.h"
@@ -28,6 +29,9 @@ struct HierarchicalFlowOptions {
   // Coarse levels only initialise: no brightness matching there (it costs a pass per iteration);
   // the full-resolution iterations do it.
   LucasKanadeOptions lk{.max_iterations = 10, .epsilon = 0.03, .normalise_brightness = false};
+
+  // False, with the reason in *error, for settings that cannot run.
+  bool IsValid(std::string* error = nullptr) const;
 };
 
 struct FlowEstimate {
