@@ -117,6 +117,11 @@ TEST(CameraPath, BadKeyframesAreRefused) {
   CameraPathOptions behind;
   behind.control_points = {{0, 0, -20}};  // behind the first keyframe's camera (which sits at z = -6)
   EXPECT_FALSE(BuildCameraPath(Virtual(), {{0, Orbit(0)}, {10, Orbit(10)}}, behind).ok());
+  CameraPathOptions bad;
+  bad.acceleration_weight = 2;
+  const Expected<CameraPathSummary> refused = BuildCameraPath(Virtual(), ThreeKeyframes(), bad);
+  ASSERT_FALSE(refused.ok());
+  EXPECT_NE(refused.status().message().find("acceleration_weight"), std::string::npos) << refused.status().message();
 }
 
 }  // namespace

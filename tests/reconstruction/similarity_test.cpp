@@ -100,6 +100,11 @@ TEST(AlignSimilarity, DegenerateInputIsANumericalErrorNotAGuess) {
   EXPECT_EQ(AlignSimilarity(two, two).status().code(), StatusCode::kNumerical);
   EXPECT_EQ(AlignSimilarity(two, line).status().code(), StatusCode::kInvalidArgument);
   EXPECT_EQ(AlignSimilarity(line, line, {1, 1, -1, 1}).status().code(), StatusCode::kInvalidArgument);
+  SimilarityOptions bad;
+  bad.max_iterations = 0;
+  const Expected<Similarity> refused = AlignSimilarity(line, line, {}, bad);
+  EXPECT_EQ(refused.status().code(), StatusCode::kInvalidArgument);
+  EXPECT_NE(refused.status().message().find("max_iterations"), std::string::npos) << refused.status().message();
 }
 
 TEST(AlignSimilarity, NeverReturnsAReflection) {

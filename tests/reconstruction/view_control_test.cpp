@@ -200,6 +200,11 @@ TEST(ViewControl, AGoalBehindTheCameraIsRefused) {
   ASSERT_FALSE(s.ok());
   EXPECT_EQ(s.status().code(), StatusCode::kInvalidArgument);
   EXPECT_FALSE(SolveView(k, Pose(), {}).ok());
+  ViewControlOptions bad;
+  bad.tolerance_px = 0;
+  const Expected<ViewControlSummary> refused = SolveView(k, Pose(), {{Eigen::Vector3d(0, 0, 2), Eigen::Vector2d(640, 360)}}, bad);
+  EXPECT_EQ(refused.status().code(), StatusCode::kInvalidArgument);
+  EXPECT_NE(refused.status().message().find("tolerance_px"), std::string::npos) << refused.status().message();
 }
 
 TEST(ViewControl, ASolveOfThreePointsTakesWellUnderTwoMilliseconds) {

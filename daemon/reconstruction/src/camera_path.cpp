@@ -69,6 +69,7 @@ Expected<CameraPathSummary> BuildCameraPath(const Intrinsics& virtual_camera, co
   if (keyframes_in.size() < 2) return InvalidArgument("camera path: at least two keyframes are needed");
   std::string why;
   if (!virtual_camera.IsValid(&why)) return InvalidArgument("camera path: " + why);
+  if (!options.IsValid(&why)) return InvalidArgument("camera path: " + why);
   std::vector<PathKeyframe> keyframes = keyframes_in;
   for (PathKeyframe& kf : keyframes) {
     if (!(kf.camera.focal_px > 0)) kf.camera.focal_px = virtual_camera.fx;
@@ -145,6 +146,12 @@ Expected<CameraPathSummary> BuildCameraPath(const Intrinsics& virtual_camera, co
     summary.frames.insert(summary.frames.end(), segment.begin() + 1, segment.end());
   }
   return summary;
+}
+
+bool CameraPathOptions::IsValid(std::string* error) const {
+  if (newton_iterations >= 1 && correction_rounds >= 0 && acceleration_weight >= 0 && acceleration_weight <= 1) return true;
+  if (error) *error = "newton_iterations must be at least 1, correction_rounds >= 0, acceleration_weight in [0, 1]";
+  return false;
 }
 
 }  // namespace parasight::reconstruction

@@ -65,6 +65,7 @@ Expected<Similarity> AlignSimilarity(const std::vector<Eigen::Vector3d>& from, c
   if (from.size() != to.size() || (!weights.empty() && weights.size() != from.size())) {
     return InvalidArgument("similarity: point sets and weights differ in size");
   }
+  if (std::string why; !options.IsValid(&why)) return InvalidArgument("similarity: " + why);
   std::vector<double> base(from.size(), 1.0);
   for (std::size_t i = 0; i < weights.size(); ++i) {
     if (!(weights[i] >= 0) || !std::isfinite(weights[i])) return InvalidArgument("similarity: weights must be finite and >= 0");
@@ -143,6 +144,12 @@ Expected<Similarity> AlignSimilarity(const std::vector<Eigen::Vector3d>& from, c
     summary->median_residual = Median(used);
   }
   return transform;
+}
+
+bool SimilarityOptions::IsValid(std::string* error) const {
+  if (huber >= 0 && max_iterations >= 1 && far_out_factor > 0) return true;
+  if (error) *error = "huber must be >= 0 (0: least squares), max_iterations at least 1, far_out_factor positive";
+  return false;
 }
 
 }  // namespace parasight::reconstruction

@@ -25,6 +25,7 @@ Expected<ViewControlSummary> SolveView(const Intrinsics& camera, const Pose& sta
   if (goals.empty()) return InvalidArgument("view control: no goals");
   std::string why;
   if (!camera.IsValid(&why)) return InvalidArgument("view control: " + why);
+  if (!options.IsValid(&why)) return InvalidArgument("view control: " + why);
   const double aspect = camera.fy / camera.fx;
   Camera x{camera.fx, start.rotation().conjugate() * start.translation(), start.rotation()};
   const auto m = goals.size();
@@ -156,6 +157,12 @@ Expected<ViewControlSummary> SolveView(const Intrinsics& camera, const Pose& sta
   summary.weighted_change = std::sqrt(angle * angle + centre_shift.squaredNorm() / (depth * depth) +
                                       (summary.focal_released ? std::pow((x.f - camera.fx) / camera.fx, 2) : 0.0));
   return summary;
+}
+
+bool ViewControlOptions::IsValid(std::string* error) const {
+  if (max_iterations >= 1 && tolerance_px > 0 && damping >= 0 && max_halvings >= 0 && max_acceleration_ratio >= 0) return true;
+  if (error) *error = "max_iterations must be at least 1, tolerance_px positive, damping, max_halvings and max_acceleration_ratio >= 0";
+  return false;
 }
 
 }  // namespace parasight::reconstruction

@@ -13,6 +13,7 @@
 //     mean of its neighbours (the paper's nabla C). Keyframes are never moved.
 // Without control points the keyframes are interpolated by the same blend alone.
 
+#include <string>
 #include <vector>
 
 #include <Eigen/Core>
@@ -38,6 +39,9 @@ struct CameraPathOptions {
   int newton_iterations = 10;     // per frame of the forward and backward controls
   int correction_rounds = 10;     // 0: blend only
   double acceleration_weight = 0.2;  // k_c: how strongly a frame is pulled toward its neighbours' mean
+
+  // False, with the reason in *error, for settings that cannot run.
+  bool IsValid(std::string* error = nullptr) const;
 };
 
 struct CameraPathSummary {
@@ -48,8 +52,8 @@ struct CameraPathSummary {
   double max_trace_error_px = 0;
 };
 
-// kInvalidArgument for fewer than two keyframes, frames not increasing, or a control point behind
-// a keyframe's camera.
+// kInvalidArgument for fewer than two keyframes, frames not increasing, invalid options, or a control
+// point behind a keyframe's camera.
 Expected<CameraPathSummary> BuildCameraPath(const Intrinsics& virtual_camera, const std::vector<PathKeyframe>& keyframes,
                                             const CameraPathOptions& options = {});
 

@@ -4,6 +4,7 @@
 // loss on the residual distances. Used to paste factorization blocks onto the map (their shared
 // points and camera centres) and to compare trajectories with ground truth (DESIGN.md).
 
+#include <string>
 #include <vector>
 
 #include <Eigen/Core>
@@ -33,6 +34,9 @@ struct SimilarityOptions {
   // points (the dinosaur's lie 22 times the median distance out), below the wild points of the
   // blocks refused on synthetic:terrain (120-250 times, up to 25000).
   double far_out_factor = 50.0;
+
+  // False, with the reason in *error, for settings that cannot run.
+  bool IsValid(std::string* error = nullptr) const;
 };
 
 struct SimilaritySummary {
@@ -42,7 +46,7 @@ struct SimilaritySummary {
   double median_residual = 0;
 };
 
-// kInvalidArgument for mismatched sizes; kNumerical when fewer than three points carry weight or
+// kInvalidArgument for mismatched sizes or invalid options; kNumerical when fewer than three points carry weight or
 // they are (nearly) collinear, so that the rotation is undetermined.
 Expected<Similarity> AlignSimilarity(const std::vector<Eigen::Vector3d>& from, const std::vector<Eigen::Vector3d>& to,
                                      const std::vector<double>& weights = {}, const SimilarityOptions& options = {},

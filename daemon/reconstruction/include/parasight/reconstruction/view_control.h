@@ -17,6 +17,7 @@
 //
 // Pixels are those of an ideal pinhole camera (the virtual camera has no lens distortion).
 
+#include <string>
 #include <vector>
 
 #include <Eigen/Core>
@@ -42,6 +43,9 @@ struct ViewControlOptions {
   // The second-order correction is used while its size stays below this share of the step's
   // (the usual bound: a larger one means the quadratic model is not to be trusted either).
   double max_acceleration_ratio = 0.75;
+
+  // False, with the reason in *error, for settings that cannot run.
+  bool IsValid(std::string* error = nullptr) const;
 };
 
 struct ViewControlSummary {
@@ -59,7 +63,7 @@ struct ViewControlSummary {
   double weighted_change = 0;
 };
 
-// kInvalidArgument for no goals, invalid intrinsics or a goal behind the starting camera.
+// kInvalidArgument for no goals, invalid intrinsics or options, or a goal behind the starting camera.
 Expected<ViewControlSummary> SolveView(const Intrinsics& camera, const Pose& start_cam_from_world,
                                        const std::vector<ViewGoal>& goals, const ViewControlOptions& options = {});
 
