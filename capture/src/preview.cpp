@@ -1,5 +1,6 @@
 #include "parasight/capture/preview.h"
 
+#include <string>
 #include <vector>
 
 #include <opencv2/imgcodecs.hpp>
@@ -7,11 +8,15 @@
 
 namespace parasight::capture {
 
+bool PreviewOptions::IsValid(std::string* error) const {
+  if (max_width >= 16 && quality >= 1 && quality <= 100) return true;
+  if (error) *error = "preview: max_width must be at least 16 and quality 1..100 (" + std::to_string(max_width) + ", " + std::to_string(quality) + ")";
+  return false;
+}
+
 Expected<EncodedPreview> EncodePreview(const cv::Mat& grey, const PreviewOptions& options) {
   if (grey.empty()) return InvalidArgument("preview: empty image");
-  if (options.max_width < 16 || options.quality < 1 || options.quality > 100) {
-    return InvalidArgument("preview: max_width must be at least 16 and quality 1..100");
-  }
+  if (std::string why; !options.IsValid(&why)) return InvalidArgument(why);
   cv::Mat small = grey;
   if (grey.cols > options.max_width) {
     const double scale = static_cast<double>(options.max_width) / grey.cols;

@@ -104,8 +104,21 @@ ReplaySource::ReplaySource(ReplaySourceOptions options, std::string uri)
     : options_(std::move(options)), uri_(std::move(uri)) {}
 ReplaySource::~ReplaySource() = default;
 
+bool ReplaySourceOptions::IsValid(std::string* error) const {
+  auto fail = [&](const std::string& why) {
+    if (error) *error = "replay: " + why;
+    return false;
+  };
+  if (path.empty()) return fail("no file or folder given");
+  if (start < 0) return fail("start must be >= 0, not " + std::to_string(start));
+  if (count < -1) return fail("count must be -1 (all) or >= 0, not " + std::to_string(count));
+  if (!(folder_fps > 0)) return fail("folder_fps must be positive");
+  return true;
+}
+
 Expected<std::unique_ptr<ReplaySource>> ReplaySource::Open(const ReplaySourceOptions& options,
                                                            std::string uri) {
+  if (std::string why; !options.IsValid(&why)) return InvalidArgument(why);
   auto source = std::unique_ptr<ReplaySource>(new ReplaySource(options, std::move(uri)));
   std::error_code error;
   const std::filesystem::path path(options.path);

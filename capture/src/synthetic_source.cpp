@@ -117,7 +117,21 @@ Expected<SyntheticSourceOptions> SyntheticSourceOptions::FromUri(const SourceUri
 SyntheticSource::SyntheticSource(const SyntheticSourceOptions& options, std::string uri)
     : options_(options), uri_(std::move(uri)), camera_(options.camera) {}
 
+bool SyntheticSourceOptions::IsValid(std::string* error) const {
+  if (frames < 0) {
+    if (error) *error = "synthetic: frames must be >= 0 (0: endless), not " + std::to_string(frames);
+    return false;
+  }
+  std::string why;
+  if (!camera.IsValid(&why)) {
+    if (error) *error = "synthetic: " + why;
+    return false;
+  }
+  return true;
+}
+
 Status SyntheticSource::Start() {
+  if (std::string why; !options_.IsValid(&why)) return InvalidArgument(why);
   started_ = true;
   next_index_ = 0;
   start_time_ = SteadyClock::now();

@@ -14,6 +14,7 @@
 #include "parasight/capture/mcap.h"
 #include "parasight/capture/mcap_recording.h"
 #include "parasight/capture/open_source.h"
+#include "parasight/capture/preview.h"
 #include "parasight/capture/recorded_frame.pb.h"
 #include <google/protobuf/descriptor.pb.h>
 #include "parasight/capture/recording.h"
@@ -460,6 +461,28 @@ TEST(ReplaySource, BadPathsAndParametersAreClearErrors) {
   EXPECT_EQ(OpenSource("replay:" + dir / "bad.psrec").status().code(), StatusCode::kCorrupt);
   EXPECT_EQ(OpenSource("replay:x?rate=slow").status().code(), StatusCode::kInvalidArgument);
   EXPECT_EQ(OpenSource("replay:x?speed=2").status().code(), StatusCode::kInvalidArgument);
+}
+
+TEST(Replay, SettingsOutOfRangeAreRefusedAtOpenWithTheirName) {
+  ReplaySourceOptions options;
+  options.path = "/nonexistent";
+  options.folder_fps = 0;
+  std::string why;
+  EXPECT_FALSE(options.IsValid(&why));
+  EXPECT_NE(why.find("folder_fps"), std::string::npos) << why;
+  const auto opened = ReplaySource::Open(options);
+  ASSERT_FALSE(opened.ok());
+  EXPECT_EQ(opened.status().code(), StatusCode::kInvalidArgument);  // before the path is looked for
+  options.folder_fps = 30;
+  options.count = -2;
+  EXPECT_FALSE(options.IsValid(&why));
+  EXPECT_NE(why.find("count"), std::string::npos) << why;
+  PreviewOptions preview;
+  EXPECT_TRUE(preview.IsValid(&why)) << why;
+  preview.quality = 0;
+  const Expected<EncodedPreview> encoded = EncodePreview(cv::Mat(48, 64, CV_8U, cv::Scalar(9)), preview);
+  ASSERT_FALSE(encoded.ok());
+  EXPECT_NE(encoded.status().message().find("quality"), std::string::npos) << encoded.status().message();
 }
 
 }  // namespace

@@ -59,5 +59,18 @@ TEST(SyntheticSource, ColourIsFilledOnlyWhenAskedFor) {
   EXPECT_EQ(frame->colour.type(), CV_8UC3);
 }
 
+TEST(SyntheticSource, SettingsOutOfRangeAreRefusedAtStartWithTheirName) {
+  SyntheticSourceOptions options;
+  std::string why;
+  EXPECT_TRUE(options.IsValid(&why)) << why;
+  options.frames = -3;
+  EXPECT_FALSE(options.IsValid(&why));
+  EXPECT_NE(why.find("frames"), std::string::npos) << why;
+  SyntheticSource source(options);
+  const Status started = source.Start();
+  EXPECT_EQ(started.code(), StatusCode::kInvalidArgument);
+  EXPECT_NE(started.message().find("frames"), std::string::npos) << started.message();
+}
+
 }  // namespace
 }  // namespace parasight::capture

@@ -293,9 +293,8 @@ bool PipelineOptions::IsValid(std::string* error) const {
   if (reobserve_rounds < 0 || reobserve_min_gap_keyframes < 0 || reobserve_iterations < 0 || !(reobserve_max_angle_deg > 0)) {
     return fail("reobserve: rounds, gap and iterations >= 0, max angle positive");
   }
-  if (!(preview_fps > 0) || preview.max_width < 16 || preview.quality < 1 || preview.quality > 100) {
-    return fail("preview: fps positive, max_width at least 16, quality 1-100");
-  }
+  if (!(preview_fps > 0)) return fail("preview_fps must be positive");
+  if (!preview.IsValid(&why)) return fail(why);
   return true;
 }
 

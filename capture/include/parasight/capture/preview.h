@@ -13,6 +13,9 @@ namespace parasight::capture {
 struct PreviewOptions {
   int max_width = 320;  // the image is scaled down to at most this width (never up)
   int quality = 70;     // JPEG quality, 1..100
+
+  // False, with the reason in *error, for settings that cannot run.
+  bool IsValid(std::string* error = nullptr) const;
 };
 
 struct EncodedPreview {

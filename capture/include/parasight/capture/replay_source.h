@@ -43,6 +43,9 @@ struct ReplaySourceOptions {
   bool strict = false;  // an undecodable frame ends the replay with an error instead of being skipped
 
   static Expected<ReplaySourceOptions> FromUri(const SourceUri& uri);
+
+  // False, with the reason in *error, for settings that cannot run.
+  bool IsValid(std::string* error = nullptr) const;
 };
 
 // Natural ordering of file names: digit runs compare as numbers.

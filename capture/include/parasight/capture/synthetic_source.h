@@ -22,6 +22,7 @@
 //   hold=S:N            pure rotation: the centre stays put for N frames while the camera turns
 //   exposure=S:N[:G]    the brightness gain ramps from 1 to G [0.5] over N frames and stays
 
+#include <string>
 #include <memory>
 
 #include "parasight/capture/frame_source.h"
@@ -37,6 +38,9 @@ struct SyntheticSourceOptions {
   bool colour = false;
 
   static Expected<SyntheticSourceOptions> FromUri(const SourceUri& uri);
+
+  // False, with the reason in *error, for settings that cannot run.
+  bool IsValid(std::string* error = nullptr) const;
 };
 
 class SyntheticSource final : public FrameSource {
