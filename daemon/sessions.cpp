@@ -63,6 +63,7 @@ Sessions::Sessions(SessionsOptions options) : options_(std::move(options)) {
 }
 
 Expected<std::unique_ptr<Sessions>> Sessions::Create(server::ServerOptions server_options, SessionsOptions options) {
+  if (std::string why; !options.IsValid(&why)) return InvalidArgument(why);
   std::unique_ptr<Sessions> sessions(new Sessions(std::move(options)));
   Sessions* raw = sessions.get();
   Expected<std::unique_ptr<server::Server>> server = server::Server::Start(
@@ -360,5 +361,7 @@ v1::ControlReply Sessions::Answer(const v1::ControlRequest& request, v1::Error* 
   }
   return fail(InvalidArgument("an empty control request (no request set)"));
 }
+
+bool SessionsOptions::IsValid(std::string* error) const { return pipeline.IsValid(error); }
 
 }  // namespace parasight::daemon

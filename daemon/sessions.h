@@ -36,6 +36,9 @@ struct SessionsOptions {
   // The sources list_sources reports; default: the machine's V4L2 nodes, libcamera cameras and the
   // synthetic scenes (tests substitute a fixed list).
   std::function<std::vector<capture::SourceListing>()> list_sources;
+
+  // False, with the reason in *error, for settings that cannot run.
+  bool IsValid(std::string* error = nullptr) const;
 };
 
 struct SessionInfo {

@@ -216,4 +216,6 @@ std::vector<std::uint8_t> EncodeJpeg(const cv::Mat& image, int quality) {
   return out;
 }
 
+bool DecodeOptions::IsValid(std::string*) const { return true; }
+
 }  // namespace parasight::capture

@@ -190,6 +190,7 @@ LibcameraSource::~LibcameraSource() = default;
 
 Expected<std::unique_ptr<LibcameraSource>> LibcameraSource::Open(const LibcameraSourceOptions& options,
                                                                  std::string uri) {
+  if (std::string why; !options.IsValid(&why)) return InvalidArgument(why);
   auto impl = std::make_unique<Impl>();
   impl->options = options;
   impl->uri = uri.empty() ? "libcamera:" + options.camera_id : std::move(uri);
@@ -370,5 +371,11 @@ SourceInfo LibcameraSource::Info() const {
 }
 
 SourceStats LibcameraSource::Stats() const { return impl_->stats; }
+
+bool LibcameraSourceOptions::IsValid(std::string* error) const {
+  if (width > 0 && height > 0 && buffers >= 1 && buffers <= 32) return true;
+  if (error) *error = "libcamera: width and height must be positive and buffers 1-32";
+  return false;
+}
 
 }  // namespace parasight::capture

@@ -50,4 +50,6 @@ std::vector<SourceListing> ListSources(v4l2::DeviceIo& io, const ListSourcesOpti
   return sources;
 }
 
+bool ListSourcesOptions::IsValid(std::string*) const { return true; }
+
 }  // namespace parasight::capture

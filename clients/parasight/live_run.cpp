@@ -148,6 +148,7 @@ Expected<std::unique_ptr<server::Server>> StartViewer(const std::string& listen,
 }  // namespace
 
 Expected<LiveRunResult> RunLive(const std::string& uri, const LiveRunOptions& options) {
+  if (std::string why; !options.IsValid(&why)) return InvalidArgument(why);
   Expected<std::unique_ptr<capture::FrameSource>> source = capture::OpenSource(uri);
   if (!source.ok()) return source.status();
   LiveRunResult result;
@@ -197,5 +198,7 @@ Expected<LiveRunResult> RunLive(const std::string& uri, const LiveRunOptions& op
   }
   return result;
 }
+
+bool LiveRunOptions::IsValid(std::string* error) const { return pipeline.IsValid(error); }
 
 }  // namespace parasight::cli

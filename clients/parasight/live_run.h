@@ -38,6 +38,9 @@ struct LiveRunOptions {
   // With a viewer: once the run is over, keep serving the final map while a browser is connected
   // (until it disconnects or SIGINT/SIGTERM), so that whoever is watching can look around.
   bool linger_while_watched = true;
+
+  // False, with the reason in *error, for settings that cannot run.
+  bool IsValid(std::string* error = nullptr) const;
 };
 
 // kInvalidArgument for a bad URI, other errors when the source cannot start.

@@ -27,6 +27,13 @@ TEST(Libcamera, BadParametersAreRejected) {
   EXPECT_EQ(OpenSource("libcamera:").status().code(), StatusCode::kInvalidArgument);
   EXPECT_EQ(OpenSource("libcamera:cam?width=-1&height=2").status().code(), StatusCode::kInvalidArgument);
   EXPECT_EQ(OpenSource("libcamera:cam?fps=30").status().code(), StatusCode::kInvalidArgument);
+  LibcameraSourceOptions options;
+  options.camera_id = "cam";
+  options.buffers = 0;
+  std::string why;
+  EXPECT_FALSE(options.IsValid(&why));
+  EXPECT_NE(why.find("buffers"), std::string::npos) << why;
+  EXPECT_EQ(LibcameraSource::Open(options).status().code(), StatusCode::kInvalidArgument);  // before the camera manager
 }
 
 TEST(LibcameraWithACamera, StreamsFramesWithIncreasingTimestamps) {

@@ -263,6 +263,13 @@ TEST(SyntheticCameraOptions, InvalidOptionsAreRejectedWithAReason) {
   o = SyntheticCameraOptions();
   o.kappa = 0.2;  // without choosing the model
   EXPECT_FALSE(o.IsValid(&error));
+  // The shake's range is its own struct's (the camera path's).
+  o = SyntheticCameraOptions();
+  o.roll = 1.5;
+  EXPECT_FALSE(o.IsValid(&error));
+  EXPECT_NE(error.find("roll"), std::string::npos) << error;
+  EXPECT_FALSE((ShakeOptions{-1.0, 0.5}.IsValid(&error)));
+  EXPECT_NE(error.find("amplitude"), std::string::npos) << error;
 }
 
 }  // namespace

@@ -17,6 +17,7 @@
 
 #include "parasight/proto/framing.h"
 #include "parasight/server/server.h"
+#include "parasight/server/web_gateway.h"
 
 namespace parasight::server {
 namespace {
@@ -290,6 +291,18 @@ TEST(WebGateway, ServesTheViewersFilesAndNothingOutsideItsRoot) {
   EXPECT_EQ(outside.find("not for browsers"), std::string::npos) << outside;
   std::filesystem::remove_all(root);
   std::filesystem::remove(root.parent_path() / ("secret-" + std::to_string(::getpid())));
+}
+
+TEST(WebGateway, BufferLimitsTooSmallForAMessageAreRefusedWithTheirName) {
+  WebGatewayOptions options;
+  std::string why;
+  EXPECT_TRUE(options.IsValid(&why)) << why;
+  options.max_pending_bytes = 10;
+  EXPECT_FALSE(options.IsValid(&why));
+  EXPECT_NE(why.find("max_pending_bytes"), std::string::npos) << why;
+  const auto gateway = WebGateway::Start({}, options, [](int, bool, const std::string&) { return Status::Ok(); });
+  ASSERT_FALSE(gateway.ok());
+  EXPECT_EQ(gateway.status().code(), StatusCode::kInvalidArgument);
 }
 
 TEST(WebGateway, AWebRootWithoutAnIndexIsRefusedAtStart) {

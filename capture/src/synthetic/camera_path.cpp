@@ -121,4 +121,10 @@ Pose CameraPath::Shaken(const Eigen::Vector3d& eye, const Eigen::Vector3d& targe
   return Pose(rotation, -(rotation * eye));
 }
 
+bool ShakeOptions::IsValid(std::string* error) const {
+  if (amplitude >= 0.0 && amplitude <= 100.0 && roll >= 0.0 && roll <= 1.0) return true;
+  if (error) *error = "shake: amplitude must be in [0, 100] and roll in [0, 1]";
+  return false;
+}
+
 }  // namespace parasight::capture::synthetic

@@ -46,8 +46,7 @@ bool SyntheticCameraOptions::IsValid(std::string* error) const {
   if (!(noise_sigma >= 0.0 && noise_sigma <= 100.0)) return fail("noise sigma must be in [0, 100]");
   if (!(flicker >= 0.0 && flicker < 1.0)) return fail("flicker must be in [0, 1)");
   if (!(motion_blur >= 0.0 && motion_blur <= 1.0)) return fail("motion blur must be in [0, 1]");
-  if (!(shake >= 0.0 && shake <= 100.0)) return fail("shake must be in [0, 100]");
-  if (!(roll >= 0.0 && roll <= 1.0)) return fail("roll must be in [0, 1]");
+  if (std::string why; !ShakeOptions{shake, roll}.IsValid(&why)) return fail(why);
   if (supersample < 1 || supersample > 4) return fail("supersample must be between 1 and 4");
   for (const Stretch* stretch : {&blackout, &whip, &hold, &exposure_ramp}) {
     if (stretch->start < 0 || stretch->frames < 0) return fail("blackout, whip, hold and exposure ramp need a start and length >= 0");

@@ -383,6 +383,10 @@ Expected<std::unique_ptr<WebGateway>> WebGateway::Start(std::vector<WebListener>
   auto close_all = [&listeners] {
     for (const WebListener& l : listeners) ::close(l.fd);
   };
+  if (std::string why; !options.IsValid(&why)) {
+    close_all();
+    return InvalidArgument(why);
+  }
   if (!options.web_root.empty() && !IsFolderWithIndex(options.web_root)) {
     close_all();
     return InvalidArgument("web root " + options.web_root + " has no index.html (build the viewer, or set web_root)");
@@ -441,6 +445,12 @@ Expected<std::unique_ptr<WebGateway>> WebGateway::Start(std::vector<WebListener>
   Impl* raw = impl.get();
   impl->thread = std::thread([raw] { raw->Loop(); });
   return std::unique_ptr<WebGateway>(new WebGateway(std::move(impl)));
+}
+
+bool WebGatewayOptions::IsValid(std::string* error) const {
+  if (max_message_bytes >= 1024 && max_pending_bytes >= 1024) return true;
+  if (error) *error = "web gateway: max_message_bytes and max_pending_bytes must be at least 1024";
+  return false;
 }
 
 }  // namespace parasight::server

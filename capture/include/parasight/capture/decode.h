@@ -3,6 +3,7 @@
 // and the colour image only when asked. Decoding never throws and never aborts: a damaged payload is
 // reported as kCorrupt with the decoder's reason.
 
+#include <string>
 #include <cstddef>
 #include <cstdint>
 #include <span>
@@ -19,6 +20,9 @@ struct DecodeOptions {
   // Warnings from libjpeg ("premature end of data", "extraneous bytes") mean the image is partly
   // made up; a tracker fed with that sees phantom motion, so by default such frames are corrupt.
   bool accept_jpeg_warnings = false;
+
+  // Every combination of these switches is valid (true); here for the Options contract.
+  bool IsValid(std::string* error = nullptr) const;
 };
 
 struct DecodedImage {

@@ -21,6 +21,9 @@ struct LibcameraSourceOptions {
   bool colour = false;
 
   static Expected<LibcameraSourceOptions> FromUri(const SourceUri& uri);
+
+  // False, with the reason in *error, for settings that cannot run.
+  bool IsValid(std::string* error = nullptr) const;
 };
 
 struct LibcameraCameraInfo {

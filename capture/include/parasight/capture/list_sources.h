@@ -20,6 +20,9 @@ struct SourceListing {
 struct ListSourcesOptions {
   bool libcamera = true;  // tests leave the process-wide libcamera manager alone
   bool synthetic = true;
+
+  // Every combination of these switches is valid (true); here for the Options contract.
+  bool IsValid(std::string* error = nullptr) const;
 };
 
 // V4L2 capture nodes through `io` (metadata nodes and nodes that cannot be described are left

@@ -4,6 +4,7 @@
 // Paths are functions of time (not of frame count), so motion per frame depends only on the
 // frame rate: a 300-frame and a 3000-frame sequence move equally fast.
 
+#include <string>
 #include <array>
 #include <cstdint>
 
@@ -18,6 +19,9 @@ struct ShakeOptions {
   double amplitude = 1.0;
   // Share of the rotational shake about the optical axis (roll); hands mostly pan and tilt.
   double roll = 1.0;
+
+  // False, with the reason in *error, for settings that cannot run.
+  bool IsValid(std::string* error = nullptr) const;
 };
 
 class CameraPath {

@@ -39,6 +39,9 @@ struct WebGatewayOptions {
   // Bytes waiting for one browser (or for the daemon) before the other side stops being read.
   std::size_t max_pending_bytes = 1u << 20;
   std::function<void(const std::string&)> log;
+
+  // False, with the reason in *error, for settings that cannot run.
+  bool IsValid(std::string* error = nullptr) const;
 };
 
 struct WebGatewayStats {
