@@ -222,6 +222,9 @@ TEST(Pipeline, RefusesABadSettingOfWhatItHoldsWithTheSettingsName) {
   reobserver.reobserver.max_distortion = 0.5;
   EXPECT_FALSE(reobserver.IsValid(&why));
   EXPECT_NE(why.find("max_distortion"), std::string::npos) << why;
+  PipelineOptions shadowed;  // the re-observer runs with the tracker's window, whatever its own says
+  shadowed.reobserver.window = 12;
+  EXPECT_TRUE(shadowed.IsValid(&why)) << why;
   PipelineOptions loops;
   loops.loop_finder.max_distance_ratio = 0;
   EXPECT_FALSE(loops.IsValid(&why));

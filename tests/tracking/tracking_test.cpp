@@ -895,6 +895,11 @@ TEST(TrackingOptions, EachSettingOutOfRangeIsRefusedWithItsName) {
   ExpectRefusedNaming<TrackerOptions>("tracker detector", [](auto& o) { o.detector.min_gradient = -1; }, "min_gradient");
   ExpectRefusedNaming<TrackerOptions>("tracker flow", [](auto& o) { o.flow.grid_spacing = 0; }, "grid_spacing");
   ExpectRefusedNaming<TrackerOptions>("tracker affine", [](auto& o) { o.affine.max_iterations = 0; }, "affine alignment");
+  // The detector runs with the tracker's window, whatever its own says.
+  TrackerOptions shadowed;
+  shadowed.detector.window = 12;
+  std::string why;
+  EXPECT_TRUE(shadowed.IsValid(&why)) << why;
 }
 
 TEST(LucasKanade, TheBestIntegerOffsetReportsItsResidue) {

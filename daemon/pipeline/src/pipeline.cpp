@@ -278,8 +278,11 @@ bool PipelineOptions::IsValid(std::string* error) const {
     return false;
   };
   std::string why;
+  // The re-observer matches the tracker's windows (TrackingLoop sets its window), so its own is not checked.
+  tracking::ReobserverOptions reobserver_as_run = reobserver;
+  reobserver_as_run.window = tracker.window;
   if (!keyframes.IsValid(&why) || !tracker.IsValid(&why) || (reconstruct && !mapper.IsValid(&why)) || !resection.IsValid(&why) ||
-      !reobserver.IsValid(&why) || !loop_finder.IsValid(&why)) {
+      !reobserver_as_run.IsValid(&why) || !loop_finder.IsValid(&why)) {
     return fail(why);
   }
   if (frame_queue < 1 || live_frame_queue < 1) return fail("frame_queue and live_frame_queue must be at least 1");
@@ -523,7 +526,6 @@ void Pipeline::TrackingLoop() {
     pose.set_device_time_ns(frame->device_time.nanoseconds());
     const std::shared_ptr<const MapSnapshot> map = !options_.reconstruct ? nullptr : lockstep ? LockstepMap() : CurrentMap();
     v1::PoseStatus status = v1::POSE_INITIALISING;
-    bool posed_from_map = false;  // resected against the map (its tracks then triangulate live points)
     std::uint64_t refinds = 0;
     if (map && !map->empty()) {
       intrinsics = map->intrinsics;
@@ -550,7 +552,6 @@ void Pipeline::TrackingLoop() {
         if (last_good && last_good_frame + 1 == mapped.frame_id) last_motion = live->cam_from_world * last_good->Inverse();
         last_good = live->cam_from_world;
         last_good_frame = mapped.frame_id;
-        posed_from_map = true;
         pose.set_inliers(static_cast<std::uint32_t>(live->inliers));
       } else {
         status = v1::POSE_LOST;
@@ -606,7 +607,8 @@ void Pipeline::TrackingLoop() {
     const std::size_t tracked_before_detection = tracked.observations.size();
     tracker.DetectNewFeatures(&tracked);
     add_observations(tracked_before_detection);
-    if (posed_from_map && live_triangulation) live_points.AddPosedFrame(*last_good, mapped.observations, *map);
+    // A frame resected against the map: its tracks triangulate live points.
+    if (status == v1::POSE_TRACKING && live_triangulation) live_points.AddPosedFrame(*last_good, mapped.observations, *map);
     MaybePublishPreview(*frame);
     // The tracker follows its tracks from the previous frame it was given, whatever frames a live
     // source dropped in between: the newest posed frame's tracks and pose are where the next turn starts.

@@ -71,8 +71,11 @@ bool TrackerOptions::IsValid(std::string* error) const {
   }
   if (!(refind_seed_max_residue_factor >= 0)) return fail("re-finding: the seed's residue factor must be >= 0 (0: refine every proposal)");
   if (refind_max_proposals < 0) return fail("re-finding: refind_max_proposals must be >= 0 (0: no limit)");
+  // The detector runs with the tracker's window (the constructor sets it), so its own is not checked.
+  FeatureDetectorOptions detector_as_run = detector;
+  detector_as_run.window = window;
   std::string why;
-  if (!detector.IsValid(&why) || !flow.IsValid(&why) || !lk.IsValid(&why) || !affine.IsValid(&why)) return fail(why);
+  if (!detector_as_run.IsValid(&why) || !flow.IsValid(&why) || !lk.IsValid(&why) || !affine.IsValid(&why)) return fail(why);
   return true;
 }
 

@@ -3,10 +3,10 @@
 // and the colour image only when asked. Decoding never throws and never aborts: a damaged payload is
 // reported as kCorrupt with the decoder's reason.
 
-#include <string>
 #include <cstddef>
 #include <cstdint>
 #include <span>
+#include <string>
 
 #include <opencv2/core.hpp>
 

@@ -22,8 +22,8 @@
 //   hold=S:N            pure rotation: the centre stays put for N frames while the camera turns
 //   exposure=S:N[:G]    the brightness gain ramps from 1 to G [0.5] over N frames and stays
 
-#include <string>
 #include <memory>
+#include <string>
 
 #include "parasight/capture/frame_source.h"
 #include "parasight/capture/source_uri.h"

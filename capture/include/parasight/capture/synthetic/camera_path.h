@@ -4,9 +4,9 @@
 // Paths are functions of time (not of frame count), so motion per frame depends only on the
 // frame rate: a 300-frame and a 3000-frame sequence move equally fast.
 
-#include <string>
 #include <array>
 #include <cstdint>
+#include <string>
 
 #include "parasight/capture/synthetic/scene.h"
 #include "parasight/common/pose.h"

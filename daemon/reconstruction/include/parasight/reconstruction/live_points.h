@@ -6,9 +6,9 @@
 // live pose has seen from enough of its own recent poses, with enough parallax, are triangulated
 // here and resected against alongside the map's points, until the map has them.
 
-#include <string>
 #include <cstdint>
 #include <deque>
+#include <string>
 #include <unordered_map>
 #include <vector>
 

@@ -11,10 +11,10 @@
 // its robust loss. The linked tracks are then joined into one point each, the old track's id kept,
 // and the refinement closes what remains.
 
-#include <string>
 #include <cstdint>
 #include <functional>
 #include <map>
+#include <string>
 #include <vector>
 
 #include <optional>

@@ -9,8 +9,8 @@
 // Inverse compositional (Baker and Matthews 2004): the steepest-descent images and the 6 x 6
 // Hessian come from the reference's own gradients and are computed once per reference.
 
-#include <string>
 #include <memory>
+#include <string>
 
 #include <Eigen/Core>
 #include <Eigen/Cholesky>

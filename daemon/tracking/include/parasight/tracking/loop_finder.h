@@ -12,9 +12,9 @@
 // Threading: AddKeyframe from one thread (the tracker's), Find from another after the last
 // AddKeyframe (the pipeline calls it once tracking has ended).
 
-#include <string>
 #include <cstdint>
 #include <map>
+#include <string>
 #include <unordered_set>
 #include <vector>
 

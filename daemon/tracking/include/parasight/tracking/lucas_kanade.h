@@ -7,10 +7,10 @@
 // (the "inverse compositional" form): for a pure translation both converge to the same minimum of
 // E = sum (I(x + h) - F(x))^2, and G is then computed once per window instead of once per iteration.
 
-#include <string>
 #include <cmath>
 #include <cstdint>
 #include <optional>
+#include <string>
 #include <vector>
 
 #include <Eigen/Core>

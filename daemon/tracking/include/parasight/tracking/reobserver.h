@@ -12,9 +12,9 @@
 // one thread at a time (the pipeline adds while tracking and finds after the replay); Find runs
 // its matches on OpenCV's thread pool.
 
-#include <string>
 #include <cstdint>
 #include <memory>
+#include <string>
 #include <unordered_map>
 #include <unordered_set>
 #include <vector>
