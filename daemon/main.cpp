@@ -9,10 +9,11 @@
 #include <csignal>
 #include <cstdio>
 #include <fstream>
+#include <sstream>
 #include <stdexcept>
 #include <string>
-#include <type_traits>
 #include <thread>
+#include <type_traits>
 #include <vector>
 
 #include <CLI/CLI.hpp>
@@ -89,14 +90,22 @@ T As(const YAML::Node& node, const std::string& key) {
   }
 }
 
+// 0.8, not std::to_string's 0.800000.
+template <typename T>
+std::string ShortNumber(T value) {
+  std::ostringstream out;
+  out << value;
+  return out.str();
+}
+
 // Reads `key` of `node` into `out` when present, checking it lies in [lo, hi].
 template <typename T>
 Status ReadInRange(const YAML::Node& node, const std::string& section, const char* key, T lo, T hi, T* out) {
   if (!node[key]) return Status::Ok();
   const T value = As<T>(node[key], section + "." + key);
   if (value < lo || value > hi) {
-    return InvalidArgument(section + "." + key + " must be " + std::to_string(lo) + "-" + std::to_string(hi) + ", not " +
-                           std::to_string(value));
+    return InvalidArgument(section + "." + key + " must be " + ShortNumber(lo) + "-" + ShortNumber(hi) +
+                           ", not " + ShortNumber(value));
   }
   *out = value;
   return Status::Ok();
@@ -182,10 +191,24 @@ Status LoadConfig(const std::string& path, Config* config) {
           !s.ok()) {
         return InvalidArgument(path + ": " + s.message());
       }
-      if (t["window"]) config->tracker.window = As<int>(t["window"], "tracker.window");
-      if (t["levels"]) config->tracker.pyramid_levels = As<int>(t["levels"], "tracker.levels");
-      if (t["min_features"]) config->tracker.min_features = As<int>(t["min_features"], "tracker.min_features");
-      if (t["max_features"]) config->tracker.max_features = As<int>(t["max_features"], "tracker.max_features");
+      // The tracker's own limits (TrackerOptions::IsValid, below, checks them together), under the
+      // file's key names.
+      for (Status s : {ReadInRange(t, "tracker", "window", 5, 31, &config->tracker.window),
+                       ReadInRange(t, "tracker", "levels", 1, 8, &config->tracker.pyramid_levels),
+                       ReadInRange(t, "tracker", "min_features", 1, 100000, &config->tracker.min_features),
+                       ReadInRange(t, "tracker", "max_features", 1, 100000, &config->tracker.max_features)}) {
+        if (!s.ok()) return InvalidArgument(path + ": " + s.message());
+      }
+      if (config->tracker.window % 2 == 0) {
+        return InvalidArgument(path +
+                               ": tracker.window must be odd (the feature's window is centred on it), not " +
+                               std::to_string(config->tracker.window));
+      }
+      if (config->tracker.min_features > config->tracker.max_features) {
+        return InvalidArgument(
+            path + ": tracker.min_features (" + std::to_string(config->tracker.min_features) +
+            ") must not exceed tracker.max_features (" + std::to_string(config->tracker.max_features) + ")");
+      }
       if (t["align_to_reference"]) config->tracker.align_to_reference = As<bool>(t["align_to_reference"], "tracker.align_to_reference");
     }
     if (root["session_dir"]) config->session_dir = As<std::string>(root["session_dir"], "session_dir");
@@ -225,9 +248,14 @@ Status LoadConfig(const std::string& path, Config* config) {
   } catch (const YAML::Exception& e) {
     return InvalidArgument(path + ": " + e.what());
   }
-  if (config->window != 0 && (config->window < 4 || config->window > 200)) return InvalidArgument(path + ": map.window must be 4-200");
+  if (config->window != 0 && (config->window < 4 || config->window > 200)) {
+    return InvalidArgument(path + ": map.window must be 4-200 keyframes (0: the default), not " +
+                           std::to_string(config->window));
+  }
   if (config->overlap != 0 && (config->overlap < 1 || config->overlap >= std::max(config->window, 12))) {
-    return InvalidArgument(path + ": map.overlap must be at least 1 and smaller than map.window");
+    return InvalidArgument(
+        path + ": map.overlap must be at least 1 and smaller than map.window (0: the default), not " +
+        std::to_string(config->overlap));
   }
   if (std::string why; !config->tracker.IsValid(&why)) return InvalidArgument(path + ": " + why);
   return Status::Ok();

@@ -342,9 +342,15 @@ Runner RegisterFactorize(CLI::App& app) {
   sub->add_option("--starts", args->starts, "number of random starts")->capture_default_str()->check(CLI::Range(1, 100000));
   sub->add_option("--seed", args->seed, "seed of the first start (start k uses seed + k)")->capture_default_str();
   sub->add_flag("--affine", args->affine, "fit X ~ A S^T + t 1^T (rank columns plus a translation)");
-  sub->add_option("--best", args->reference, "reference RMS for starts_reaching_best (default: the best start's)");
-  sub->add_option("--tolerance", args->tolerance, "RMS tolerance for starts_reaching_best")->capture_default_str();
-  sub->add_option("--max-iterations", args->max_iterations, "iteration limit per start (default: the solver's)");
+  sub->add_option("--best", args->reference,
+                  "reference RMS for starts_reaching_best (default: the best start's)")
+      ->check(CLI::NonNegativeNumber);
+  sub->add_option("--tolerance", args->tolerance, "RMS tolerance for starts_reaching_best")
+      ->capture_default_str()
+      ->check(CLI::NonNegativeNumber);
+  sub->add_option("--max-iterations", args->max_iterations,
+                  "iteration limit per start (default: the solver's)")
+      ->check(CLI::Range(1, 1000000));
   sub->add_option("--probes", args->probes,
                   "varpro: initial values tried per start by successive halving (1 = plain VarPro)")
       ->capture_default_str()->check(CLI::Range(1, 1024));

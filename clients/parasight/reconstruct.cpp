@@ -607,8 +607,10 @@ Runner RegisterReconstruct(CLI::App& app) {
   sub->add_flag("--calib-scale", args->scale_calibration,
                "SOURCE with --calib: a calibration for another image size of the same aspect ratio is scaled to the "
                "source's size (the same sensor at another resolution) instead of refused");
-  sub->add_option("--width", args->width, "image width in pixels (default: from the tracks header or the largest x)");
-  sub->add_option("--height", args->height, "image height in pixels");
+  sub->add_option("--width", args->width,
+                  "image width in pixels (default: from the tracks header or the largest x)")
+      ->check(CLI::Range(1, 100000));
+  sub->add_option("--height", args->height, "image height in pixels")->check(CLI::Range(1, 100000));
   sub->add_option("--out,-o", args->out, "output folder (created)")->required();
   sub->add_option("--merge-rounds", args->options.merge_rounds,
                   "--tracks: rounds of joining the tracks of one point across a loop after the refinement (each "

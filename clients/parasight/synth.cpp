@@ -142,18 +142,34 @@ Runner RegisterSynth(CLI::App& app) {
   sub->add_option("--out", args->out, "output directory (created if missing)")->required();
   sub->add_option("--frames", args->frames, "number of frames")->capture_default_str()->check(CLI::Range(1LL, 10000000LL));
   sub->add_option("--seed", args->seed, "scene, path, shake and noise seed")->capture_default_str()->check(CLI::NonNegativeNumber);
-  sub->add_option("--noise", args->noise, "Gaussian pixel noise sigma, grey levels")->capture_default_str();
-  sub->add_option("--width", args->width, "image width")->capture_default_str();
-  sub->add_option("--height", args->height, "image height")->capture_default_str();
-  sub->add_option("--fps", args->fps, "frame rate (sets the motion per frame)")->capture_default_str();
-  sub->add_option("--fov", args->fov, "horizontal field of view, degrees")->capture_default_str();
+  sub->add_option("--noise", args->noise, "Gaussian pixel noise sigma, grey levels")
+      ->capture_default_str()
+      ->check(CLI::Range(0.0, 100.0));
+  sub->add_option("--width", args->width, "image width")->capture_default_str()->check(CLI::Range(16, 8192));
+  sub->add_option("--height", args->height, "image height")
+      ->capture_default_str()
+      ->check(CLI::Range(16, 8192));
+  sub->add_option("--fps", args->fps, "frame rate (sets the motion per frame)")
+      ->capture_default_str()
+      ->check(CLI::Range(0.001, 1000.0));
+  sub->add_option("--fov", args->fov, "horizontal field of view, degrees")
+      ->capture_default_str()
+      ->check(CLI::Range(1.0, 170.0));
   sub->add_option("--k1", args->k1, "Brown radial distortion k1 (normalized coordinates)");
   sub->add_option("--k2", args->k2, "Brown radial distortion k2");
   sub->add_option("--kappa", args->kappa, "Poelman '3D' radial distortion kappa (x_d = x_u / (1 + kappa r_u^2))");
-  sub->add_option("--flicker", args->flicker, "relative brightness variation, e.g. 0.1")->capture_default_str();
-  sub->add_option("--blur", args->blur, "motion blur: exposure as a fraction of the frame interval")->capture_default_str();
-  sub->add_option("--shake", args->shake, "handheld shake multiplier (0 = smooth path)")->capture_default_str();
-  sub->add_option("--supersample", args->supersample, "anti-aliasing samples per pixel per axis (1-4)")->capture_default_str();
+  sub->add_option("--flicker", args->flicker, "relative brightness variation, below 1, e.g. 0.1")
+      ->capture_default_str()
+      ->check(CLI::Range(0.0, 0.999));
+  sub->add_option("--blur", args->blur, "motion blur: exposure as a fraction of the frame interval")
+      ->capture_default_str()
+      ->check(CLI::Range(0.0, 1.0));
+  sub->add_option("--shake", args->shake, "handheld shake multiplier (0 = smooth path)")
+      ->capture_default_str()
+      ->check(CLI::Range(0.0, 100.0));
+  sub->add_option("--supersample", args->supersample, "anti-aliasing samples per pixel per axis")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 4));
   sub->add_option("--points", args->points, "surface points written to points.ply")->capture_default_str()->check(CLI::NonNegativeNumber);
   sub->add_option("--blackout", args->blackout, "START:N: N black frames from frame START (a covered lens)");
   sub->add_option("--whip", args->whip, "START:N[:DEG]: a swing of DEG (90) degrees sideways and back within N frames");

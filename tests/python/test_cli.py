@@ -210,3 +210,47 @@ def test_usage_errors_exit_2_in_both_programs_and_help_says_so(parasight, parasi
     for program in (parasight, parasightd):
         result = subprocess.run([str(program), "--help"], capture_output=True, text=True, timeout=30)
         assert result.returncode == 0 and "Exit codes: 0 done; 1 a runtime failure" in result.stdout
+
+
+# Flags whose every value means something: a seed, a lens coefficient (the lens model itself refuses
+# one that folds inside the image), a reference RMS given to compare against.
+FLAGS_WITHOUT_LIMITS = {("synth", "--k1"), ("synth", "--k2"), ("synth", "--kappa"), ("factorize", "--seed")}
+RANGED = re.compile(r"^\s+(?:-\w,)?(--[\w-]+) (INT|UINT|FLOAT):(?:INT|UINT|FLOAT) in \[(-?[\d.e+]+) - (-?[\d.e+]+)\]")
+NUMERIC = re.compile(r"^\s+(?:-\w,)?(--[\w-]+) (INT|UINT|FLOAT)\b(:\S+)?")
+ALL_SUBCOMMANDS = SUBCOMMANDS + ["session", "render-path"]
+
+
+def numeric_flags(parasight, sub):
+    """(flag, type, validator text or None, the help line) for each numeric option of `sub`."""
+    flags = []
+    for line in run(parasight, sub, "--help").stdout.splitlines():
+        m = NUMERIC.match(line)
+        if m:
+            flags.append((m.group(1), m.group(2), m.group(3), line))
+    return flags
+
+
+@pytest.mark.parametrize("sub", ALL_SUBCOMMANDS)
+def test_every_numeric_flag_states_its_limits_in_help(parasight, sub):
+    unlimited = [line.strip() for flag, _, validator, line in numeric_flags(parasight, sub)
+                 if validator is None and (sub, flag) not in FLAGS_WITHOUT_LIMITS]
+    assert not unlimited, f"{sub}: numeric flags without a range or sign check: {unlimited}"
+
+
+@pytest.mark.parametrize("sub", ALL_SUBCOMMANDS)
+def test_every_ranged_flag_refuses_a_value_outside_its_range_and_names_the_flag(parasight, sub, tmp_path):
+    help_text = run(parasight, sub, "--help").stdout
+    ranged = [m for m in map(RANGED.match, help_text.splitlines()) if m]
+    out = ["--out", tmp_path / "never"] if "--out" in help_text else []
+    for m in ranged:
+        flag, kind, lo, hi = m.group(1), m.group(2), float(m.group(3)), float(m.group(4))
+        outside = [hi + 1, lo - 1] if kind in ("INT", "UINT") else [hi * 2 + 1, lo - 1]
+        for value in outside:
+            if kind == "UINT" and value < 0:
+                continue
+            text = str(int(value)) if kind in ("INT", "UINT") else repr(value)
+            # No output is written: the flags are checked before anything runs.
+            result = run(parasight, sub, f"{flag}={text}", *out, timeout=60)
+            assert result.returncode == 2, (sub, flag, text, result.returncode, result.stderr)
+            assert flag in result.stderr and "not in range" in result.stderr, (sub, flag, text, result.stderr)
+            assert not (tmp_path / "never").exists(), (sub, flag)

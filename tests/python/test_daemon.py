@@ -324,3 +324,53 @@ def test_socket_activation_serves_the_protocol_and_the_viewer_on_the_sockets_sys
         _, stderr = daemon.communicate(timeout=30)
     assert daemon.returncode == 0, stderr
     assert "systemd fd 3" in stderr and "systemd fd 4" in stderr, stderr
+
+
+# Every numeric key of the configuration file with a value just outside its range at each end, and
+# the words the error must contain (the key, as the file spells it).
+OUT_OF_RANGE = {
+    "clients.max_clients": [(0, "clients.max_clients must be 1-100000"), (100001, "clients.max_clients must be 1-100000")],
+    "clients.handshake_timeout_s": [(0, "clients.handshake_timeout_s must be in (0, 3600]"), (3601, "clients.handshake_timeout_s")],
+    "tracker.window": [(3, "tracker.window must be 5-31, not 3"), (33, "tracker.window must be 5-31"), (12, "tracker.window must be odd")],
+    "tracker.levels": [(0, "tracker.levels must be 1-8, not 0"), (9, "tracker.levels must be 1-8, not 9")],
+    "tracker.min_features": [(0, "tracker.min_features must be 1-100000"), (100001, "tracker.min_features")],
+    "tracker.max_features": [(0, "tracker.max_features must be 1-100000"), (100001, "tracker.max_features")],
+    "map.window": [(3, "map.window must be 4-200 keyframes (0: the default), not 3"), (201, "map.window must be 4-200")],
+    "map.overlap": [(-1, "map.overlap must be at least 1 and smaller than map.window"), (40, "map.overlap")],
+    "map.keyframe_interval": [(-1, "map.keyframe_interval must be 0-30, not -1"), (31, "map.keyframe_interval must be 0-30, not 31")],
+    "map.min_track_survival": [(-0.1, "map.min_track_survival must be 0-1, not -0.1"), (1.5, "map.min_track_survival must be 0-1, not 1.5")],
+    "map.bootstrap_window": [(-1, "map.bootstrap_window must be 0-1000"), (1001, "map.bootstrap_window must be 0-1000")],
+    "refinement.block_iterations": [(0, "refinement.block_iterations must be 1-1000"), (1001, "refinement.block_iterations")],
+    "refinement.local_blocks": [(0, "refinement.local_blocks must be 1-100"), (101, "refinement.local_blocks must be 1-100")],
+    "refinement.local_iterations": [(0, "refinement.local_iterations must be 1-1000"), (1001, "refinement.local_iterations")],
+    "refinement.final_iterations": [(0, "refinement.final_iterations must be 1-1000"), (1001, "refinement.final_iterations")],
+    "refinement.release_focal_after_blocks": [(-1, "refinement.release_focal_after_blocks must be 0-1000"),
+                                              (1001, "refinement.release_focal_after_blocks")],
+}
+# The keys that take no number: a switch, a path, a URI or a text, each refused for a wrong type.
+NOT_NUMERIC = {"source", "listen", "token", "token_file", "unix_mode", "group", "session_dir", "calibration", "refine_calibration",
+               "scale_calibration", "start_session", "web_root", "map.enabled", "tracker.align_to_reference"}
+
+
+def known_keys(parasightd, tmp_path):
+    """Every key the configuration reader knows, from its own 'unknown key' errors."""
+    keys = set()
+    bad = tmp_path / "probe.yaml"
+    for section in [None, "clients", "tracker", "map", "refinement"]:
+        bad.write_text("nosuch: 1\n" if section is None else f"{section}: {{nosuch: 1}}\n")
+        err = subprocess.run([str(parasightd), "--config", str(bad)], capture_output=True, text=True, timeout=30).stderr
+        known = err.split("(known: ")[1].split(")")[0].split(", ")
+        keys |= {k if section is None else f"{section}.{k}" for k in known}
+    return keys - {"clients", "tracker", "map", "refinement"}
+
+
+def test_every_numeric_configuration_key_out_of_range_is_refused_by_its_name(parasightd, tmp_path):
+    keys = known_keys(parasightd, tmp_path)
+    assert keys == set(OUT_OF_RANGE) | NOT_NUMERIC, f"keys without a case here: {keys - set(OUT_OF_RANGE) - NOT_NUMERIC}"
+    bad = tmp_path / "bad.yaml"
+    for key, cases in OUT_OF_RANGE.items():
+        section, name = key.split(".")
+        for value, named in cases:
+            bad.write_text(f"{section}:\n  {name}: {value}\n")
+            result = subprocess.run([str(parasightd), "--config", str(bad)], capture_output=True, text=True, timeout=30)
+            assert result.returncode == 2 and named in result.stderr, (key, value, result.stderr)
