@@ -340,24 +340,27 @@ TEST(Mapper, LiveResectionFromAFarAwayStartRecoversThroughTheLinearPose) {
 
 // A camera that walks sideways 12 cm a frame for 36 frames (parallax for the blocks), then stops and turns
 // in place 1.5 deg a frame for 60 more, until none of the first points is in view. Points 5-9 m
-// away all around; every visible point is tracked.
+// away all around; every visible point is tracked, with `noise_px` of Gaussian noise and a random
+// walk of `drift_px` a frame per track (a tracker's drift).
 struct TurnInPlace {
   std::vector<MapperFrame> frames;
   std::vector<Pose> truth;
+  std::vector<Eigen::Vector3d> points;  // by track id
   Intrinsics intrinsics = Intrinsics::FromFieldOfView(640, 480, 60);
 };
 
-TurnInPlace MakeTurnInPlace() {
+TurnInPlace MakeTurnInPlace(double noise_px = 0.3, double drift_px = 0) {
   TurnInPlace t;
   std::mt19937 random(11);
   std::uniform_real_distribution<double> unit(0, 1);
-  std::normal_distribution<double> noise(0, 0.3);
+  std::normal_distribution<double> noise(0, noise_px), drift_step(0, drift_px);
   std::vector<Eigen::Vector3d> points;
   for (int p = 0; p < 2000; ++p) {
     const double azimuth = 2 * 3.14159265358979 * unit(random), elevation = 0.8 * (unit(random) - 0.5), range = 5 + 4 * unit(random);
     points.emplace_back(range * std::cos(elevation) * std::sin(azimuth), range * std::sin(elevation), range * std::cos(elevation) * std::cos(azimuth));
   }
   const double degree = 3.14159265358979 / 180;
+  std::vector<Eigen::Vector2d> drift(points.size(), Eigen::Vector2d::Zero());
   for (int f = 0; f < 96; ++f) {
     const int walk = std::min(f, 35);
     const double yaw = 0.5 * degree * walk + 1.5 * degree * std::max(0, f - 35);
@@ -371,12 +374,15 @@ TurnInPlace MakeTurnInPlace() {
     for (std::size_t p = 0; p < points.size(); ++p) {
       const Eigen::Vector3d x = cam_from_world * points[p];
       if (x.z() < 0.5) continue;
-      const Eigen::Vector2d pixel = t.intrinsics.Project(x) + Eigen::Vector2d(noise(random), noise(random));
+      if (drift_px > 0) drift[p] += Eigen::Vector2d(drift_step(random), drift_step(random));
+      const Eigen::Vector2d pixel =
+          t.intrinsics.Project(x) + Eigen::Vector2d(noise(random), noise(random)) + drift[p];
       if (pixel.x() < 5 || pixel.y() < 5 || pixel.x() > 634 || pixel.y() > 474) continue;
       frame.observations.push_back({static_cast<std::uint64_t>(p), pixel, 1.0});
     }
     t.frames.push_back(std::move(frame));
   }
+  t.points = points;
   return t;
 }
 
@@ -405,6 +411,52 @@ std::pair<std::size_t, double> MapTurnInPlace(const TurnInPlace& t, MapperOption
     worst = std::max(worst, estimated.angularDistance(truth) * 180 / 3.14159265358979);
   }
   return {posed, worst};
+}
+
+// The median, over the map points frame `index` sees, of their depth in the map over their true
+// depth: the map's scale there.
+double MapScaleSeenFrom(const MapSnapshot& map, const TurnInPlace& t, std::size_t index) {
+  const Pose& camera = map.cameras.at(index).cam_from_world;
+  std::vector<double> ratios;
+  for (const TrackObservation& o : t.frames[index].observations) {
+    const auto point = map.points.find(o.track);
+    if (point == map.points.end()) continue;
+    ratios.push_back((camera * point->second.position).z() / (t.truth[index] * t.points[o.track]).z());
+  }
+  if (ratios.empty()) return 0;
+  std::nth_element(ratios.begin(), ratios.begin() + static_cast<std::ptrdiff_t>(ratios.size() / 2),
+                   ratios.end());
+  return ratios[ratios.size() / 2];
+}
+
+// The map's scale at frame `index` of the turn over its scale where the walk ended, as the live
+// mapper leaves it (before Finish()'s whole-map refinement).
+double ScaleOverTheTurn(const TurnInPlace& t, MapperOptions options, std::size_t index) {
+  Mapper mapper(t.intrinsics, options);
+  for (const MapperFrame& frame : t.frames) {
+    EXPECT_TRUE(mapper.AddFrame(frame).ok());
+    while (mapper.HasBlockReady()) EXPECT_TRUE(mapper.SolveNextBlock().ok());
+  }
+  const auto map = mapper.snapshot();
+  if (!map || map->cameras.count(35) == 0 || map->cameras.count(index) == 0) return 0;
+  return MapScaleSeenFrom(*map, t, index) / MapScaleSeenFrom(*map, t, 35);
+}
+
+// Two thirds into the turn, while points the walk triangulated are still in view.
+TEST(Mapper, PointsFirstSeenWhileTheCameraTurnsInPlaceKeepTheMapsScale) {
+  const TurnInPlace t = MakeTurnInPlace();
+  const double scale = ScaleOverTheTurn(t, {}, 72);
+  EXPECT_GT(scale, 0.9);
+  EXPECT_LT(scale, 1.1);
+  // Triangulated whatever their parallax, the points the turn adds sit at the scale of the
+  // resection's centre jitter, far nearer than the scene, and the map shrinks block by block.
+  MapperOptions any_parallax;
+  any_parallax.min_triangulation_parallax_degrees = 0;
+  EXPECT_LT(ScaleOverTheTurn(t, any_parallax, 72), 0.5);
+  // Not yet held: with more noise or drifting tracks, MakeTurnInPlace(0.5) or (0.3, 0.05), the
+  // scale is lost before frame 72 all the same, and later in the turn even here, once only the
+  // turn's own points are in view: the local refinements move them along their rays, where
+  // nothing in the pixels holds their depth.
 }
 
 TEST(Mapper, ACameraThatStopsAndTurnsInPlaceKeepsBeingPosedFromLowParallaxPoints) {

@@ -76,6 +76,9 @@ bool MapperOptions::IsValid(std::string* error) const {
   if (!(triangulation_max_px > 0) || !(low_parallax_max_spread_px > 0)) {
     return fail("triangulation_max_px and low_parallax_max_spread_px must be positive");
   }
+  if (!(min_triangulation_parallax_degrees >= 0 && min_triangulation_parallax_degrees < 90)) {
+    return fail("min_triangulation_parallax_degrees must be in [0, 90)");
+  }
   if (!(max_paste_residual > 0)) return fail("max_paste_residual must be positive");
   if (std::string why; !resection.IsValid(&why)) return fail(why);
   if (std::string why; !loops.IsValid(&why)) return fail(why);
@@ -798,7 +801,8 @@ void Mapper::TriangulateNewPoints(std::size_t first, std::size_t last, MapUpdate
     // A short baseline triangulates badly: ask for some angle between the first and last rays.
     const Eigen::Vector3d a = views.first.front().rotation().inverse() * Eigen::Vector3d(views.second.front().x(), views.second.front().y(), 1.0);
     const Eigen::Vector3d b = views.first.back().rotation().inverse() * Eigen::Vector3d(views.second.back().x(), views.second.back().y(), 1.0);
-    if (a.normalized().dot(b.normalized()) > std::cos(0.5 * 3.14159265358979 / 180.0)) {
+    if (a.normalized().dot(b.normalized()) >
+        std::cos(options_.min_triangulation_parallax_degrees * 3.14159265358979 / 180.0)) {
       // Too little parallax for a depth: a camera turning in place. The point still fixes the
       // turn, which is what the next frames' resection needs (without it the map's points run out
       // and the map is lost): placed on its mean ray at the scene's depth, when every ray agrees.

@@ -158,7 +158,10 @@ struct MapperOptions {
   // view it was triangulated from: one bad view (a feature that slipped onto a neighbour) otherwise
   // puts a point near a camera, whose error then dominates every refinement it is in.
   double triangulation_max_px = 4.0;
-  // A track whose rays (seen in 3 or more posed frames) meet at under 0.5 deg has no usable depth;
+  // A track is triangulated only when its first and last rays (rotations removed) meet at this
+  // angle or more.
+  double min_triangulation_parallax_degrees = 0.5;
+  // A track below that parallax (seen in 3 or more posed frames) has no usable depth;
   // when its rays agree within `low_parallax_max_spread_px` it joins the map anyway, on its mean ray
   // at the median depth of the points the newest camera sees, so that a camera turning in place
   // keeps map points to be posed from. The refinements then move it like any other.
