@@ -21,8 +21,10 @@ is scored), and its row is printed beside ours. --no-colmap skips it (COLMAP tak
   .venv/bin/python bench/real_sequences.py --sequences tum-calib --no-colmap
   .venv/bin/python bench/real_sequences.py --markdown docs/real-sequences-results.md
 
-It also plays TUM live (30 fps, --free-running), once on a quiet machine and once with a busy loop
-holding one core, and prints the live pose's figures (--no-live skips that).
+It also runs TUM with its calibration again with each of a few settings moved a little off its
+default (--no-sensitivity skips that), and plays TUM live (30 fps, --free-running), on a quiet
+machine and with a busy loop holding one core, and prints the live pose's figures (--no-live skips
+that).
 
 Exit code 77 (skipped) when ../shared/data is absent.
 """
@@ -92,6 +94,18 @@ def score(estimated, truth):
     centres_gt = np.array([truth[f][1] for f in common])
     return {"rotation_mean_deg": float(errors.mean()), "rotation_median_deg": float(np.median(errors)),
             "rotation_max_deg": float(errors.max()), "centre_rms": similarity_rms(centres_est, centres_gt)}
+
+
+def aligned_rotation_mean_deg(estimated, truth):
+    """Mean rotation error after the one rotation between the two worlds that fits every frame best
+    (chordal L2): the shape of the rotation path, without the first frame's own error."""
+    common = sorted(set(estimated) & set(truth))
+    if not common or truth[common[0]][0] is None:
+        return float("nan")
+    m = sum(truth[f][0] @ estimated[f][0].T for f in common)
+    u, _, vt = np.linalg.svd(m)
+    world = u @ np.diag([1, 1, np.sign(np.linalg.det(u @ vt))]) @ vt
+    return float(np.mean([rotation_angle_deg(truth[f][0].T @ world @ estimated[f][0]) for f in common]))
 
 
 # ---- ground truth -------------------------------------------------------------------------------------
@@ -309,6 +323,8 @@ def main():
     parser.add_argument("--keep", help="keep the outputs in this folder (default: a temporary one)")
     parser.add_argument("--no-live", action="store_true",
                         help="skip the live rows (TUM at 30 fps with --free-running, quiet and with one core busy)")
+    parser.add_argument("--no-sensitivity", action="store_true",
+                        help="skip the sensitivity rows (TUM with its calibration, each of a few settings moved a little)")
     parser.add_argument("--live-runs", type=int, default=3,
                         help="runs of each live condition (the table gives the median and the range)")
     args = parser.parse_args()
@@ -353,6 +369,28 @@ def main():
             row = format_row(name, f"COLMAP ({models} models)", len(cpose), total, s, cseconds, seq["fps"], seq["unit"])
             print(row, flush=True)
             table.append(row)
+    sensitivity_table = []
+    if not args.no_sensitivity and (data / "tum_fr1_rpy").is_dir():
+        # The same run with one setting moved a little each time: how far the figure above can be
+        # trusted as the method's, rather than as one run's.
+        tum = data / "tum_fr1_rpy"
+        truth = tum_truth(tum)
+        sensitivity_table = ["| setting | rot. mean ° | rot. median ° | rot. max ° | rot. mean after the best rotation ° | time |",
+                             "|---|---|---|---|---|---|"]
+        for extra in ([], ["--keyframe-motion", "2.5"], ["--keyframe-motion", "3.5"], ["--final-iterations", "15"],
+                      ["--final-iterations", "30"]):
+            out = work / ("tum-sensitivity" + "".join(extra).replace("-", "_"))
+            shutil.rmtree(out, ignore_errors=True)
+            poses, seconds, result, _ = run_parasight(args.parasight, tum / "rgb", tum / "intrinsics.yaml", out, extra)
+            if result.returncode != 0:
+                print(f"real_sequences: sensitivity {' '.join(extra)}: parasight failed ({result.returncode})", file=sys.stderr)
+                continue
+            s = score(poses, truth)
+            label = " ".join(extra) if extra else "defaults"
+            row = (f"| {label} | {s['rotation_mean_deg']:.2f} | {s['rotation_median_deg']:.2f} | {s['rotation_max_deg']:.2f} | "
+                   f"{aligned_rotation_mean_deg(poses, truth):.2f} | {seconds:.1f} s |")
+            print(row, flush=True)
+            sensitivity_table.append(row)
     live_table = []
     if not args.no_live and (data / "tum_fr1_rpy").is_dir():
         tum = data / "tum_fr1_rpy"
@@ -409,6 +447,13 @@ def main():
             "no ground truth). `dinosaur-half`: its images at half size (2x2 box average). COLMAP's multi-threaded "
             "matching and mapping differ from run to run here (on TUM one run registered 298 frames in one model, "
             "the next 73 in the largest of 13); parasight's replays are deterministic.\n\n")
+        sensitivity_text = ""
+        if sensitivity_table:
+            sensitivity_text = ("\n## Sensitivity\n\nThe `tum-calib` row again, each time with one setting a little off its "
+                                "default (`parasight reconstruct replay:DIR --calib intrinsics.yaml SETTING`). The last column is "
+                                "the rotation error after the one rotation between the two worlds that fits every frame best, "
+                                "instead of the first frame's: the shape of the rotation path without the first frame's own "
+                                "error.\n\n" + "\n".join(sensitivity_table) + "\n")
         live_text = ""
         if live_table:
             live_text = ("\n## Live\n\nThe same 300 TUM frames played at their 30 fps (`?rate=realtime`) with `--free-running` and "
@@ -420,8 +465,10 @@ def main():
                          "condition is run several times and each figure given as the median over the runs (lowest-highest); "
                          "the percentages are of the 300 frames.\n\n" +
                          "\n".join(live_table) + "\n")
-        Path(args.markdown).write_text(header + "\n".join(table) + "\n" + live_text)
+        Path(args.markdown).write_text(header + "\n".join(table) + "\n" + sensitivity_text + live_text)
     print("\n".join(table))
+    if sensitivity_table:
+        print("\n".join(sensitivity_table))
     if live_table:
         print("\n".join(live_table))
     return 0

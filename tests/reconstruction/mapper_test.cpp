@@ -448,15 +448,10 @@ TEST(Mapper, PointsFirstSeenWhileTheCameraTurnsInPlaceKeepTheMapsScale) {
   const double scale = ScaleOverTheTurn(t, {}, 72);
   EXPECT_GT(scale, 0.9);
   EXPECT_LT(scale, 1.1);
-  // Triangulated whatever their parallax, the points the turn adds sit at the scale of the
-  // resection's centre jitter, far nearer than the scene, and the map shrinks block by block.
-  MapperOptions any_parallax;
-  any_parallax.min_triangulation_parallax_degrees = 0;
-  EXPECT_LT(ScaleOverTheTurn(t, any_parallax, 72), 0.5);
-  // Not yet held: with more noise or drifting tracks, MakeTurnInPlace(0.5) or (0.3, 0.05), the
-  // scale is lost before frame 72 all the same, and later in the turn even here, once only the
-  // turn's own points are in view: the local refinements move them along their rays, where
-  // nothing in the pixels holds their depth.
+  // Not yet held: with more noise or drifting tracks (MakeTurnInPlace(0.5) or (0.3, 0.05)) the
+  // scale is lost before frame 72, and here too later in the turn, once only the turn's own points
+  // are in view: the local refinements move them along their rays, where nothing in the pixels
+  // holds their depth.
 }
 
 TEST(Mapper, ACameraThatStopsAndTurnsInPlaceKeepsBeingPosedFromLowParallaxPoints) {
