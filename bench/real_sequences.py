@@ -339,6 +339,7 @@ def main():
     table = ["| sequence | method | frames posed | rot. mean ° | rot. median ° | rot. max ° | centres (aligned RMS) | time | frames/s |",
              "|---|---|---|---|---|---|---|---|---|"]
     known = sequences(data)
+    runs = {}  # name -> (poses, seconds) of the rows above, for the sensitivity table's defaults
     for name in args.sequences.split(","):
         if name not in known:
             print(f"real_sequences: unknown sequence '{name}' (known: {', '.join(known)})", file=sys.stderr)
@@ -356,6 +357,8 @@ def main():
         if result.returncode != 0:
             print(f"real_sequences: {name}: parasight failed ({result.returncode}): {result.stderr.strip()[-400:]}",
                   file=sys.stderr)
+        if result.returncode == 0:
+            runs[name] = (poses, seconds)
         s = score(poses, truth)
         # Segments that never joined are in worlds of their own: the largest is in colmap/ and scored.
         segments = report.get("segments", {}).get("count", 1)
@@ -379,12 +382,16 @@ def main():
                              "|---|---|---|---|---|---|"]
         for extra in ([], ["--keyframe-motion", "2.5"], ["--keyframe-motion", "3.5"], ["--final-iterations", "15"],
                       ["--final-iterations", "30"]):
-            out = work / ("tum-sensitivity" + "".join(extra).replace("-", "_"))
-            shutil.rmtree(out, ignore_errors=True)
-            poses, seconds, result, _ = run_parasight(args.parasight, tum / "rgb", tum / "intrinsics.yaml", out, extra)
-            if result.returncode != 0:
-                print(f"real_sequences: sensitivity {' '.join(extra)}: parasight failed ({result.returncode})", file=sys.stderr)
-                continue
+            if not extra and "tum-calib" in runs:
+                poses, seconds = runs["tum-calib"]  # the defaults are the tum-calib row: replays are deterministic
+            else:
+                out = work / ("tum-sensitivity" + "".join(extra).replace("-", "_"))
+                shutil.rmtree(out, ignore_errors=True)
+                poses, seconds, result, _ = run_parasight(args.parasight, tum / "rgb", tum / "intrinsics.yaml", out, extra)
+                if result.returncode != 0:
+                    print(f"real_sequences: sensitivity {' '.join(extra)}: parasight failed ({result.returncode})",
+                          file=sys.stderr)
+                    continue
             s = score(poses, truth)
             label = " ".join(extra) if extra else "defaults"
             row = (f"| {label} | {s['rotation_mean_deg']:.2f} | {s['rotation_median_deg']:.2f} | {s['rotation_max_deg']:.2f} | "

@@ -386,17 +386,22 @@ TurnInPlace MakeTurnInPlace(double noise_px = 0.3, double drift_px = 0) {
   return t;
 }
 
+// Every frame of `t` to `mapper`, each block solved as it becomes ready (the streaming mapper).
+void FeedTurnInPlace(const TurnInPlace& t, Mapper* mapper) {
+  for (const MapperFrame& frame : t.frames) {
+    EXPECT_TRUE(mapper->AddFrame(frame).ok());
+    while (mapper->HasBlockReady()) {
+      const Expected<MapUpdate> update = mapper->SolveNextBlock();
+      EXPECT_TRUE(update.ok()) << update.status().ToString();
+    }
+  }
+}
+
 // How many of the turn's frames (36-95) the map holds after Finish(), and their largest rotation
 // error relative to frame 36.
 std::pair<std::size_t, double> MapTurnInPlace(const TurnInPlace& t, MapperOptions options) {
   Mapper mapper(t.intrinsics, options);
-  for (const MapperFrame& frame : t.frames) {
-    EXPECT_TRUE(mapper.AddFrame(frame).ok());
-    while (mapper.HasBlockReady()) {
-      const Expected<MapUpdate> update = mapper.SolveNextBlock();
-      EXPECT_TRUE(update.ok()) << update.status().ToString();
-    }
-  }
+  FeedTurnInPlace(t, &mapper);
   if (!mapper.Finish().ok()) return {0, 180.0};
   const auto map = mapper.snapshot();
   const auto start = map->cameras.find(36);
@@ -433,10 +438,7 @@ double MapScaleSeenFrom(const MapSnapshot& map, const TurnInPlace& t, std::size_
 // mapper leaves it (before Finish()'s whole-map refinement).
 double ScaleOverTheTurn(const TurnInPlace& t, MapperOptions options, std::size_t index) {
   Mapper mapper(t.intrinsics, options);
-  for (const MapperFrame& frame : t.frames) {
-    EXPECT_TRUE(mapper.AddFrame(frame).ok());
-    while (mapper.HasBlockReady()) EXPECT_TRUE(mapper.SolveNextBlock().ok());
-  }
+  FeedTurnInPlace(t, &mapper);
   const auto map = mapper.snapshot();
   if (!map || map->cameras.count(35) == 0 || map->cameras.count(index) == 0) return 0;
   return MapScaleSeenFrom(*map, t, index) / MapScaleSeenFrom(*map, t, 35);
